@@ -1,0 +1,141 @@
+"""Arm models for control: a plant of one UR5e with its gripper (and held payload) welded.
+
+The controllers and inverse kinematics use this small plant, never the simulation plant, just as
+a controller on hardware only knows the arm's model. Its positions are the arm's 6 joints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+
+from dipcom_drake.scenario import MODELS_DIR, ArmConfig, Scenario
+
+UR5E_URDF = MODELS_DIR / "ur5e" / "ur5e.urdf"
+GRIPPER_URDF = MODELS_DIR / "gripper" / "parallel_gripper.urdf"
+ARM_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
+              "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
+
+
+def rpy_deg_transform(rpy_deg, position) -> RigidTransform:
+    return RigidTransform(RollPitchYaw(np.radians(rpy_deg)), np.asarray(position, dtype=float))
+
+
+def base_transform(arm: ArmConfig) -> RigidTransform:
+    """X_WB: the arm's base_link in the world."""
+    return rpy_deg_transform(arm.base_rpy_deg, arm.base_position)
+
+
+@dataclass
+class ArmControlModel:
+    """A plant of one arm (base welded at X_WB) + gripper (+ payload), with its tcp frame."""
+
+    plant: MultibodyPlant
+    tcp_frame: object
+    context: object
+    arm_instance: object
+    # Indices of the 6 arm joints in the plant's velocity vector (the gripper's fingers are
+    # extra dofs, held at their default opening: their mass counts, their motion does not).
+    v_indices: np.ndarray
+    q_lower: np.ndarray
+    q_upper: np.ndarray
+    effort_limits: np.ndarray
+
+    def set_arm_state(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        self.plant.SetPositions(self.context, self.arm_instance, q)
+        if v is not None:
+            self.plant.SetVelocities(self.context, self.arm_instance, v)
+
+    def tcp_pose(self, q: np.ndarray) -> RigidTransform:
+        self.set_arm_state(q)
+        return self.tcp_frame.CalcPoseInWorld(self.context)
+
+    def tcp_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """6x6 spatial-velocity Jacobian of the tcp in the world, rows [angular; linear]."""
+        self.set_arm_state(q)
+        W = self.plant.world_frame()
+        J = self.plant.CalcJacobianSpatialVelocity(
+            self.context, JacobianWrtVariable.kV, self.tcp_frame, np.zeros(3), W, W)
+        return J[:, self.v_indices]
+
+    def gravity_torques(self, q: np.ndarray) -> np.ndarray:
+        """Joint torques that hold the arm against gravity (= -generalized force of gravity)."""
+        self.set_arm_state(q, np.zeros(6))
+        return -self.plant.CalcGravityGeneralizedForces(self.context)[self.v_indices]
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        self.set_arm_state(q)
+        M = self.plant.CalcMassMatrix(self.context)
+        return M[np.ix_(self.v_indices, self.v_indices)]
+
+
+def make_arm_control_model(scenario: Scenario, arm_name: str,
+                           include_payload: bool = True) -> ArmControlModel:
+    arm = scenario.arm(arm_name)
+    plant = MultibodyPlant(0.0)
+    plant.mutable_gravity_field().set_gravity_vector(scenario.plant.gravity)
+    parser = Parser(plant)
+    (arm_instance,) = parser.AddModels(str(UR5E_URDF))
+    (gripper_instance,) = parser.AddModels(str(GRIPPER_URDF))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", arm_instance),
+                     base_transform(arm))
+    plant.WeldFrames(plant.GetFrameByName("tool0", arm_instance),
+                     plant.GetFrameByName("gripper_base", gripper_instance), RigidTransform())
+    tcp = plant.GetFrameByName("tcp", gripper_instance)
+    if include_payload and arm.held_object:
+        obj = scenario.objects[arm.held_object]
+        (obj_instance,) = Parser(plant, model_name_prefix="payload").AddModels(
+            str(MODELS_DIR / obj.model))
+        body = plant.get_body(plant.GetBodyIndices(obj_instance)[0])
+        plant.WeldFrames(tcp, body.body_frame(),
+                         rpy_deg_transform(obj.grasp_rpy_deg, obj.grasp_position))
+    plant.Finalize()
+    joints = [plant.GetJointByName(n, arm_instance) for n in ARM_JOINTS]
+    effort = np.array([plant.get_joint_actuator(idx).effort_limit()
+                       for idx in plant.GetJointActuatorIndices(arm_instance)])
+    context = plant.CreateDefaultContext()
+    return ArmControlModel(
+        plant=plant, tcp_frame=tcp, context=context, arm_instance=arm_instance,
+        v_indices=np.array([j.velocity_start() for j in joints]),
+        q_lower=np.array([j.position_lower_limits()[0] for j in joints]),
+        q_upper=np.array([j.position_upper_limits()[0] for j in joints]),
+        effort_limits=effort,
+    )
+
+
+def pose_error(X_current: RigidTransform, X_target: RigidTransform) -> np.ndarray:
+    """Spatial error [rotation vector; position] from current to target, in the world."""
+    R_err = X_target.rotation().multiply(X_current.rotation().inverse())
+    aa = R_err.ToAngleAxis()
+    return np.concatenate([aa.axis() * aa.angle(), X_target.translation() - X_current.translation()])
+
+
+def solve_ik(model: ArmControlModel, X_WT: RigidTransform, q_seed,
+             tol: float = 1e-6, max_iterations: int = 500) -> np.ndarray:
+    """Damped-least-squares inverse kinematics of the tcp, staying inside joint limits.
+
+    Raises RuntimeError when the pose is not reached within 0.1 mm / 1 mrad.
+    """
+    q = np.clip(np.asarray(q_seed, dtype=float), model.q_lower, model.q_upper)
+    damping = 1e-3
+    for _ in range(max_iterations):
+        err = pose_error(model.tcp_pose(q), X_WT)
+        if np.linalg.norm(err) < tol:
+            break
+        J = model.tcp_jacobian(q)
+        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
+        step = np.linalg.norm(dq)
+        if step > 0.2:
+            dq *= 0.2 / step
+        q = np.clip(q + dq, model.q_lower, model.q_upper)
+    err = pose_error(model.tcp_pose(q), X_WT)
+    if np.linalg.norm(err[3:]) > 1e-4 or np.linalg.norm(err[:3]) > 1e-3:
+        raise RuntimeError(
+            f"inverse kinematics did not reach the target pose (error {err}); "
+            f"is it within reach of the arm? target p = {X_WT.translation()}")
+    return q

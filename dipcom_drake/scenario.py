@@ -1,0 +1,418 @@
+"""Typed scenarios: one YAML file per task under ``diagrams/``.
+
+A :class:`Scenario` describes the whole cell: the plant, the two UR5e arms (which one the task
+uses, where they stand, their stiffness modes from the paper's Table I), what each gripper holds,
+the fixed objects, the cameras, the wrench sensors, the controller limits and the task's own
+parameters.  Files are loaded strictly: an unknown or misspelled key, a value of the wrong type or
+an out-of-range value raises :class:`ScenarioError` naming the file and the key.
+
+    scenario = load_scenario("peg")                 # diagrams/peg.yaml
+    scenario = load_scenario("path/to/my.yaml")     # any file
+    text = scenario_to_yaml(scenario)               # the resolved scenario, saved with data
+
+Loading goes through ``pydrake.common.yaml.yaml_load_typed`` after a structural pass of our own
+that gives messages with the file, the dotted key path and a spelling suggestion.
+"""
+
+
+
+import dataclasses
+import difflib
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+PACKAGE_ROOT = Path(__file__).resolve().parent
+REPO_ROOT = PACKAGE_ROOT.parent
+DIAGRAMS_DIR = REPO_ROOT / "diagrams"
+MODELS_DIR = REPO_ROOT / "models"
+
+TASK_NAMES = ("grinding", "eraser", "peg", "peg_cuboid")
+ARM_NAMES = ("r1", "r2")
+
+
+class ScenarioError(ValueError):
+    """A scenario file that does not match the schema, with the file and key in the message."""
+
+
+def _vec(*values: float):
+    return field(default_factory=lambda: list(values))
+
+
+@dataclass
+class PlantConfig:
+    # MultibodyPlant discrete time step [s]; 1 ms by default.
+    time_step: float = 1e-3
+    # "hydroelastic_with_fallback" (point contact only where hydroelastic is impossible),
+    # "hydroelastic" or "point".
+    contact_model: str = "hydroelastic_with_fallback"
+    # SAP family approximation; "lagged" or "similar" keep a pressed, sliding tool in contact.
+    discrete_contact_approximation: str = "lagged"
+    # Gravity vector in the world frame [m/s^2].
+    gravity: list[float] = _vec(0.0, 0.0, -9.81)
+
+
+@dataclass
+class StiffnessMode:
+    # Translational stiffness of the mode, x y z [N/m].
+    position: list[float] = _vec(800.0, 800.0, 800.0)
+    # Rotational stiffness of the mode, about x y z [N m/rad].
+    rotation: list[float] = _vec(150.0, 150.0, 150.0)
+
+    def diagonal(self) -> list[float]:
+        return list(self.position) + list(self.rotation)
+
+
+@dataclass
+class ArmConfig:
+    # Arm name used in port names ("r1." / "r2."); R1 and R2 as in the paper's Table I.
+    name: str = "r1"
+    # True when the task's policy commands this arm; a passive arm is parked and held.
+    active: bool = True
+    # Position of the arm's base_link in the world [m].
+    base_position: list[float] = _vec(0.0, 0.0, 0.0)
+    # Orientation of base_link in the world, roll pitch yaw [deg].
+    base_rpy_deg: list[float] = _vec(0.0, 0.0, 0.0)
+    # Joint configuration used as the inverse-kinematics seed and null-space posture [rad].
+    seed_q: list[float] = _vec(0.0, -1.57, 1.57, -1.57, -1.57, 0.0)
+    # Initial tool-centre-point position in the world [m].
+    initial_tcp_position: list[float] = _vec(0.45, 0.0, 0.3)
+    # Initial tool-centre-point orientation in the world, roll pitch yaw [deg].
+    initial_tcp_rpy_deg: list[float] = _vec(180.0, 0.0, 0.0)
+    # Initial gripper opening [m] (0 to 0.085); a held object overrides it with its width.
+    initial_gripper_width: float = 0.085
+    # Name of the object held in the gripper at t = 0 (a key of `objects`), or "" for none.
+    held_object: str = ""
+    # Low stiffness mode (the paper's "low" column).
+    stiffness_low: StiffnessMode = field(default_factory=StiffnessMode)
+    # High stiffness mode (the paper's "high" column).
+    stiffness_high: StiffnessMode = field(default_factory=StiffnessMode)
+
+
+@dataclass
+class ObjectConfig:
+    # Model file relative to models/ (SDF or URDF).
+    model: str = ""
+    # "fixed": welded to the world at `position`/`rpy_deg`; "free": a floating body
+    # (a held object's pose comes from its holder's grasp).
+    mounting: str = "fixed"
+    # Position of the model frame in the world [m] (fixed objects and free objects not held).
+    position: list[float] = _vec(0.0, 0.0, 0.0)
+    # Orientation of the model frame in the world, roll pitch yaw [deg].
+    rpy_deg: list[float] = _vec(0.0, 0.0, 0.0)
+    # When held: position of the object's model frame in the gripper's tcp frame [m].
+    grasp_position: list[float] = _vec(0.0, 0.0, 0.0)
+    # When held: orientation of the object frame in the tcp frame, roll pitch yaw [deg].
+    grasp_rpy_deg: list[float] = _vec(0.0, 0.0, 0.0)
+    # When held: width of the object between the finger pads [m].
+    grasp_width: float = 0.02
+    # When held: "friction" (held by the finger pads' contact friction) or "weld" (rigidly
+    # attached to the gripper, a faster stand-in for a tool that is never released).
+    grasp: str = "friction"
+
+
+@dataclass
+class CameraConfig:
+    # Camera name; its image port is "<name>.rgb_image".
+    name: str = "front"
+    # Frame the camera is attached to: "world" or "<arm>.gripper" (the gripper base).
+    parent: str = "world"
+    # Camera position in the parent frame [m].
+    position: list[float] = _vec(1.2, 0.0, 0.6)
+    # Point the optical axis looks at, in the parent frame [m].
+    target: list[float] = _vec(0.45, 0.0, 0.1)
+    # Direction that appears "up" in the image, in the parent frame.
+    up: list[float] = _vec(0.0, 0.0, 1.0)
+    # Image width [px]; the policy resolution.
+    width: int = 96
+    # Image height [px].
+    height: int = 96
+    # Vertical field of view [deg] (RealSense-like).
+    fov_y_deg: float = 58.0
+    # Near and far clipping planes [m].
+    clipping_near: float = 0.01
+    clipping_far: float = 5.0
+    # Frame rate [Hz]; images are rendered asynchronously at this rate, as on hardware.
+    fps: float = 30.0
+
+
+@dataclass
+class WrenchSensorConfig:
+    # Subtract the gravity wrench of the gripper (its known payload), as the UR5e's payload
+    # setting does; the reading then shows the held tool and contact only.
+    compensate_gripper_weight: bool = True
+    # Standard deviation of white noise on the force [N] and torque [N m]; 0 turns noise off.
+    force_noise_std: float = 0.0
+    torque_noise_std: float = 0.0
+    # Constant bias added to force [N] and torque [N m], in the sensor frame.
+    force_bias: list[float] = _vec(0.0, 0.0, 0.0)
+    torque_bias: list[float] = _vec(0.0, 0.0, 0.0)
+    # How often the noise is resampled [s].
+    noise_period: float = 1e-3
+
+
+@dataclass
+class ControllerConfig:
+    # Control period of the compliance controller [s] (1 kHz default).
+    period: float = 1e-3
+    # Rate at which actions (targets) arrive [Hz].
+    action_rate: float = 30.0
+    # Bounds on every stiffness diagonal entry: translational [N/m], rotational [N m/rad].
+    min_translational_stiffness: float = 50.0
+    max_translational_stiffness: float = 2000.0
+    min_rotational_stiffness: float = 10.0
+    max_rotational_stiffness: float = 400.0
+    # Largest change of a stiffness entry per second (rate limit at a mode switch) [1/s, as a
+    # fraction of max stiffness].
+    stiffness_rate_limit: float = 8.0
+    # Damping ratio used to derive damping from stiffness and task-space inertia.
+    damping_ratio: float = 1.0
+    # Saturation of the commanded wrench: force [N], torque [N m].
+    max_force: float = 60.0
+    max_torque: float = 10.0
+    # Null-space posture stiffness [N m/rad] and damping [N m s/rad].
+    nullspace_stiffness: float = 10.0
+    nullspace_damping: float = 2.0
+    # Joint hold gains used while an arm only holds its pose [N m/rad], [N m s/rad].
+    hold_kp: float = 400.0
+    hold_kd: float = 40.0
+    # Gripper: commanded width is driven by the plant's PD with this force limit [N].
+    gripper_force_limit: float = 40.0
+
+
+@dataclass
+class TaskConfig:
+    # Episode length [s] (the paper's grinding demonstrations are about 80 s).
+    episode_duration: float = 20.0
+    # Task-specific numbers, documented in each task module (dipcom_drake/tasks/<task>.py).
+    params: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class VisualizationConfig:
+    # Publish period of the Meshcat visualizer [s].
+    publish_period: float = 1.0 / 32.0
+    # Draw hydroelastic contact forces in Meshcat.
+    show_contacts: bool = True
+
+
+@dataclass
+class Scenario:
+    # Task name: one of grinding, eraser, peg, peg_cuboid.
+    task: str = "peg"
+    # Seed of all randomness of a run (sensor noise, demonstrator variations).
+    random_seed: int = 0
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    # The two UR5e arms, R1 then R2.
+    arms: list[ArmConfig] = field(default_factory=list)
+    # Objects by name: fixed parts (mortar, notepad) and free parts (tools, pegs).
+    objects: dict[str, ObjectConfig] = field(default_factory=dict)
+    cameras: list[CameraConfig] = field(default_factory=list)
+    wrench_sensor: WrenchSensorConfig = field(default_factory=WrenchSensorConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    task_config: TaskConfig = field(default_factory=TaskConfig)
+    visualization: VisualizationConfig = field(default_factory=VisualizationConfig)
+
+    # -- derived views -------------------------------------------------------------------------
+    def arm(self, name: str) -> ArmConfig:
+        for arm in self.arms:
+            if arm.name == name:
+                return arm
+        raise KeyError(f"scenario has no arm {name!r}; arms are {[a.name for a in self.arms]}")
+
+    @property
+    def active_arms(self) -> list[str]:
+        return [a.name for a in self.arms if a.active]
+
+    @property
+    def camera_names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+
+# ------------------------------------------------------------------------------------------------
+# Strict loading.
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _check(value, tp, path: str, where: str) -> None:
+    """Structural check of parsed YAML `value` against the annotation `tp`."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where}: {path or '<top>'} must be a mapping, got {value!r}")
+        hints = typing.get_type_hints(tp)
+        names = [f.name for f in dataclasses.fields(tp)]
+        for key, sub in value.items():
+            sub_path = f"{path}.{key}" if path else str(key)
+            if key not in names:
+                close = difflib.get_close_matches(str(key), names, n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise ScenarioError(
+                    f"{where}: unknown key {sub_path!r}{hint}; allowed keys: {', '.join(names)}"
+                )
+            _check(sub, hints[key], sub_path, where)
+        return
+    if origin is list:
+        (item_tp,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ScenarioError(f"{where}: {path} must be a list, got {value!r}")
+        for i, item in enumerate(value):
+            _check(item, item_tp, f"{path}[{i}]", where)
+        return
+    if origin is dict:
+        _, val_tp = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where}: {path} must be a mapping, got {value!r}")
+        for key, item in value.items():
+            _check(item, val_tp, f"{path}.{key}", where)
+        return
+    ok = {
+        float: isinstance(value, (int, float)) and not isinstance(value, bool),
+        int: isinstance(value, int) and not isinstance(value, bool),
+        bool: isinstance(value, bool),
+        str: isinstance(value, str),
+    }.get(tp, True)
+    if not ok:
+        raise ScenarioError(f"{where}: {path} must be {_type_name(tp)}, got {value!r}")
+
+
+def _require(cond: bool, where: str, message: str) -> None:
+    if not cond:
+        raise ScenarioError(f"{where}: {message}")
+
+
+def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
+    """Value checks that a type check cannot do; raises ScenarioError naming the key."""
+    _require(s.task in TASK_NAMES, where, f"task {s.task!r} is not one of {TASK_NAMES}")
+    _require(s.plant.time_step > 0, where, "plant.time_step must be > 0")
+    _require(
+        s.plant.contact_model in ("hydroelastic_with_fallback", "hydroelastic", "point"),
+        where,
+        f"plant.contact_model {s.plant.contact_model!r} is not supported",
+    )
+    _require(
+        s.plant.discrete_contact_approximation in ("lagged", "similar", "sap", "tamsi"),
+        where,
+        f"plant.discrete_contact_approximation {s.plant.discrete_contact_approximation!r} unknown",
+    )
+    names = [a.name for a in s.arms]
+    _require(names == list(ARM_NAMES), where, f"arms must be named {list(ARM_NAMES)}, got {names}")
+    c = s.controller
+    for i, arm in enumerate(s.arms):
+        key = f"arms[{i}]"
+        for vec_key, n in (("base_position", 3), ("base_rpy_deg", 3), ("seed_q", 6),
+                           ("initial_tcp_position", 3), ("initial_tcp_rpy_deg", 3)):
+            _require(len(getattr(arm, vec_key)) == n, where, f"{key}.{vec_key} needs {n} values")
+        _require(0.0 <= arm.initial_gripper_width <= 0.085, where,
+                 f"{key}.initial_gripper_width {arm.initial_gripper_width} outside [0, 0.085] m")
+        _require(arm.held_object == "" or arm.held_object in s.objects, where,
+                 f"{key}.held_object {arm.held_object!r} is not a key of objects")
+        for mode_key in ("stiffness_low", "stiffness_high"):
+            mode: StiffnessMode = getattr(arm, mode_key)
+            _require(len(mode.position) == 3 and len(mode.rotation) == 3, where,
+                     f"{key}.{mode_key} needs 3 position and 3 rotation values")
+            for v in mode.position:
+                _require(c.min_translational_stiffness <= v <= c.max_translational_stiffness,
+                         where, f"{key}.{mode_key}.position value {v} outside controller bounds "
+                         f"[{c.min_translational_stiffness}, {c.max_translational_stiffness}] N/m")
+            for v in mode.rotation:
+                _require(c.min_rotational_stiffness <= v <= c.max_rotational_stiffness,
+                         where, f"{key}.{mode_key}.rotation value {v} outside controller bounds "
+                         f"[{c.min_rotational_stiffness}, {c.max_rotational_stiffness}] N m/rad")
+    _require(any(a.active for a in s.arms), where, "at least one arm must be active")
+    for name, obj in s.objects.items():
+        key = f"objects.{name}"
+        _require(obj.model != "", where, f"{key}.model is empty")
+        _require((MODELS_DIR / obj.model).is_file(), where,
+                 f"{key}.model {obj.model!r} not found under {MODELS_DIR}")
+        _require(obj.mounting in ("fixed", "free"), where,
+                 f"{key}.mounting must be 'fixed' or 'free', got {obj.mounting!r}")
+        _require(obj.grasp in ("friction", "weld"), where,
+                 f"{key}.grasp must be 'friction' or 'weld', got {obj.grasp!r}")
+        _require(0.0 < obj.grasp_width <= 0.085, where, f"{key}.grasp_width outside (0, 0.085]")
+    held = [a.held_object for a in s.arms if a.held_object]
+    _require(len(held) == len(set(held)), where, "two arms hold the same object")
+    for name in held:
+        _require(s.objects[name].mounting == "free", where,
+                 f"objects.{name} is held, so its mounting must be 'free'")
+    cam_names = [cam.name for cam in s.cameras]
+    _require(len(cam_names) == len(set(cam_names)), where, f"duplicate camera names {cam_names}")
+    for i, cam in enumerate(s.cameras):
+        key = f"cameras[{i}]"
+        _require(cam.parent == "world" or cam.parent in [f"{n}.gripper" for n in ARM_NAMES],
+                 where, f"{key}.parent {cam.parent!r} must be 'world' or '<arm>.gripper'")
+        _require(8 <= cam.width <= 1920 and 8 <= cam.height <= 1080, where,
+                 f"{key} image size {cam.width}x{cam.height} out of range")
+        _require(0 < cam.fov_y_deg < 170, where, f"{key}.fov_y_deg out of range")
+        _require(cam.fps > 0, where, f"{key}.fps must be > 0")
+    _require(c.period > 0 and c.action_rate > 0, where, "controller period and rate must be > 0")
+    _require(c.max_force > 0 and c.max_torque > 0, where, "controller saturation must be > 0")
+    _require(s.task_config.episode_duration > 0, where, "task_config.episode_duration must be > 0")
+    ws = s.wrench_sensor
+    _require(ws.force_noise_std >= 0 and ws.torque_noise_std >= 0, where,
+             "wrench_sensor noise std must be >= 0")
+    for v in list(ws.force_bias) + list(ws.torque_bias) + [ws.force_noise_std]:
+        _require(math.isfinite(v), where, "wrench_sensor values must be finite")
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A task name maps to diagrams/<task>.yaml; anything else is a path."""
+    text = str(name_or_path)
+    if text in TASK_NAMES:
+        return DIAGRAMS_DIR / f"{text}.yaml"
+    return Path(text)
+
+
+def load_scenario_text(text: str, where: str = "<string>") -> Scenario:
+    from pydrake.common.yaml import yaml_load_typed
+
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{where}: not valid YAML: {e}") from e
+    if raw is None:
+        raw = {}
+    _check(raw, Scenario, "", where)
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=text)
+    except Exception as e:  # Drake's own strict parser: report with the file name.
+        raise ScenarioError(f"{where}: {e}") from e
+    validate_scenario(scenario, where)
+    return scenario
+
+
+def load_scenario(name_or_path: str | Path, overrides: str | None = None) -> Scenario:
+    """Loads a task's scenario by name or a scenario file, strictly.
+
+    `overrides` is an optional YAML string merged over the file's top-level mapping
+    (e.g. "random_seed: 3").
+    """
+    path = resolve_scenario_path(name_or_path)
+    if not path.is_file():
+        raise ScenarioError(f"{path}: scenario file not found (tasks: {', '.join(TASK_NAMES)})")
+    text = path.read_text()
+    if overrides:
+        base = yaml.safe_load(text) or {}
+        extra = yaml.safe_load(overrides) or {}
+        _deep_merge(base, extra)
+        text = yaml.safe_dump(base, sort_keys=False)
+    return load_scenario_text(text, where=str(path))
+
+
+def _deep_merge(base: dict, extra: dict) -> None:
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            _deep_merge(base[key], value)
+        else:
+            base[key] = value
+
+
+def scenario_to_yaml(scenario: Scenario) -> str:
+    """The resolved scenario as YAML; loads back to an equal Scenario."""
+    return yaml.safe_dump(dataclasses.asdict(scenario), sort_keys=False)

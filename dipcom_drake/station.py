@@ -1,0 +1,280 @@
+"""The robot cell as one Drake Diagram with dotted port names (in the spirit of
+``MakeHardwareStation`` of the MIT manipulation course).
+
+``make_station(scenario, meshcat=None)`` builds the MultibodyPlant (two UR5e arms with wrist F/T
+sensors and parallel grippers, the table and the task's parts, hydroelastic contact), the
+SceneGraph with a VTK render engine, the cameras, and optional Meshcat visualization. Policies and
+controllers connect only to the exported ports, so a hardware station can export the same ones:
+
+```
+                    ┌───────────────────────────────┐
+     r1.actuation ─►│                               ├─► r1.state_estimated   (12: q, v)
+r1.gripper_width_ ─►│                               ├─► r1.position_measured (6)
+          command   │            station            ├─► r1.pose_measured     (9: p_WT, R_WT 6-D)
+     r2.actuation ─►│  (MultibodyPlant + SceneGraph ├─► r1.wrench_measured   (6: f, tau in sensor)
+r2.gripper_width_ ─►│   + cameras + F/T + Meshcat)  ├─► r1.gripper_width_measured (1)
+          command   │                               ├─► r2.… (the same)
+                    │                               ├─► <camera>.rgb_image   (ImageRgba8U)
+                    │                               ├─► contact_results, body_poses,
+                    │                               │   query_object, plant_state (sim only)
+                    └───────────────────────────────┘
+```
+
+The pose is that of the gripper's ``tcp`` frame (the centre between the finger pads) in the
+world. The wrench is expressed in the sensor frame at the flange (z out of the flange).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import (
+    ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, MakeRenderEngineVtk, Meshcat,
+    MeshcatVisualizer, MeshcatVisualizerParams, RenderCameraCore, RenderEngineVtkParams, Role,
+)
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import (
+    AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig,
+)
+from pydrake.multibody.tree import PdControllerGains
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Demultiplexer, RandomSource, ZeroOrderHold
+from pydrake.common.value import AbstractValue
+from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
+from pydrake.common import RandomDistribution
+
+from dipcom_drake.kinematics import (
+    ARM_JOINTS, GRIPPER_URDF, UR5E_URDF, base_transform, make_arm_control_model,
+    rpy_deg_transform, solve_ik,
+)
+from dipcom_drake.scenario import MODELS_DIR, CameraConfig, Scenario
+from dipcom_drake.systems.sensors import (
+    FramePoseSensor, GripperCommand, GripperWidthSensor, WrenchSensor,
+)
+
+TABLE_SDF = MODELS_DIR / "scene" / "table.sdf"
+RENDERER_NAME = "vtk"
+FINGER_JOINTS = ("left_finger_joint", "right_finger_joint")
+FINGER_PD = PdControllerGains(p=1e4, d=40.0)
+
+
+@dataclass
+class StationInfo:
+    """What the builder made, for the code that wires controllers, tasks and tests."""
+
+    plant: MultibodyPlant
+    scene_graph: object
+    arm_instances: dict = field(default_factory=dict)
+    gripper_instances: dict = field(default_factory=dict)
+    object_instances: dict = field(default_factory=dict)
+    # Joint configuration of each arm at t = 0 (inverse kinematics of the initial tcp pose).
+    initial_q: dict = field(default_factory=dict)
+    # The weld joint of each arm's F/T sensor.
+    ft_joints: dict = field(default_factory=dict)
+    camera_names: list = field(default_factory=list)
+    meshcat: Meshcat | None = None
+
+
+def _camera_pose(cam: CameraConfig) -> RigidTransform:
+    """X_PC of a camera looking from `position` at `target` (camera: +z forward, +y down)."""
+    p = np.asarray(cam.position, dtype=float)
+    z = np.asarray(cam.target, dtype=float) - p
+    z /= np.linalg.norm(z)
+    up = np.asarray(cam.up, dtype=float)
+    x = np.cross(z, up)  # image right
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError(f"camera {cam.name}: 'up' is parallel to the viewing direction")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)  # image down
+    return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), p)
+
+
+def _color_camera(cam: CameraConfig) -> ColorRenderCamera:
+    info = CameraInfo(width=cam.width, height=cam.height, fov_y=np.radians(cam.fov_y_deg))
+    core = RenderCameraCore(RENDERER_NAME, info,
+                            ClippingRange(cam.clipping_near, cam.clipping_far), RigidTransform())
+    return ColorRenderCamera(core, show_window=False)
+
+
+def _depth_camera(cam: CameraConfig) -> DepthRenderCamera:
+    info = CameraInfo(width=cam.width, height=cam.height, fov_y=np.radians(cam.fov_y_deg))
+    core = RenderCameraCore(RENDERER_NAME, info,
+                            ClippingRange(cam.clipping_near, cam.clipping_far), RigidTransform())
+    return DepthRenderCamera(core, DepthRange(cam.clipping_near * 1.01, cam.clipping_far * 0.99))
+
+
+def add_plant_and_models(builder: DiagramBuilder, scenario: Scenario):
+    """Adds the plant with every model, finalized, and returns (plant, scene_graph, info)."""
+    config = MultibodyPlantConfig(
+        time_step=scenario.plant.time_step,
+        contact_model=scenario.plant.contact_model,
+        discrete_contact_approximation=scenario.plant.discrete_contact_approximation,
+    )
+    plant, scene_graph = AddMultibodyPlant(config, builder)
+    plant.mutable_gravity_field().set_gravity_vector(scenario.plant.gravity)
+    info = StationInfo(plant=plant, scene_graph=scene_graph)
+
+    (table,) = Parser(plant, model_name_prefix="scene").AddModels(str(TABLE_SDF))
+    table_body = plant.get_body(plant.GetBodyIndices(table)[0])
+    plant.WeldFrames(plant.world_frame(), table_body.body_frame(), RigidTransform())
+
+    for arm in scenario.arms:
+        (arm_instance,) = Parser(plant, model_name_prefix=arm.name).AddModels(str(UR5E_URDF))
+        (gripper_instance,) = Parser(plant, model_name_prefix=f"{arm.name}_gripper").AddModels(
+            str(GRIPPER_URDF))
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", arm_instance),
+                         base_transform(arm))
+        info.ft_joints[arm.name] = plant.WeldFrames(
+            plant.GetFrameByName("tool0", arm_instance),
+            plant.GetFrameByName("gripper_base", gripper_instance), RigidTransform())
+        for idx in plant.GetJointActuatorIndices(gripper_instance):
+            plant.get_joint_actuator(idx).set_controller_gains(FINGER_PD)
+        info.arm_instances[arm.name] = arm_instance
+        info.gripper_instances[arm.name] = gripper_instance
+
+    holders = {a.held_object: a.name for a in scenario.arms if a.held_object}
+    initial_tcp = {a.name: rpy_deg_transform(a.initial_tcp_rpy_deg, a.initial_tcp_position)
+                   for a in scenario.arms}
+    free_poses = {}
+    for name, obj in scenario.objects.items():
+        (instance,) = Parser(plant, model_name_prefix=name).AddModels(str(MODELS_DIR / obj.model))
+        info.object_instances[name] = instance
+        body = plant.get_body(plant.GetBodyIndices(instance)[0])
+        if obj.mounting == "fixed":
+            plant.WeldFrames(plant.world_frame(), body.body_frame(),
+                             rpy_deg_transform(obj.rpy_deg, obj.position))
+            continue
+        X_TO = rpy_deg_transform(obj.grasp_rpy_deg, obj.grasp_position)
+        if name in holders:
+            holder = holders[name]
+            if obj.grasp == "weld":
+                tcp = plant.GetFrameByName("tcp", info.gripper_instances[holder])
+                plant.WeldFrames(tcp, body.body_frame(), X_TO)
+                continue
+            free_poses[body] = initial_tcp[holder] @ X_TO
+        else:
+            free_poses[body] = rpy_deg_transform(obj.rpy_deg, obj.position)
+    plant.Finalize()
+    for body, X_WO in free_poses.items():
+        plant.SetDefaultFloatingBaseBodyPose(body, X_WO)
+
+    for arm in scenario.arms:
+        model = make_arm_control_model(scenario, arm.name, include_payload=False)
+        q0 = solve_ik(model, initial_tcp[arm.name], arm.seed_q)
+        info.initial_q[arm.name] = q0
+        plant.SetDefaultPositions(info.arm_instances[arm.name], q0)
+        width = arm.initial_gripper_width
+        if arm.held_object and scenario.objects[arm.held_object].grasp == "friction":
+            width = scenario.objects[arm.held_object].grasp_width
+        plant.SetDefaultPositions(info.gripper_instances[arm.name], [0.5 * width, 0.5 * width])
+    return plant, scene_graph, info
+
+
+def initial_gripper_width(scenario: Scenario, arm_name: str) -> float:
+    arm = scenario.arm(arm_name)
+    if arm.held_object and scenario.objects[arm.held_object].grasp == "friction":
+        return scenario.objects[arm.held_object].grasp_width
+    return arm.initial_gripper_width
+
+
+def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
+                 cameras: bool = True) -> tuple[Diagram, StationInfo]:
+    """Builds the station diagram for `scenario`; returns (diagram, info).
+
+    `cameras=False` leaves the cameras out (faster runs that need no images); the image ports
+    are then absent.
+    """
+    builder = DiagramBuilder()
+    plant, scene_graph, info = add_plant_and_models(builder, scenario)
+    info.meshcat = meshcat
+
+    for arm in scenario.arms:
+        n = arm.name
+        arm_instance = info.arm_instances[n]
+        gripper_instance = info.gripper_instances[n]
+        builder.ExportInput(plant.get_actuation_input_port(arm_instance), f"{n}.actuation")
+        builder.ExportOutput(plant.get_state_output_port(arm_instance), f"{n}.state_estimated")
+
+        demux = builder.AddNamedSystem(f"{n}.state_demux", Demultiplexer([6, 6]))
+        builder.Connect(plant.get_state_output_port(arm_instance), demux.get_input_port())
+        builder.ExportOutput(demux.get_output_port(0), f"{n}.position_measured")
+        builder.ExportOutput(demux.get_output_port(1), f"{n}.velocity_estimated")
+
+        pose = builder.AddNamedSystem(
+            f"{n}.tcp_pose_sensor",
+            FramePoseSensor(plant, plant.GetFrameByName("tcp", gripper_instance)))
+        builder.Connect(plant.get_body_poses_output_port(), pose.body_poses_input)
+        builder.ExportOutput(pose.pose_output, f"{n}.pose_measured")
+
+        gripper_bodies = [plant.get_body(i) for i in plant.GetBodyIndices(gripper_instance)]
+        wrench = builder.AddNamedSystem(
+            f"{n}.wrench_sensor",
+            WrenchSensor(plant, info.ft_joints[n], gripper_bodies, scenario.plant.gravity,
+                         scenario.wrench_sensor))
+        builder.Connect(plant.get_reaction_forces_output_port(), wrench.reaction_forces_input)
+        builder.Connect(plant.get_body_poses_output_port(), wrench.body_poses_input)
+        if wrench.noise_input is not None:
+            noise = builder.AddNamedSystem(
+                f"{n}.wrench_noise",
+                RandomSource(RandomDistribution.kGaussian, 6,
+                             scenario.wrench_sensor.noise_period))
+            builder.Connect(noise.get_output_port(), wrench.noise_input)
+        builder.ExportOutput(wrench.wrench_output, f"{n}.wrench_measured")
+
+        width = builder.AddNamedSystem(f"{n}.gripper_width_sensor", GripperWidthSensor())
+        builder.Connect(plant.get_state_output_port(gripper_instance), width.state_input)
+        builder.ExportOutput(width.width_output, f"{n}.gripper_width_measured")
+        command = builder.AddNamedSystem(
+            f"{n}.gripper_command",
+            GripperCommand(fallback_width=initial_gripper_width(scenario, n)))
+        builder.Connect(command.desired_state_output,
+                        plant.get_desired_state_input_port(gripper_instance))
+        builder.ExportInput(command.width_input, f"{n}.gripper_width_command")
+        builder.ExportOutput(plant.get_state_output_port(gripper_instance),
+                             f"{n}.gripper_state")
+
+    if cameras and scenario.cameras:
+        scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
+        for cam in scenario.cameras:
+            if cam.parent == "world":
+                parent_id = scene_graph.world_frame_id()
+            else:
+                arm_name = cam.parent.split(".")[0]
+                base = plant.GetBodyByName("gripper_base", info.gripper_instances[arm_name])
+                parent_id = plant.GetBodyFrameIdOrThrow(base.index())
+            sensor = builder.AddNamedSystem(
+                f"{cam.name}.camera",
+                RgbdSensor(parent_id, _camera_pose(cam), _color_camera(cam),
+                           _depth_camera(cam)))
+            builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+            # Sample the camera at its frame rate (a camera renders only when its image is read;
+            # the hold makes that once per frame, whatever reads it and how often).
+            hold = builder.AddNamedSystem(
+                f"{cam.name}.frame_hold",
+                ZeroOrderHold(1.0 / cam.fps, AbstractValue.Make(ImageRgba8U(cam.width,
+                                                                             cam.height))))
+            builder.Connect(sensor.color_image_output_port(), hold.get_input_port())
+            builder.ExportOutput(hold.get_output_port(), f"{cam.name}.rgb_image")
+            info.camera_names.append(cam.name)
+
+    builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+    builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    builder.ExportOutput(plant.get_state_output_port(), "plant_state")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+
+    if meshcat is not None:
+        MeshcatVisualizer.AddToBuilder(
+            builder, scene_graph, meshcat,
+            MeshcatVisualizerParams(publish_period=scenario.visualization.publish_period,
+                                    role=Role.kIllustration))
+        if scenario.visualization.show_contacts:
+            ContactVisualizer.AddToBuilder(
+                builder, plant, meshcat,
+                ContactVisualizerParams(publish_period=scenario.visualization.publish_period,
+                                        newtons_per_meter=200.0))
+    diagram = builder.Build()
+    diagram.set_name(f"station_{scenario.task}")
+    return diagram, info

@@ -1,0 +1,1 @@
+"""Drake LeafSystems of the cell, one per file."""

@@ -1,0 +1,129 @@
+"""Interpolation of low-rate actions for the 1 kHz controller."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from dipcom_drake.policies.rotation import matrix_to_rotation_6d, rotation_6d_to_matrix
+
+ACTION_DIM_PER_ARM = 16  # target pose 9 (position 3, rotation 6-D 6), gripper 1, stiffness 6
+
+
+def split_arm_action(action: np.ndarray):
+    """(pose9, gripper width, stiffness6) of one arm's 16-D action."""
+    return action[:9], action[9], action[10:16]
+
+
+def slerp_matrix(R0: np.ndarray, R1: np.ndarray, s: float) -> np.ndarray:
+    """Geodesic interpolation between rotation matrices, s in [0, 1]."""
+    R = R0.T @ R1
+    angle = np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    if angle < 1e-9:
+        return R1.copy()
+    if np.pi - angle < 1e-6:
+        # Half-turn: axis from the symmetric part.
+        w, V = np.linalg.eigh(R + R.T)
+        axis = V[:, np.argmax(w)]
+    else:
+        axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+        axis /= 2.0 * np.sin(angle)
+    a = s * angle
+    Kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return R0 @ (np.eye(3) + np.sin(a) * Kx + (1 - np.cos(a)) * Kx @ Kx)
+
+
+def interpolate_arm_action(a0: np.ndarray, a1: np.ndarray, s: float) -> np.ndarray:
+    """Linear in position, gripper and stiffness; slerp in rotation."""
+    out = (1.0 - s) * a0 + s * a1
+    R = slerp_matrix(rotation_6d_to_matrix(a0[3:9]), rotation_6d_to_matrix(a1[3:9]), s)
+    out[3:9] = matrix_to_rotation_6d(R)
+    return out
+
+
+class ActionInterpolator(LeafSystem):
+    """Samples actions at the action rate and interpolates them for the controller.
+
+    ```
+                  ┌────────────────────┐
+    action (16n) ─►│ ActionInterpolator ├─► r1.target_pose (9), r1.gripper_width (1),
+                  └────────────────────┘   r1.stiffness (6), ... one group per arm
+    ```
+
+    Every action period T the input is sampled; between samples the output moves from the
+    previous sample to the newest one over T (linear in position, gripper and stiffness, slerp in
+    rotation), so the 1 kHz loop never sees a step. This adds one action period of latency, as a
+    real interpolating streamer does. A non-finite sample is ignored (the last one is kept) and
+    counted on ``rejected``.
+    """
+
+    def __init__(self, arm_names, action_period: float, initial_action: np.ndarray):
+        super().__init__()
+        self._arms = list(arm_names)
+        self._n = len(self._arms)
+        self._T = float(action_period)
+        initial_action = np.asarray(initial_action, dtype=float)
+        assert initial_action.shape == (ACTION_DIM_PER_ARM * self._n,)
+        self.action_input = self.DeclareVectorInputPort("action", ACTION_DIM_PER_ARM * self._n)
+        # State: previous sample, newest sample, time of the newest sample, rejected count.
+        self._prev = self.DeclareDiscreteState(initial_action)
+        self._next = self.DeclareDiscreteState(initial_action)
+        self._t = self.DeclareDiscreteState(np.array([-1.0]))
+        self._rejected = self.DeclareDiscreteState(np.zeros(1))
+        self.DeclarePeriodicDiscreteUpdateEvent(self._T, 0.0, self.Sample)
+        self.DeclareInitializationDiscreteUpdateEvent(self.Sample)
+        size = ACTION_DIM_PER_ARM * self._n
+        self._interp_cache = self.DeclareCacheEntry(
+            "interpolated",
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(size)),
+                          calc=self.CalcInterpolated),
+            prerequisites_of_calc={self.time_ticket(), self.xd_ticket()})
+        self.ports = {}
+        for i, arm in enumerate(self._arms):
+            o = ACTION_DIM_PER_ARM * i
+            self.ports[f"{arm}.target_pose"] = self.DeclareVectorOutputPort(
+                f"{arm}.target_pose", 9, self._slice_calc(o, 9))
+            self.ports[f"{arm}.gripper_width"] = self.DeclareVectorOutputPort(
+                f"{arm}.gripper_width", 1, self._slice_calc(o + 9, 1))
+            self.ports[f"{arm}.stiffness"] = self.DeclareVectorOutputPort(
+                f"{arm}.stiffness", 6, self._slice_calc(o + 10, 6))
+        self.action_output = self.DeclareVectorOutputPort(
+            "interpolated_action", ACTION_DIM_PER_ARM * self._n, self._slice_calc(0, 16 * self._n))
+        self.rejected_output = self.DeclareStateOutputPort("rejected", self._rejected)
+
+    def Sample(self, context, discrete_state):
+        a = self.action_input.Eval(context)
+        t = context.get_time()
+        if not np.all(np.isfinite(a)):
+            r = context.get_discrete_state(self._rejected).get_value()
+            discrete_state.set_value(self._rejected, r + 1)
+            a = context.get_discrete_state(self._next).get_value()
+        t_last = context.get_discrete_state(self._t).get_value()[0]
+        # The new segment starts from where the output is now.
+        current = self._interpolate(context) if t_last >= 0 else np.asarray(a, dtype=float)
+        discrete_state.set_value(self._prev, current)
+        discrete_state.set_value(self._next, np.asarray(a, dtype=float))
+        discrete_state.set_value(self._t, [t])
+
+    def _interpolate(self, context) -> np.ndarray:
+        a0 = context.get_discrete_state(self._prev).get_value()
+        a1 = context.get_discrete_state(self._next).get_value()
+        t0 = context.get_discrete_state(self._t).get_value()[0]
+        s = float(np.clip((context.get_time() - t0) / self._T, 0.0, 1.0))
+        if s >= 1.0:
+            return np.array(a1)
+        out = np.empty_like(a0)
+        for i in range(self._n):
+            sl = slice(ACTION_DIM_PER_ARM * i, ACTION_DIM_PER_ARM * (i + 1))
+            out[sl] = interpolate_arm_action(a0[sl], a1[sl], s)
+        return out
+
+    def CalcInterpolated(self, context, value):
+        value.set_value(self._interpolate(context))
+
+    def _slice_calc(self, offset: int, size: int):
+        def calc(context, output: BasicVector):
+            full = self._interp_cache.Eval(context)
+            output.SetFromVector(full[offset:offset + size])
+        return calc

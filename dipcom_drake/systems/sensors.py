@@ -1,0 +1,157 @@
+"""Sensor systems of the station: wrist force/torque, end-effector pose and gripper width.
+
+Each turns plant outputs into what the real UR5e and gripper report, so that controllers and
+policies connect to the same ports in simulation and on hardware.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialForce
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from dipcom_drake.policies.rotation import matrix_to_rotation_6d
+
+
+def pose_to_vector9(X: RigidTransform) -> np.ndarray:
+    """[position 3, rotation 6-D 6]: the 6-D rotation is the first two columns of R."""
+    return np.concatenate([X.translation(), matrix_to_rotation_6d(X.rotation().matrix())])
+
+
+class WrenchSensor(LeafSystem):
+    """The wrist F/T sensor: the reaction wrench of the weld between flange and gripper.
+
+    ```
+                      ┌──────────────┐
+    reaction_forces ─►│              │
+         body_poses ─►│ WrenchSensor ├─► wrench  [fx fy fz tx ty tz]
+     noise (opt.)   ─►│              │
+                      └──────────────┘
+    ```
+
+    The reading is the wrench that the gripper side (gripper, held tool and whatever touches
+    them) exerts ON the sensor, expressed in the sensor frame S (= the gripper base frame at the
+    flange, z out of the flange), about S's origin: a tool hanging below a flange that points down
+    reads +z force equal to its weight. With ``compensate_gripper_weight`` the gravity wrench of
+    the gripper's own bodies is subtracted (the UR5e payload setting). Bias and the optional
+    ``noise`` input (unit white noise, scaled by the std values) are added last.
+    """
+
+    def __init__(self, plant, weld_joint, gripper_bodies, gravity, config):
+        super().__init__()
+        self._joint_index = int(weld_joint.index())
+        self._sensor_body_index = weld_joint.child_body().index()
+        # X_BS: sensor frame S in the child body frame B.
+        self._X_BS = weld_joint.frame_on_child().GetFixedPoseInBodyFrame()
+        self._bodies = [(b.index(), b.default_mass(), np.asarray(b.default_com()))
+                        for b in gripper_bodies]
+        self._gravity = np.asarray(gravity, dtype=float)
+        self._compensate = bool(config.compensate_gripper_weight)
+        self._bias = np.concatenate([config.force_bias, config.torque_bias]).astype(float)
+        self._std = np.array([config.force_noise_std] * 3 + [config.torque_noise_std] * 3)
+        self.reaction_forces_input = self.DeclareAbstractInputPort(
+            "reaction_forces", plant.get_reaction_forces_output_port().Allocate())
+        self.body_poses_input = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate())
+        self.noise_input = None
+        if np.any(self._std > 0):
+            self.noise_input = self.DeclareVectorInputPort("noise", 6)
+        self.wrench_output = self.DeclareVectorOutputPort("wrench", 6, self.CalcWrench)
+
+    def CalcWrench(self, context, output: BasicVector):
+        F_CJc_Jc: SpatialForce = self.reaction_forces_input.Eval(context)[self._joint_index]
+        # Force on the child (gripper) by the parent (flange), expressed in Jc = S (the weld's
+        # frame on the child) about S's origin; the sensor feels the opposite.
+        wrench = -np.concatenate([F_CJc_Jc.translational(), F_CJc_Jc.rotational()])
+        if self._compensate:
+            poses = self.body_poses_input.Eval(context)
+            X_WS = poses[int(self._sensor_body_index)] @ self._X_BS
+            R_SW = X_WS.rotation().inverse()
+            force = np.zeros(3)
+            torque = np.zeros(3)
+            for index, mass, p_BoBcm_B in self._bodies:
+                X_WB = poses[int(index)]
+                p_WBcm = X_WB @ p_BoBcm_B
+                p_SBcm_S = X_WS.inverse() @ p_WBcm
+                f_S = R_SW @ (mass * self._gravity)
+                force += f_S
+                torque += np.cross(p_SBcm_S, f_S)
+            wrench -= np.concatenate([force, torque])
+        wrench += self._bias
+        if self.noise_input is not None:
+            wrench += self._std * self.noise_input.Eval(context)
+        output.SetFromVector(wrench)
+
+
+class FramePoseSensor(LeafSystem):
+    """Pose of a fixed frame on a body, as the 9-D vector [p_WF (3), R_WF 6-D (6)].
+
+    ```
+               ┌─────────────────┐
+    body_poses ┤ FramePoseSensor ├─► pose  (9)
+               └─────────────────┘
+    ```
+    """
+
+    def __init__(self, plant, frame):
+        super().__init__()
+        self._body_index = int(frame.body().index())
+        self._X_BF = frame.GetFixedPoseInBodyFrame()
+        self.body_poses_input = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate())
+        self.pose_output = self.DeclareVectorOutputPort("pose", 9, self.CalcPose)
+
+    def CalcPose(self, context, output: BasicVector):
+        X_WB = self.body_poses_input.Eval(context)[self._body_index]
+        output.SetFromVector(pose_to_vector9(X_WB @ self._X_BF))
+
+
+class GripperWidthSensor(LeafSystem):
+    """Opening width = sum of the two finger joint positions, from the gripper's state.
+
+    ```
+                   ┌────────────────────┐
+    gripper_state ─┤ GripperWidthSensor ├─► width (1)
+                   └────────────────────┘
+    ```
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.state_input = self.DeclareVectorInputPort("gripper_state", 4)
+        self.width_output = self.DeclareVectorOutputPort("width", 1, self.CalcWidth)
+
+    def CalcWidth(self, context, output: BasicVector):
+        x = self.state_input.Eval(context)
+        output.SetFromVector([x[0] + x[1]])
+
+
+class GripperCommand(LeafSystem):
+    """Commanded opening width -> desired state of the plant's finger PD controllers.
+
+    ```
+                   ┌────────────────┐
+    width_command ─┤ GripperCommand ├─► desired_state [w/2, w/2, 0, 0]
+                   └────────────────┘
+    ```
+
+    The width is clamped to [0, max_width]; a non-finite command is replaced by the last finite
+    one seen by the caller's state (here: the safe default, the initial width), so the plant never
+    receives a NaN target.
+    """
+
+    def __init__(self, max_width: float = 0.085, fallback_width: float = 0.085):
+        super().__init__()
+        self._max_width = float(max_width)
+        self._fallback = float(fallback_width)
+        self.width_input = self.DeclareVectorInputPort("width_command", 1)
+        self.desired_state_output = self.DeclareVectorOutputPort(
+            "desired_state", 4, self.CalcDesiredState)
+
+    def CalcDesiredState(self, context, output: BasicVector):
+        w = float(self.width_input.Eval(context)[0])
+        if not np.isfinite(w):
+            w = self._fallback
+        w = min(max(w, 0.0), self._max_width)
+        output.SetFromVector([0.5 * w, 0.5 * w, 0.0, 0.0])

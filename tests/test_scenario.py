@@ -1,0 +1,94 @@
+"""Strict scenario loading: every task file loads, and bad files fail naming file and key."""
+
+import pytest
+
+from dipcom_drake.scenario import (
+    TASK_NAMES, ScenarioError, load_scenario, load_scenario_text, resolve_scenario_path,
+    scenario_to_yaml,
+)
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_every_task_scenario_loads(task):
+    scenario = load_scenario(task)
+    assert scenario.task == task
+    assert [a.name for a in scenario.arms] == ["r1", "r2"]
+    expected_views = {"grinding": 1, "eraser": 2, "peg": 3, "peg_cuboid": 3}[task]
+    assert len(scenario.cameras) == expected_views
+    expected_arms = {"grinding": ["r1"], "eraser": ["r1"], "peg": ["r1", "r2"],
+                     "peg_cuboid": ["r1", "r2"]}[task]
+    assert scenario.active_arms == expected_arms
+
+
+@pytest.mark.parametrize("task,arm,low,high", [
+    ("grinding", "r1", [300, 100], [800, 150]),
+    ("eraser", "r1", [800, 150], [1200, 300]),
+    ("peg", "r1", [800, 150], [1200, 300]),
+    ("peg", "r2", [200, 100], [800, 150]),
+    ("peg_cuboid", "r2", [200, 100], [800, 150]),
+])
+def test_stiffness_modes_follow_table_1(task, arm, low, high):
+    a = load_scenario(task).arm(arm)
+    assert a.stiffness_low.position == [low[0]] * 3
+    assert a.stiffness_low.rotation == [low[1]] * 3
+    assert a.stiffness_high.position == [high[0]] * 3
+    assert a.stiffness_high.rotation == [high[1]] * 3
+
+
+def test_resolved_yaml_round_trips():
+    scenario = load_scenario("peg")
+    again = load_scenario_text(scenario_to_yaml(scenario))
+    assert again == scenario
+
+
+def _peg_text_with(old, new):
+    text = resolve_scenario_path("peg").read_text()
+    assert old in text
+    return text.replace(old, new, 1)
+
+
+def test_misspelled_key_names_key_and_file(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text(_peg_text_with("random_seed:", "random_sed:"))
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    message = str(err.value)
+    assert str(path) in message and "random_sed" in message and "random_seed" in message
+
+
+def test_misspelled_nested_key_names_its_path(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text(_peg_text_with("stiffness_low:", "stifness_low:"))
+    with pytest.raises(ScenarioError, match=r"arms\[0\]\.stifness_low.*stiffness_low"):
+        load_scenario(path)
+
+
+def test_wrong_type_names_key(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text(_peg_text_with("time_step: 0.001", "time_step: fast"))
+    with pytest.raises(ScenarioError, match=r"bad\.yaml.*plant\.time_step must be float"):
+        load_scenario(path)
+
+
+def test_out_of_range_stiffness_is_refused(tmp_path):
+    path = tmp_path / "bad.yaml"
+    text = resolve_scenario_path("peg").read_text()
+    text = text.replace("position: [1200.0, 1200.0, 1200.0]",
+                        "position: [1200.0, 1200.0, 9000.0]", 1)
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=r"stiffness_high\.position value 9000"):
+        load_scenario(path)
+
+
+def test_missing_file_and_bad_yaml(tmp_path):
+    with pytest.raises(ScenarioError, match="not found"):
+        load_scenario(tmp_path / "nope.yaml")
+    path = tmp_path / "broken.yaml"
+    path.write_text("task: [peg\n")
+    with pytest.raises(ScenarioError, match="broken.yaml.*not valid YAML"):
+        load_scenario(path)
+
+
+def test_override_merges():
+    scenario = load_scenario("peg", overrides="random_seed: 7\nplant: {time_step: 0.002}")
+    assert scenario.random_seed == 7 and scenario.plant.time_step == 0.002
