@@ -39,7 +39,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
     AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig,
 )
-from pydrake.multibody.tree import PdControllerGains
+from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer, RandomSource, ZeroOrderHold
 from pydrake.common.value import AbstractValue
@@ -130,8 +130,11 @@ def add_plant_and_models(builder: DiagramBuilder, scenario: Scenario):
         info.ft_joints[arm.name] = plant.WeldFrames(
             plant.GetFrameByName("tool0", arm_instance),
             plant.GetFrameByName("gripper_base", gripper_instance), RigidTransform())
-        for idx in plant.GetJointActuatorIndices(gripper_instance):
-            plant.get_joint_actuator(idx).set_controller_gains(FINGER_PD)
+        # (GetJointActuatorIndices is empty before Finalize: look actuators up by index.)
+        for i in range(plant.num_actuators()):
+            actuator = plant.get_mutable_joint_actuator(JointActuatorIndex(i))
+            if actuator.model_instance() == gripper_instance:
+                actuator.set_controller_gains(FINGER_PD)
         info.arm_instances[arm.name] = arm_instance
         info.gripper_instances[arm.name] = gripper_instance
 
