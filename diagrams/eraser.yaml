@@ -1,5 +1,7 @@
 # Task B, pencil eraser: R1 holds the eraser over the notepad with "OSX" on it; wrist + front cameras.
 # Loaded strictly by dipcom_drake.scenario.load_scenario("eraser"): unknown keys are errors.
+# Tools that are never released (pestle, eraser) are welded to the gripper for speed
+# (grasp: weld); set grasp: friction to hold them by the finger pads (slower, see README).
 # Field meanings: see the dataclasses in dipcom_drake/scenario.py (one comment per field).
 task: eraser
 random_seed: 0
@@ -57,12 +59,12 @@ objects:
     grasp_position: [0.0, 0.0, 0.0145]
     grasp_rpy_deg: [180.0, 0.0, 0.0]
     grasp_width: 0.02
-    grasp: friction
+    grasp: weld
 cameras:
   - name: r1_wrist
     parent: r1.gripper
-    position: [0.07, 0.0, 0.03]
-    target: [0.0, 0.0, 0.30]
+    position: [0.1, 0.0, 0.07]
+    target: [0.0, 0.0, 0.28]
     up: [1.0, 0.0, 0.0]
     width: 96
     height: 96
@@ -72,7 +74,7 @@ cameras:
     fps: 30.0
   - name: front
     parent: world
-    position: [1.25, 0.0, 0.55]
+    position: [0.95, -0.2, 0.4]
     target: [0.5, -0.2, 0.0]
     up: [0.0, 0.0, 1.0]
     width: 96

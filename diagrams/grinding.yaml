@@ -1,5 +1,7 @@
 # Task A, powder grinding: R1 holds the pestle over the mortar; one wrist camera.
 # Loaded strictly by dipcom_drake.scenario.load_scenario("grinding"): unknown keys are errors.
+# Tools that are never released (pestle, eraser) are welded to the gripper for speed
+# (grasp: weld); set grasp: friction to hold them by the finger pads (slower, see README).
 # Field meanings: see the dataclasses in dipcom_drake/scenario.py (one comment per field).
 task: grinding
 random_seed: 0
@@ -57,12 +59,12 @@ objects:
     grasp_position: [0.0, 0.0, 0.085]
     grasp_rpy_deg: [180.0, 0.0, 0.0]
     grasp_width: 0.024
-    grasp: friction
+    grasp: weld
 cameras:
   - name: r1_wrist
     parent: r1.gripper
-    position: [0.07, 0.0, 0.03]
-    target: [0.0, 0.0, 0.30]
+    position: [0.1, 0.0, 0.07]
+    target: [0.0, 0.0, 0.28]
     up: [1.0, 0.0, 0.0]
     width: 96
     height: 96

@@ -61,8 +61,8 @@ objects:
 cameras:
   - name: r1_wrist
     parent: r1.gripper
-    position: [0.07, 0.0, 0.03]
-    target: [0.0, 0.0, 0.30]
+    position: [0.1, 0.0, 0.07]
+    target: [0.0, 0.0, 0.28]
     up: [1.0, 0.0, 0.0]
     width: 96
     height: 96
@@ -72,8 +72,8 @@ cameras:
     fps: 30.0
   - name: r2_wrist
     parent: r2.gripper
-    position: [0.07, 0.0, 0.03]
-    target: [0.0, 0.0, 0.30]
+    position: [0.1, 0.0, 0.07]
+    target: [0.0, 0.0, 0.28]
     up: [1.0, 0.0, 0.0]
     width: 96
     height: 96
@@ -83,8 +83,8 @@ cameras:
     fps: 30.0
   - name: front
     parent: world
-    position: [1.25, 0.0, 0.55]
-    target: [0.5, 0.0, 0.15]
+    position: [1.05, 0.0, 0.5]
+    target: [0.5, 0.0, 0.2]
     up: [0.0, 0.0, 1.0]
     width: 96
     height: 96

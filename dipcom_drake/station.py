@@ -169,18 +169,25 @@ def add_plant_and_models(builder: DiagramBuilder, scenario: Scenario):
         q0 = solve_ik(model, initial_tcp[arm.name], arm.seed_q)
         info.initial_q[arm.name] = q0
         plant.SetDefaultPositions(info.arm_instances[arm.name], q0)
-        width = arm.initial_gripper_width
-        if arm.held_object and scenario.objects[arm.held_object].grasp == "friction":
-            width = scenario.objects[arm.held_object].grasp_width
+        width = initial_gripper_width(scenario, arm.name)
         plant.SetDefaultPositions(info.gripper_instances[arm.name], [0.5 * width, 0.5 * width])
     return plant, scene_graph, info
 
 
+# Gap left between the pads and a welded tool, so the pads look closed but never touch it.
+WELDED_TOOL_PAD_GAP = 0.004
+
+
 def initial_gripper_width(scenario: Scenario, arm_name: str) -> float:
+    """The gripper opening at t = 0: the held object's width (friction grasp), a little more
+    (welded tool), or the arm's configured width."""
     arm = scenario.arm(arm_name)
-    if arm.held_object and scenario.objects[arm.held_object].grasp == "friction":
-        return scenario.objects[arm.held_object].grasp_width
-    return arm.initial_gripper_width
+    if not arm.held_object:
+        return arm.initial_gripper_width
+    obj = scenario.objects[arm.held_object]
+    if obj.grasp == "friction":
+        return obj.grasp_width
+    return min(obj.grasp_width + WELDED_TOOL_PAD_GAP, 0.085)
 
 
 def make_station(scenario: Scenario, meshcat: Meshcat | None = None,

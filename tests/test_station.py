@@ -1,0 +1,73 @@
+"""The simulation cell: every task builds and runs, sensors read physics, cameras see the cell."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from dipcom_drake.cell import build_cell
+from dipcom_drake.scenario import TASK_NAMES, load_scenario
+
+G = 9.81
+PORTS_PER_ARM = ("actuation", "gripper_width_command")
+OUTPUTS_PER_ARM = ("state_estimated", "position_measured", "velocity_estimated",
+                   "pose_measured", "wrench_measured", "gripper_width_measured")
+
+
+def _run(task, duration, cameras=False, overrides=None):
+    scenario = load_scenario(task, overrides=overrides)
+    cell = build_cell(scenario, cameras=cameras)
+    simulator = Simulator(cell.diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    station_context = cell.station.GetMyContextFromRoot(simulator.get_context())
+    return scenario, cell, simulator, station_context
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_every_task_builds_and_simulates_50ms(task):
+    scenario, cell, simulator, ctx = _run(task, 0.05, cameras=True)
+    station = cell.station
+    for arm in ("r1", "r2"):
+        for name in PORTS_PER_ARM:
+            assert station.HasInputPort(f"{arm}.{name}")
+        for name in OUTPUTS_PER_ARM:
+            assert station.HasOutputPort(f"{arm}.{name}")
+        pose = station.GetOutputPort(f"{arm}.pose_measured").Eval(ctx)
+        # Held at the start pose: the tcp is where the scenario puts it, to 2 mm.
+        assert np.linalg.norm(pose[:3] - scenario.arm(arm).initial_tcp_position) < 2e-3
+        assert np.all(np.isfinite(station.GetOutputPort(f"{arm}.wrench_measured").Eval(ctx)))
+    for cam in scenario.camera_names:
+        assert station.HasOutputPort(f"{cam}.rgb_image")
+
+
+def test_wrench_sensor_reads_the_held_peg_weight():
+    scenario, cell, simulator, ctx = _run("peg", 1.0)
+    plant = cell.info.plant
+    plant_context = plant.GetMyContextFromRoot(simulator.get_context())
+    peg_mass = plant.CalcTotalMass(plant_context, [cell.info.object_instances["peg"]])
+    wrench = cell.station.GetOutputPort("r1.wrench_measured").Eval(ctx)
+    # Tool pointing down: the sensor's z axis points down, the load is the peg's weight.
+    assert wrench[2] == pytest.approx(peg_mass * G, rel=0.02)
+    assert np.linalg.norm(wrench[:2]) < 0.02 * peg_mass * G
+
+
+def test_raw_wrench_includes_the_gripper():
+    scenario, cell, simulator, ctx = _run(
+        "peg", 1.0, overrides="wrench_sensor: {compensate_gripper_weight: false}")
+    plant = cell.info.plant
+    plant_context = plant.GetMyContextFromRoot(simulator.get_context())
+    mass = plant.CalcTotalMass(plant_context, [cell.info.object_instances["peg"],
+                                               cell.info.gripper_instances["r1"]])
+    wrench = cell.station.GetOutputPort("r1.wrench_measured").Eval(ctx)
+    assert wrench[2] == pytest.approx(mass * G, rel=0.02)
+
+
+def test_cameras_render_configured_size_and_not_blank():
+    scenario, cell, _, ctx = _run("peg", 0.05, cameras=True)
+    for cam in scenario.cameras:
+        image = cell.station.GetOutputPort(f"{cam.name}.rgb_image").Eval(ctx)
+        rgb = np.asarray(image.data)[..., :3]
+        assert rgb.shape == (cam.height, cam.width, 3)
+        # Not blank: a real scene has spread in colour, not one flat value.
+        assert rgb.std() > 5.0, cam.name
+        assert len(np.unique(rgb.reshape(-1, 3), axis=0)) > 20, cam.name
