@@ -88,6 +88,7 @@ controller:
   max_rotational_stiffness: 400.0
   stiffness_rate_limit: 8.0
   damping_ratio: 1.0
+  inertia_refresh_steps: 5
   max_force: 60.0
   max_torque: 10.0
   nullspace_stiffness: 10.0

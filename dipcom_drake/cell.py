@@ -1,22 +1,35 @@
 """The full simulation diagram: the station plus what drives it.
 
-``build_cell(scenario, ...)`` wires, around the station of :mod:`dipcom_drake.station`, one
-controller per arm and the gripper commands. With no driver given, every arm holds its start
-configuration (joint hold + gravity compensation) and every gripper holds its start width.
+``build_cell(scenario, ...)`` wires, around the station of :mod:`dipcom_drake.station`:
+
+```
+  action source ──► ActionInterpolator ──► CartesianImpedanceController (per active arm) ──► station
+  (hold / scripted       (30 Hz -> 1 kHz)        target, stiffness ─┘        gripper width ──► station
+   expert / policy)                                                  passive arm: JointHold ──► station
+```
+
+An *action source* is a function ``(builder, station, info, scenario) -> OutputPort`` giving the
+16-D action of every active arm (see :mod:`dipcom_drake.systems.action_interpolator`). With none,
+the active arms hold their start pose at their high stiffness mode. The task's own systems (task
+state, metrics, visuals) are added by its :class:`dipcom_drake.tasks.Task`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from dipcom_drake.kinematics import make_arm_control_model
+from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform
 from dipcom_drake.scenario import Scenario
 from dipcom_drake.station import StationInfo, initial_gripper_width, make_station
+from dipcom_drake.systems.action_interpolator import ActionInterpolator
+from dipcom_drake.systems.impedance_controller import CartesianImpedanceController
 from dipcom_drake.systems.joint_hold import JointHoldController
+from dipcom_drake.systems.sensors import pose_to_vector9
 
 
 @dataclass
@@ -24,11 +37,16 @@ class Cell:
     diagram: Diagram
     station: Diagram
     info: StationInfo
+    scenario: Scenario
+    # Named systems of the cell diagram (controllers, interpolator, task systems, driver).
+    systems: dict = field(default_factory=dict)
+    # Task output ports of the cell diagram by name (metrics, contact force, ...).
+    task_ports: dict = field(default_factory=dict)
 
 
 def squeeze_width(scenario: Scenario, arm_name: str) -> float:
     """The width command that holds the arm's object: a little narrower than the object, so the
-    force-limited finger PD squeezes it."""
+    force-limited finger PD squeezes it (friction grasp); the start width otherwise."""
     arm = scenario.arm(arm_name)
     width = initial_gripper_width(scenario, arm_name)
     if arm.held_object and scenario.objects[arm.held_object].grasp == "friction":
@@ -36,23 +54,72 @@ def squeeze_width(scenario: Scenario, arm_name: str) -> float:
     return width
 
 
-def build_cell(scenario: Scenario, meshcat: Meshcat | None = None,
-               cameras: bool = True) -> Cell:
+def initial_action(scenario: Scenario) -> np.ndarray:
+    """The action that holds every active arm at its start pose, high stiffness, holding grip."""
+    parts = []
+    for name in scenario.active_arms:
+        arm = scenario.arm(name)
+        X = rpy_deg_transform(arm.initial_tcp_rpy_deg, arm.initial_tcp_position)
+        parts.append(np.concatenate([pose_to_vector9(X), [squeeze_width(scenario, name)],
+                                     arm.stiffness_high.diagonal()]))
+    return np.concatenate(parts)
+
+
+def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool = True,
+               action_source=None, task_systems: bool = True) -> Cell:
     builder = DiagramBuilder()
     station, info = make_station(scenario, meshcat=meshcat, cameras=cameras)
     builder.AddNamedSystem("station", station)
+    cell = Cell(diagram=None, station=station, info=info, scenario=scenario)
+    active = scenario.active_arms
+    a0 = initial_action(scenario)
+
+    if task_systems:
+        from dipcom_drake.tasks import TASKS
+
+        cell.task_ports = TASKS[scenario.task].add_systems(builder, cell)
+
+    if action_source is None:
+        source = builder.AddNamedSystem("hold_action", ConstantVectorSource(a0))
+        action_port = source.get_output_port()
+    else:
+        action_port = action_source(builder, cell)
+    interpolator = builder.AddNamedSystem(
+        "action_interpolator",
+        ActionInterpolator(active, 1.0 / scenario.controller.action_rate, a0))
+    builder.Connect(action_port, interpolator.action_input)
+    cell.systems["action_interpolator"] = interpolator
+
     for arm in scenario.arms:
         n = arm.name
         model = make_arm_control_model(scenario, n)
-        hold = builder.AddNamedSystem(
-            f"{n}.hold_controller",
-            JointHoldController(model, info.initial_q[n], scenario.controller.hold_kp,
-                                scenario.controller.hold_kd))
-        builder.Connect(station.GetOutputPort(f"{n}.state_estimated"), hold.state_input)
-        builder.Connect(hold.actuation_output, station.GetInputPort(f"{n}.actuation"))
-        width = builder.AddNamedSystem(
-            f"{n}.gripper_hold", ConstantVectorSource([squeeze_width(scenario, n)]))
-        builder.Connect(width.get_output_port(), station.GetInputPort(f"{n}.gripper_width_command"))
-    diagram = builder.Build()
-    diagram.set_name(f"cell_{scenario.task}")
-    return Cell(diagram=diagram, station=station, info=info)
+        state = station.GetOutputPort(f"{n}.state_estimated")
+        if n in active:
+            i = active.index(n)
+            controller = builder.AddNamedSystem(
+                f"{n}.impedance_controller",
+                CartesianImpedanceController(model, scenario.controller, info.initial_q[n],
+                                             a0[16 * i:16 * i + 9],
+                                             a0[16 * i + 10:16 * i + 16]))
+            builder.Connect(interpolator.ports[f"{n}.target_pose"], controller.target_input)
+            builder.Connect(interpolator.ports[f"{n}.stiffness"], controller.stiffness_input)
+            builder.Connect(state, controller.state_input)
+            builder.Connect(controller.actuation_output, station.GetInputPort(f"{n}.actuation"))
+            builder.Connect(interpolator.ports[f"{n}.gripper_width"],
+                            station.GetInputPort(f"{n}.gripper_width_command"))
+            cell.systems[f"{n}.controller"] = controller
+        else:
+            hold = builder.AddNamedSystem(
+                f"{n}.hold_controller",
+                JointHoldController(model, info.initial_q[n], scenario.controller.hold_kp,
+                                    scenario.controller.hold_kd))
+            builder.Connect(state, hold.state_input)
+            builder.Connect(hold.actuation_output, station.GetInputPort(f"{n}.actuation"))
+            width = builder.AddNamedSystem(
+                f"{n}.gripper_hold", ConstantVectorSource([squeeze_width(scenario, n)]))
+            builder.Connect(width.get_output_port(),
+                            station.GetInputPort(f"{n}.gripper_width_command"))
+            cell.systems[f"{n}.controller"] = hold
+    cell.diagram = builder.Build()
+    cell.diagram.set_name(f"cell_{scenario.task}")
+    return cell

@@ -6,6 +6,7 @@ a controller on hardware only knows the arm's model. Its positions are the arm's
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,6 +68,22 @@ class ArmControlModel:
         """Joint torques that hold the arm against gravity (= -generalized force of gravity)."""
         self.set_arm_state(q, np.zeros(6))
         return -self.plant.CalcGravityGeneralizedForces(self.context)[self.v_indices]
+
+    def dynamics(self, q: np.ndarray, with_mass_matrix: bool = True):
+        """Everything the impedance law needs at q, from one kinematics update:
+        (R_WT 3x3, p_WT 3, J 6x6 [angular; linear], M 6x6 or None, g 6 = gravity torques).
+        (Velocities stay zero in this context: none of these depend on them.)"""
+        self.plant.SetPositions(self.context, self.arm_instance, q)
+        plant, ctx = self.plant, self.context
+        X = self.tcp_frame.CalcPoseInWorld(ctx)
+        W = plant.world_frame()
+        J = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, self.tcp_frame,
+                                              np.zeros(3), W, W)[:, self.v_indices]
+        M = None
+        if with_mass_matrix:
+            M = plant.CalcMassMatrix(ctx)[np.ix_(self.v_indices, self.v_indices)]
+        g = -plant.CalcGravityGeneralizedForces(ctx)[self.v_indices]
+        return X.rotation().matrix(), X.translation(), J, M, g
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         self.set_arm_state(q)
@@ -139,3 +156,51 @@ def solve_ik(model: ArmControlModel, X_WT: RigidTransform, q_seed,
             f"inverse kinematics did not reach the target pose (error {err}); "
             f"is it within reach of the arm? target p = {X_WT.translation()}")
     return q
+
+
+# ------------------------------------------------------------------------------------------------
+# Single-pose fast paths for the 1 kHz loop (the batched numpy/torch versions live in
+# dipcom_drake.policies.rotation; tests check that both agree).
+
+
+def r6_to_matrix(r6) -> np.ndarray:
+    """One 6-D rotation [column 1, column 2] -> 3x3 matrix by Gram-Schmidt."""
+    a1 = np.asarray(r6[0:3], dtype=float)
+    a2 = np.asarray(r6[3:6], dtype=float)
+    b1 = a1 / math.sqrt(a1 @ a1)
+    b2 = a2 - (b1 @ a2) * b1
+    b2 = b2 / math.sqrt(b2 @ b2)
+    b3 = np.array([b1[1] * b2[2] - b1[2] * b2[1],
+                   b1[2] * b2[0] - b1[0] * b2[2],
+                   b1[0] * b2[1] - b1[1] * b2[0]])
+    return np.column_stack((b1, b2, b3))
+
+
+def matrix_to_r6(R: np.ndarray) -> np.ndarray:
+    return np.concatenate((R[:, 0], R[:, 1]))
+
+
+def rotation_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis * angle) of a 3x3 rotation matrix."""
+    cos = min(1.0, max(-1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    angle = math.acos(cos)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-6:
+        return 0.5 * w
+    if math.pi - angle < 1e-4:
+        # Near a half turn: axis from the diagonal of (R + I) / 2.
+        M = 0.5 * (R + np.eye(3))
+        k = int(np.argmax(np.diag(M)))
+        axis = M[:, k] / math.sqrt(max(M[k, k], 1e-12))
+        return axis * angle
+    return w * (angle / (2.0 * math.sin(angle)))
+
+
+def rotation_exp(w: np.ndarray) -> np.ndarray:
+    """3x3 rotation matrix of a rotation vector (Rodrigues)."""
+    angle = math.sqrt(w @ w)
+    if angle < 1e-12:
+        return np.eye(3)
+    k = w / angle
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)

@@ -170,6 +170,8 @@ class ControllerConfig:
     stiffness_rate_limit: float = 8.0
     # Damping ratio used to derive damping from stiffness and task-space inertia.
     damping_ratio: float = 1.0
+    # The task-space inertia (for damping) is refreshed every this many control steps.
+    inertia_refresh_steps: int = 5
     # Saturation of the commanded wrench: force [N], torque [N m].
     max_force: float = 60.0
     max_torque: float = 10.0

@@ -15,8 +15,8 @@ r1.gripper_width_ ─►│                               ├─► r1.position_
 r2.gripper_width_ ─►│   + cameras + F/T + Meshcat)  ├─► r1.gripper_width_measured (1)
           command   │                               ├─► r2.… (the same)
                     │                               ├─► <camera>.rgb_image   (ImageRgba8U)
-                    │                               ├─► contact_results, body_poses,
-                    │                               │   query_object, plant_state (sim only)
+applied_spatial_ ─►│                               ├─► contact_results, body_poses,
+   force (sim only) │                               │   query_object, plant_state (sim only)
                     └───────────────────────────────┘
 ```
 
@@ -30,8 +30,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import (
-    ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, MakeRenderEngineVtk, Meshcat,
-    MeshcatVisualizer, MeshcatVisualizerParams, RenderCameraCore, RenderEngineVtkParams, Role,
+    AddRigidHydroelasticProperties, ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, MakeRenderEngineVtk, Meshcat,
+    MeshcatVisualizer, MeshcatVisualizerParams, ProximityProperties,
+    RenderCameraCore, RenderEngineVtkParams, Role, RoleAssign,
 )
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
@@ -160,6 +161,8 @@ def add_plant_and_models(builder: DiagramBuilder, scenario: Scenario):
             free_poses[body] = initial_tcp[holder] @ X_TO
         else:
             free_poses[body] = rpy_deg_transform(obj.rpy_deg, obj.position)
+    for holder in holders.values():
+        _match_pads_to_held_object(plant, scene_graph, info, scenario, holder)
     plant.Finalize()
     for body, X_WO in free_poses.items():
         plant.SetDefaultFloatingBaseBodyPose(body, X_WO)
@@ -176,6 +179,41 @@ def add_plant_and_models(builder: DiagramBuilder, scenario: Scenario):
 
 # Gap left between the pads and a welded tool, so the pads look closed but never touch it.
 WELDED_TOOL_PAD_GAP = 0.004
+
+
+def _is_compliant(inspector, geometry_id) -> bool:
+    # (The compliance-type enum has no Python binding; only compliant geometry has a modulus.)
+    props = inspector.GetProximityProperties(geometry_id)
+    return props is not None and props.HasProperty("hydroelastic", "hydroelastic_modulus")
+
+
+def _match_pads_to_held_object(plant, scene_graph, info, scenario, arm_name) -> None:
+    """A friction grasp of a compliant part (the pegs) uses rigid pads.
+
+    Compliant pads on a compliant part make a compliant-compliant pair, about twice as costly to
+    simulate as a rigid pad on the compliant part, and hold no better. Pads stay compliant for
+    rigid parts (the hole blocks), since a rigid-rigid pair would fall back to point contact.
+    """
+    obj = scenario.objects[scenario.arm(arm_name).held_object]
+    if obj.grasp != "friction":
+        return
+    inspector = scene_graph.model_inspector()
+    obj_instance = info.object_instances[scenario.arm(arm_name).held_object]
+    obj_geometries = [g for b in plant.GetBodyIndices(obj_instance)
+                      for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))]
+    if not any(_is_compliant(inspector, g) for g in obj_geometries):
+        return
+    for b in plant.GetBodyIndices(info.gripper_instances[arm_name]):
+        for g in plant.GetCollisionGeometriesForBody(plant.get_body(b)):
+            if not _is_compliant(inspector, g):
+                continue
+            props = ProximityProperties(inspector.GetProximityProperties(g))
+            hint = props.GetProperty("hydroelastic", "resolution_hint")
+            for key in ("compliance_type", "hydroelastic_modulus", "resolution_hint"):
+                if props.HasProperty("hydroelastic", key):
+                    props.RemoveProperty("hydroelastic", key)
+            AddRigidHydroelasticProperties(hint, props)
+            scene_graph.AssignRole(plant.get_source_id(), g, props, RoleAssign.kReplace)
 
 
 def initial_gripper_width(scenario: Scenario, arm_name: str) -> float:
@@ -270,6 +308,8 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
             builder.ExportOutput(hold.get_output_port(), f"{cam.name}.rgb_image")
             info.camera_names.append(cam.name)
 
+    # Simulation-only ports: disturbances and ground truth for task systems and tests.
+    builder.ExportInput(plant.get_applied_spatial_force_input_port(), "applied_spatial_force")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")

@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from dipcom_drake.policies.rotation import matrix_to_rotation_6d, rotation_6d_to_matrix
+from dipcom_drake.kinematics import matrix_to_r6, r6_to_matrix, rotation_exp, rotation_log
 
 ACTION_DIM_PER_ARM = 16  # target pose 9 (position 3, rotation 6-D 6), gripper 1, stiffness 6
 
@@ -18,27 +18,13 @@ def split_arm_action(action: np.ndarray):
 
 def slerp_matrix(R0: np.ndarray, R1: np.ndarray, s: float) -> np.ndarray:
     """Geodesic interpolation between rotation matrices, s in [0, 1]."""
-    R = R0.T @ R1
-    angle = np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
-    if angle < 1e-9:
-        return R1.copy()
-    if np.pi - angle < 1e-6:
-        # Half-turn: axis from the symmetric part.
-        w, V = np.linalg.eigh(R + R.T)
-        axis = V[:, np.argmax(w)]
-    else:
-        axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-        axis /= 2.0 * np.sin(angle)
-    a = s * angle
-    Kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return R0 @ (np.eye(3) + np.sin(a) * Kx + (1 - np.cos(a)) * Kx @ Kx)
+    return R0 @ rotation_exp(s * rotation_log(R0.T @ R1))
 
 
 def interpolate_arm_action(a0: np.ndarray, a1: np.ndarray, s: float) -> np.ndarray:
     """Linear in position, gripper and stiffness; slerp in rotation."""
     out = (1.0 - s) * a0 + s * a1
-    R = slerp_matrix(rotation_6d_to_matrix(a0[3:9]), rotation_6d_to_matrix(a1[3:9]), s)
-    out[3:9] = matrix_to_rotation_6d(R)
+    out[3:9] = matrix_to_r6(slerp_matrix(r6_to_matrix(a0[3:9]), r6_to_matrix(a1[3:9]), s))
     return out
 
 

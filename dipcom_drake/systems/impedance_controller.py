@@ -2,22 +2,24 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from dipcom_drake.kinematics import pose_error
-from dipcom_drake.policies.rotation import rotation_6d_to_matrix
+from dipcom_drake.kinematics import r6_to_matrix, rotation_log
 
 # Indices of the event counters on the `events` output.
 EVENT_NAMES = ("rejected_target", "rejected_stiffness", "stiffness_clamped", "wrench_saturated",
                "torque_clamped")
-
-
-def vector9_to_pose(x) -> RigidTransform:
-    x = np.asarray(x, dtype=float)
-    return RigidTransform(RotationMatrix(rotation_6d_to_matrix(x[3:9])), x[:3])
+_SIZES = (("target", 9), ("stiffness", 6), ("events", len(EVENT_NAMES)), ("tau", 6),
+          ("wrench", 6), ("lambda", 6), ("step", 1))
+_SLICES = {}
+_offset = 0
+for _name, _n in _SIZES:
+    _SLICES[_name] = slice(_offset, _offset + _n)
+    _offset += _n
+_STATE_SIZE = _offset
 
 
 class CartesianImpedanceController(LeafSystem):
@@ -43,14 +45,16 @@ class CartesianImpedanceController(LeafSystem):
     * K = diag(stiffness): [kx ky kz] in N/m and [krx kry krz] in N m/rad, along WORLD axes.
     * D is derived from K so any K stays well damped: with the task-space inertia
       Lambda = (J M^-1 J^T)^-1, D_ii = 2 zeta sqrt(K_ii Lambda_ii) (the diagonal rule), with
-      ``damping_ratio`` zeta (1 = critical).
+      ``damping_ratio`` zeta (1 = critical). Lambda changes slowly with q; it is refreshed every
+      ``inertia_refresh_steps`` control steps (and kept in the state in between).
     * Stiffness is clamped to the scenario bounds (``stiffness_clamped`` counts clamped inputs)
       and rate limited (``stiffness_rate_limit`` x max stiffness per second), so a mode switch of
       the demonstrators ramps in tens of milliseconds instead of jumping.
     * F is saturated to ``max_force`` / ``max_torque`` by norm (``wrench_saturated`` counts).
     * g(q) is the gravity torque of the arm, gripper and held payload from the arm's control model.
     * Jbar = M^-1 J^T Lambda; the posture term acts only in the null space (empty for a 6-joint
-      arm away from singularities) and pulls toward ``q_rest``.
+      arm away from singularities) and pulls toward ``q_rest``; it is applied on the steps that
+      refresh Lambda.
     * A non-finite target or stiffness is rejected: the controller keeps its last valid value and
       counts the event. Output torques are always finite and within the effort limits.
     """
@@ -71,38 +75,50 @@ class CartesianImpedanceController(LeafSystem):
         self._dn = float(config.nullspace_damping)
         self._tau_max = np.asarray(control_model.effort_limits, dtype=float)
         self._q_rest = np.asarray(q_rest, dtype=float)
+        self._refresh_steps = max(1, int(config.inertia_refresh_steps))
 
         self.target_input = self.DeclareVectorInputPort("target_pose", 9)
         self.stiffness_input = self.DeclareVectorInputPort("stiffness", 6)
         self.state_input = self.DeclareVectorInputPort("state", 12)
 
         initial_stiffness = np.clip(np.asarray(initial_stiffness, float), self._k_min, self._k_max)
-        # Discrete state groups: last valid target (9), applied stiffness (6), event counts (5),
-        # actuation (6), commanded wrench (6).
-        self._target_index = self.DeclareDiscreteState(np.asarray(initial_pose9, dtype=float))
-        self._k_index = self.DeclareDiscreteState(initial_stiffness)
-        self._events_index = self.DeclareDiscreteState(np.zeros(len(EVENT_NAMES)))
-        self._tau_index = self.DeclareDiscreteState(np.zeros(6))
-        self._wrench_index = self.DeclareDiscreteState(np.zeros(6))
+        # One discrete state vector (one read and one write per step), laid out as _SLICES:
+        # last valid target, applied stiffness, event counts, actuation, commanded wrench,
+        # diagonal of the task-space inertia (refreshed every `inertia_refresh_steps`), step.
+        x0 = np.zeros(_STATE_SIZE)
+        x0[_SLICES["target"]] = initial_pose9
+        x0[_SLICES["stiffness"]] = initial_stiffness
+        x0[_SLICES["lambda"]] = -1.0  # not computed yet
+        self.DeclareDiscreteState(x0)
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self.Update)
         self.DeclareInitializationDiscreteUpdateEvent(self.Update)
 
-        self.actuation_output = self.DeclareStateOutputPort("actuation", self._tau_index)
-        self.events_output = self.DeclareStateOutputPort("events", self._events_index)
-        self.stiffness_output = self.DeclareStateOutputPort("stiffness_applied", self._k_index)
-        self.wrench_output = self.DeclareStateOutputPort("commanded_wrench", self._wrench_index)
+        self.actuation_output = self._declare_state_slice_output("actuation", "tau")
+        self.events_output = self._declare_state_slice_output("events", "events")
+        self.stiffness_output = self._declare_state_slice_output("stiffness_applied", "stiffness")
+        self.wrench_output = self._declare_state_slice_output("commanded_wrench", "wrench")
+
+    def _declare_state_slice_output(self, name, key):
+        sl = _SLICES[key]
+
+        def calc(context, output):
+            output.SetFromVector(context.get_discrete_state_vector().value()[sl])
+
+        return self.DeclareVectorOutputPort(name, sl.stop - sl.start, calc,
+                                            prerequisites_of_calc={self.xd_ticket()})
 
     def Update(self, context, discrete_state):
-        events = context.get_discrete_state(self._events_index).get_value().copy()
-        target = context.get_discrete_state(self._target_index).get_value().copy()
-        k_prev = context.get_discrete_state(self._k_index).get_value().copy()
+        x = context.get_discrete_state_vector().value().copy()
+        events = x[_SLICES["events"]]
+        k_prev = x[_SLICES["stiffness"]].copy()
 
         new_target = self.target_input.Eval(context)
-        if np.all(np.isfinite(new_target)) and np.linalg.norm(new_target[3:6]) > 1e-6 \
-                and np.linalg.norm(new_target[6:9]) > 1e-6:
-            target = np.array(new_target)
+        if np.all(np.isfinite(new_target)) and new_target[3:6] @ new_target[3:6] > 1e-12 \
+                and new_target[6:9] @ new_target[6:9] > 1e-12:
+            x[_SLICES["target"]] = new_target
         else:
             events[0] += 1
+        target = x[_SLICES["target"]]
         k_cmd = self.stiffness_input.Eval(context)
         if np.all(np.isfinite(k_cmd)):
             k_clamped = np.clip(k_cmd, self._k_min, self._k_max)
@@ -112,10 +128,14 @@ class CartesianImpedanceController(LeafSystem):
             events[1] += 1
             k_clamped = k_prev
         k = k_prev + np.clip(k_clamped - k_prev, -self._k_rate, self._k_rate)
+        x[_SLICES["stiffness"]] = k
 
-        x = self.state_input.Eval(context)
-        q, v = x[:6], x[6:]
-        tau, wrench, saturated = self.compute_torque(q, v, vector9_to_pose(target), k)
+        state = self.state_input.Eval(context)
+        q, v = state[:6], state[6:]
+        refresh = x[_SLICES["step"]][0] % self._refresh_steps == 0 or x[_SLICES["lambda"]][0] < 0
+        tau, wrench, saturated, lambda_diag = self.compute_torque(
+            q, v, target, k, None if refresh else x[_SLICES["lambda"]])
+        x[_SLICES["lambda"]] = lambda_diag
         if saturated:
             events[3] += 1
         tau_clamped = np.clip(tau, -self._tau_max, self._tau_max)
@@ -124,37 +144,45 @@ class CartesianImpedanceController(LeafSystem):
         if not np.all(np.isfinite(tau_clamped)):  # never hand a NaN to the plant
             tau_clamped = np.clip(np.nan_to_num(self._model.gravity_torques(q)),
                                   -self._tau_max, self._tau_max)
-        discrete_state.set_value(self._target_index, target)
-        discrete_state.set_value(self._k_index, k)
-        discrete_state.set_value(self._events_index, events)
-        discrete_state.set_value(self._tau_index, tau_clamped)
-        discrete_state.set_value(self._wrench_index, wrench)
+        x[_SLICES["tau"]] = tau_clamped
+        x[_SLICES["wrench"]] = wrench
+        x[_SLICES["step"]] += 1
+        discrete_state.get_mutable_vector().SetFromVector(x)
 
-    def compute_torque(self, q, v, X_WT_desired: RigidTransform, k: np.ndarray):
-        """The control law above for one state; returns (tau, commanded wrench [f; t], saturated)."""
-        model = self._model
-        X_WT = model.tcp_pose(q)
-        J = model.tcp_jacobian(q)  # rows [angular; linear]
-        M = model.mass_matrix(q)
-        g = model.gravity_torques(q)
-        err = pose_error(X_WT, X_WT_desired)  # [rotation; translation]
+    def compute_torque(self, q, v, target9: np.ndarray, k: np.ndarray, lambda_diag=None):
+        """The control law above for one state.
+
+        `lambda_diag` is the cached diagonal of the task-space inertia; None recomputes it (and
+        then applies the null-space posture term, which needs the full inertia).
+        Returns (tau, commanded wrench [f; t], saturated, lambda_diag)."""
+        R, p, J, M, g = self._model.dynamics(q, with_mass_matrix=lambda_diag is None)
+        R_d = r6_to_matrix(target9[3:9])
+        err = np.concatenate((rotation_log(R_d @ R.T), target9[:3] - p))
         twist = J @ v
-        k_al = np.concatenate([k[3:], k[:3]])  # stiffness in [angular; linear] order
-        M_inv_Jt = np.linalg.solve(M, J.T)
-        Lambda = np.linalg.pinv(J @ M_inv_Jt, rcond=1e-4)
-        d = 2.0 * self._zeta * np.sqrt(k_al * np.clip(np.diag(Lambda), 1e-6, 1e3))
+        k_al = np.concatenate((k[3:], k[:3]))  # stiffness in [angular; linear] order
+        Lambda = None
+        if lambda_diag is None:
+            M_inv_Jt = np.linalg.solve(M, J.T)
+            A = J @ M_inv_Jt
+            try:
+                Lambda = np.linalg.inv(A)
+            except np.linalg.LinAlgError:
+                Lambda = np.linalg.pinv(A, rcond=1e-4)
+            lambda_diag = np.clip(np.diag(Lambda), 1e-6, 1e3)
+        d = 2.0 * self._zeta * np.sqrt(k_al * lambda_diag)
         F = k_al * err - d * twist  # [torque; force]
-        force, torque = F[3:], F[:3]
+        torque, force = F[:3], F[3:]
         saturated = False
-        fn, tn = np.linalg.norm(force), np.linalg.norm(torque)
+        fn, tn = math.sqrt(force @ force), math.sqrt(torque @ torque)
         if fn > self._f_max:
-            force *= self._f_max / fn
+            force = force * (self._f_max / fn)
             saturated = True
         if tn > self._t_max:
-            torque *= self._t_max / tn
+            torque = torque * (self._t_max / tn)
             saturated = True
-        F = np.concatenate([torque, force])
-        J_bar = M_inv_Jt @ Lambda
-        N = np.eye(6) - J.T @ J_bar.T
-        tau = J.T @ F + g + N @ (self._kn * (self._q_rest - q) - self._dn * v)
-        return tau, np.concatenate([force, torque]), saturated
+        F = np.concatenate((torque, force))
+        tau = J.T @ F + g
+        if Lambda is not None and (self._kn > 0.0 or self._dn > 0.0):
+            N = np.eye(6) - J.T @ (M_inv_Jt @ Lambda).T
+            tau += N @ (self._kn * (self._q_rest - q) - self._dn * v)
+        return tau, np.concatenate((force, torque)), saturated, lambda_diag

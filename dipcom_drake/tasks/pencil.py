@@ -1,0 +1,580 @@
+r"""Task B, pencil eraser: the pencil marks on the notepad, how the eraser removes them, how the
+paper tears, the metrics, and what the cameras see.
+
+The marks
+---------
+The word "OSX" is written with OpenCV (``cv2.putText``, Hershey simplex, anti-aliased, stroke
+``text_stroke_width`` 4 mm, scaled so the word is ``text_width`` 110 mm wide, centred at
+``text_center_x/y`` on the sheet) onto a grid of square cells of side ``marks_cell_size``
+(1.5 mm; 140 x 100 cells over the 0.21 x 0.15 m sheet). Each cell holds a graphite amount G in
+[0, 1] (1 = fully covered), rendered at 4 x 4 pixels per cell and area-averaged. The grid lies
+in the paper frame P: origin at the centre of the sheet's top surface, z out of the paper, x
+along the long side; cell (i, j) is row i along +y, column j along +x. A cell is *marked* when
+G0 >= ``visible_graphite`` (0.1).
+
+Erasing (Archard-style)
+-----------------------
+Graphite comes off in proportion to the pressure above a minimum times the distance rubbed::
+
+    dG/dt = -k_e * G * < max(0, p - p_min) * v >_cell
+
+    p      local hydroelastic pressure between eraser and paper [Pa]
+    v      local sliding speed of the eraser on the paper [m/s]
+    <>     mean over the cell's area (2 x 2 lattice points per cell, ``marks_supersample``)
+    k_e    erase_rate                 = 0.01   [1/(Pa m)]
+    p_min  erase_pressure_threshold   = 2000   [Pa]
+
+integrated exactly over a step with p and v held: G <- G exp(-k_e E dt). One pass of the
+50 x 20 mm eraser moved along its 20 mm side (a 50 mm wide lane) at uniform pressure p = F /
+1e-3 m^2 multiplies G by exp(-k_e (p - p_min) * 0.02 m):
+
+    F [N]                 3      5     10     15
+    G after one pass     0.82   0.55   0.20   0.074
+    passes to G < 0.01    23      8     2.9    1.8
+
+so an expert rubbing at 5-15 N erases a lane in 2-8 passes, and the pass count doubles when
+half of the eraser misses the marks. The speed drops out (the law is per distance rubbed).
+
+Tearing
+-------
+The sheet spreads a concentrated load over about ``tear_smoothing_length`` (5 mm): the
+pressure per cell is smoothed with a Gaussian of that standard deviation, p_s, and a cell takes
+damage while p_s exceeds ``tear_pressure`` p_tear (32 kPa)::
+
+    dD/dt = max(0, p_s / p_tear - 1)            [D in seconds at twice the tear pressure]
+
+The paper is *damaged* when any cell reaches D >= ``tear_damage_limit`` (0.05). Flat, the
+eraser's pressure is F / 1e-3 m^2, so p_s peaks at 0.95 F / 1e-3 m^2: 40 N tears in 0.26 s,
+35 N in 1.3 s, 33 N never. A 2 degree tilt (the eraser on one long edge) raises p_s by about
+1.6 x (measured on the models of :mod:`dipcom_drake.assets`: 10 N -> 17 kPa, 15 N -> 24 kPa,
+25 N -> 37 kPa), so 5-15 N never tears and 25 N on an edge slowly does.
+
+Metrics (the paper's two, plus the state's own)
+-----------------------------------------------
+* :func:`percent_erased`: graphite removed / graphite at t = 0, in percent.
+* :func:`percent_erased_from_images`: from the top-down images before and after
+  (:func:`render_top_down`, 255 (1 - 0.85 G) grey per cell): the dark pixels (< 200, i.e. G >
+  0.25) that are gone, in percent, as the paper measured it with OpenCV thresholding.
+* :func:`marks_success`: at least 99 % of the marked cells below G = 0.1 and the paper not
+  damaged.
+
+What the cameras see
+--------------------
+The notepad's own texture cannot change at run time, so the marks are thin dark boxes (0.2 mm,
+illustration and perception roles, no proximity) lying on the sheet: runs of cells of one row
+with the same grey level (G quantized to ``visual_levels`` = 4 steps, cells below G = 0.1 not
+drawn) merged into one box, and boxes of identical runs in consecutive rows merged again
+(about 200 boxes for "OSX"; if more than ``visual_max_boxes``, rows are drawn in pairs). Torn
+cells are drawn brown. The simulation loop redraws them between ``AdvanceTo`` steps with
+:meth:`PencilMarks.UpdateVisuals` (or
+:func:`dipcom_drake.tasks.contact.advance_with_visual_updates`): boxes that changed are removed
+from the SceneGraph context and registered again; each box's rectangle and level are in its
+name, so the update keeps no state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from pydrake.geometry import (
+    Box, GeometryInstance, IllustrationProperties, PerceptionProperties, Rgba,
+)
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+
+from dipcom_drake.tasks.contact import (
+    GridSamples, PlanarGrid, contact_patches, geometry_body_map, sample_patches_on_grid,
+)
+
+PAPER_RGB = (0.96, 0.96, 0.92)
+TORN_RGB = (0.55, 0.42, 0.30)
+VISUAL_SOURCE_NAME = "pencil_marks"
+DEFAULT_TEXT = "OSX"
+# Pixels per cell edge when writing the text (anti-aliasing of G0).
+TEXT_SUPERSAMPLE = 4
+
+
+@dataclass
+class PencilParams:
+    """Numbers of the pencil-marks model; keys of ``task_config.params`` with the same names
+    override them (:meth:`from_params`)."""
+
+    # Side of a square cell [m].
+    marks_cell_size: float = 0.0015
+    # Width of the written word [m].
+    text_width: float = 0.11
+    # Pencil stroke width [m].
+    text_stroke_width: float = 0.004
+    # Centre of the word in the paper frame [m].
+    text_center_x: float = 0.0
+    text_center_y: float = 0.0
+    # k_e of the erasing law [1/(Pa m)].
+    erase_rate: float = 0.01
+    # p_min: pressure below which nothing is erased [Pa].
+    erase_pressure_threshold: float = 2000.0
+    # p_tear: smoothed pressure above which the paper takes damage [Pa].
+    tear_pressure: float = 32000.0
+    # Standard deviation of the load spreading in the paper [m].
+    tear_smoothing_length: float = 0.005
+    # Damage dose at which the paper counts as torn [s].
+    tear_damage_limit: float = 0.05
+    # G below which a cell's graphite is invisible.
+    visible_graphite: float = 0.1
+    # Fraction of marked cells that must be invisible for success.
+    success_fraction: float = 0.99
+    # Period of the marks update [s].
+    marks_update_period: float = 0.02
+    # Lattice points per cell edge for the contact footprint.
+    marks_supersample: float = 2
+    # Contact faces count for the paper within this distance of its top surface [m].
+    marks_zone_height: float = 0.005
+    # Grey of fully covered graphite: intensity = 255 (1 - darkness G).
+    image_darkness: float = 0.85
+    # Pixels darker than this (0-255) are marks in the image metric.
+    image_threshold: float = 200.0
+    # Pixels per cell edge of render_top_down.
+    image_pixels_per_cell: float = 2
+    # Grey steps of the drawn marks.
+    visual_levels: float = 4
+    # Most boxes drawn before rows are merged in pairs.
+    visual_max_boxes: float = 300
+    # Thickness of a drawn mark [m].
+    visual_thickness: float = 0.0002
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            if f.name.startswith("text_center"):
+                continue
+            if float(getattr(self, f.name)) < 0.0:
+                raise ValueError(f"PencilParams.{f.name} must be >= 0")
+        if self.marks_cell_size <= 0 or self.marks_update_period <= 0:
+            raise ValueError("PencilParams: marks_cell_size and marks_update_period must be > 0")
+
+    @classmethod
+    def from_params(cls, params: dict | None, strict: bool = False) -> "PencilParams":
+        """The defaults overridden by the keys of ``params`` that name a field; with ``strict``
+        any other key is an error."""
+        params = dict(params or {})
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(params) - names)
+        if strict and unknown:
+            raise ValueError(f"PencilParams: unknown keys {unknown}")
+        return cls(**{k: float(v) for k, v in params.items() if k in names})
+
+
+@dataclass(frozen=True)
+class PencilLayout:
+    """The cell grid on the sheet and the graphite written on it at t = 0."""
+
+    grid: PlanarGrid
+    initial_graphite: np.ndarray  # (rows * cols,) G0
+
+    @property
+    def num_cells(self) -> int:
+        return self.grid.num_cells
+
+
+def rasterize_text(text: str, rows: int, cols: int, params: PencilParams) -> np.ndarray:
+    """G0 (rows, cols) in [0, 1], row 0 at -y: ``text`` written with cv2.putText."""
+    s = TEXT_SUPERSAMPLE
+    px = params.marks_cell_size / s  # metres per pixel
+    width_px = params.text_width / px
+    thickness = max(1, int(round(params.text_stroke_width / px)))
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    scale = 1.0
+    for _ in range(8):  # the stroke adds a constant to the width: iterate on the scale
+        (w, _), _ = cv2.getTextSize(text, font, scale, thickness)
+        scale *= width_px / max(w, 1)
+    (w, h), _ = cv2.getTextSize(text, font, scale, thickness)
+    canvas = np.zeros((rows * s, cols * s), dtype=np.uint8)
+    cx = cols * s / 2 + params.text_center_x / px
+    cy = rows * s / 2 - params.text_center_y / px  # image rows grow toward -y
+    origin = (int(round(cx - w / 2)), int(round(cy + h / 2)))
+    cv2.putText(canvas, text, origin, font, scale, 255, thickness, cv2.LINE_AA)
+    small = cv2.resize(canvas.astype(np.float32) / 255.0, (cols, rows),
+                       interpolation=cv2.INTER_AREA)
+    return np.clip(np.flipud(small), 0.0, 1.0).astype(float)
+
+
+def make_pencil_layout(X_WP: RigidTransform, paper_size, params: PencilParams,
+                       text: str = DEFAULT_TEXT) -> PencilLayout:
+    """The grid over a sheet of ``paper_size`` (x, y) [m] whose top-surface centre frame is
+    X_WP, with ``text`` written on it."""
+    h = params.marks_cell_size
+    cols = int(np.floor(paper_size[0] / h))
+    rows = int(np.floor(paper_size[1] / h))
+    grid = PlanarGrid(X_WG=X_WP, x0=-cols * h / 2, y0=-rows * h / 2, cell_size=h, rows=rows,
+                      cols=cols)
+    g0 = rasterize_text(text, rows, cols, params).ravel()
+    return PencilLayout(grid=grid, initial_graphite=g0)
+
+
+# ---------------------------------------------------------------------------------------
+# Laws and metrics (numpy only).
+# ---------------------------------------------------------------------------------------
+def initial_marks_state(layout: PencilLayout) -> np.ndarray:
+    """State vector [G (N), D (N)] at t = 0."""
+    return np.concatenate([layout.initial_graphite, np.zeros(layout.num_cells)])
+
+
+def erase_intensity(pressure: np.ndarray, slip_speed: np.ndarray,
+                    params: PencilParams) -> np.ndarray:
+    """max(0, p - p_min) * v per point [Pa m/s]."""
+    excess = np.maximum(np.asarray(pressure, dtype=float) - params.erase_pressure_threshold, 0.0)
+    return excess * np.maximum(np.asarray(slip_speed, dtype=float), 0.0)
+
+
+def erase_step(graphite: np.ndarray, cell_intensity: np.ndarray, dt: float,
+               params: PencilParams) -> np.ndarray:
+    """Exact step of dG/dt = -k_e G E over dt with the cell intensity E held (new array)."""
+    return graphite * np.exp(-params.erase_rate * np.asarray(cell_intensity) * dt)
+
+
+def smoothed_pressure(cell_pressure: np.ndarray, rows: int, cols: int,
+                      params: PencilParams) -> np.ndarray:
+    """The per-cell pressure spread by the paper (Gaussian, zero beyond the sheet), flat."""
+    p = np.asarray(cell_pressure, dtype=np.float64).reshape(rows, cols)
+    sigma = params.tear_smoothing_length / params.marks_cell_size
+    if sigma <= 0:
+        return p.ravel().copy()
+    return cv2.GaussianBlur(p, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT).ravel()
+
+
+def damage_step(damage: np.ndarray, smoothed: np.ndarray, dt: float,
+                params: PencilParams) -> np.ndarray:
+    """D <- D + max(0, p_s / p_tear - 1) dt (new array)."""
+    return damage + np.maximum(np.asarray(smoothed) / params.tear_pressure - 1.0, 0.0) * dt
+
+
+def marks_update(state: np.ndarray, samples: GridSamples, layout: PencilLayout,
+                 params: PencilParams, dt: float) -> np.ndarray:
+    """One step of graphite and damage from the contact footprint on ``layout.grid``."""
+    n = layout.num_cells
+    if samples.cell.shape[0] == 0:
+        return np.array(state, dtype=float)
+    graphite, damage = state[:n], state[n:]
+    intensity = samples.cell_mean(erase_intensity(samples.pressure, samples.slip_speed,
+                                                  params), n)
+    graphite = erase_step(graphite, intensity, dt, params)
+    p_cell = samples.cell_mean(samples.pressure, n)
+    damage = damage_step(damage, smoothed_pressure(p_cell, layout.grid.rows, layout.grid.cols,
+                                                   params), dt, params)
+    return np.concatenate([graphite, damage])
+
+
+def percent_erased(state: np.ndarray, initial_graphite: np.ndarray) -> float:
+    """Graphite removed over graphite at t = 0, in percent."""
+    n = initial_graphite.shape[0]
+    g0 = float(np.sum(initial_graphite))
+    return 100.0 * (g0 - float(np.sum(state[:n]))) / g0 if g0 > 0 else 100.0
+
+
+def paper_damaged(state: np.ndarray, params: PencilParams) -> bool:
+    """Whether any cell took the damage dose ``tear_damage_limit``."""
+    n = state.shape[0] // 2
+    return bool(np.any(state[n:] >= params.tear_damage_limit))
+
+
+def fraction_invisible(state: np.ndarray, initial_graphite: np.ndarray,
+                       params: PencilParams) -> float:
+    """Fraction of the initially marked cells whose graphite is now below visibility."""
+    n = initial_graphite.shape[0]
+    marked = initial_graphite >= params.visible_graphite
+    if not np.any(marked):
+        return 1.0
+    return float(np.mean(state[:n][marked] < params.visible_graphite))
+
+
+def marks_success(state: np.ndarray, initial_graphite: np.ndarray,
+                  params: PencilParams) -> bool:
+    """Marks completely erased (>= success_fraction of the marked cells invisible) and the
+    paper not damaged."""
+    return (fraction_invisible(state, initial_graphite, params) >= params.success_fraction
+            and not paper_damaged(state, params))
+
+
+def render_top_down(graphite: np.ndarray, layout: PencilLayout,
+                    params: PencilParams | None = None) -> np.ndarray:
+    """Grey top-down image of the sheet, uint8 (rows * k, cols * k), row 0 at the +y edge,
+    column 0 at -x: 255 (1 - image_darkness G) per cell, k = image_pixels_per_cell."""
+    params = params or PencilParams()
+    g = np.asarray(graphite, dtype=float)[:layout.num_cells].reshape(layout.grid.rows,
+                                                                     layout.grid.cols)
+    grey = np.clip(255.0 * (1.0 - params.image_darkness * g), 0, 255)
+    img = np.flipud(grey).astype(np.uint8)
+    k = max(1, int(params.image_pixels_per_cell))
+    return cv2.resize(img, (img.shape[1] * k, img.shape[0] * k), interpolation=cv2.INTER_NEAREST)
+
+
+def dark_pixels(image: np.ndarray, threshold: float = 200.0) -> np.ndarray:
+    """Mask of the marks in a grey (or BGR/RGB) top-down image: pixels darker than
+    ``threshold`` (cv2.threshold, THRESH_BINARY_INV)."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img[..., :3], cv2.COLOR_RGB2GRAY)
+    _, mask = cv2.threshold(img.astype(np.uint8), threshold - 1, 255, cv2.THRESH_BINARY_INV)
+    return mask > 0
+
+
+def percent_erased_from_images(initial_image: np.ndarray, final_image: np.ndarray,
+                               threshold: float = 200.0) -> float:
+    """The paper's image metric: the share of the initial image's dark pixels that are no
+    longer dark in the final image, in percent."""
+    before = dark_pixels(initial_image, threshold)
+    after = dark_pixels(final_image, threshold)
+    n0 = int(np.count_nonzero(before))
+    if n0 == 0:
+        return 100.0
+    return 100.0 * float(np.count_nonzero(before & ~after)) / n0
+
+
+# ---------------------------------------------------------------------------------------
+# Visuals.
+# ---------------------------------------------------------------------------------------
+TORN_LEVEL = -1
+
+
+def visual_levels_grid(state: np.ndarray, layout: PencilLayout,
+                       params: PencilParams) -> np.ndarray:
+    """Per cell (rows, cols): 0 not drawn, 1..levels grey level of G, TORN_LEVEL torn."""
+    n = layout.num_cells
+    levels = max(1, int(params.visual_levels))
+    g = state[:n]
+    q = np.clip(np.ceil(g * levels - 1e-9), 1, levels).astype(int)
+    q = np.where(g >= params.visible_graphite, q, 0)
+    q = np.where(state[n:] >= params.tear_damage_limit, TORN_LEVEL, q)
+    return q.reshape(layout.grid.rows, layout.grid.cols)
+
+
+def merge_rectangles(levels: np.ndarray) -> list[tuple[int, int, int, int, int]]:
+    """Rectangles (i0, i1, j0, j1, level), half-open rows [i0, i1) and columns [j0, j1),
+    covering the non-zero cells: runs of one level in a row, merged with the identical run of
+    the rows below."""
+    rows, cols = levels.shape
+    done = []
+    open_rects = {}  # (j0, j1, level) -> i0
+    for i in range(rows):
+        row = levels[i]
+        change = np.flatnonzero(np.diff(row)) + 1
+        starts = np.concatenate([[0], change])
+        ends = np.concatenate([change, [cols]])
+        runs = {(int(a), int(b), int(row[a])) for a, b in zip(starts, ends) if row[a] != 0}
+        for key in list(open_rects):
+            if key not in runs:
+                done.append((open_rects.pop(key), i, *key))
+        for key in runs:
+            open_rects.setdefault(key, i)
+    done.extend((i0, rows, *key) for key, i0 in open_rects.items())
+    return sorted(done)
+
+
+def mark_rectangles(state: np.ndarray, layout: PencilLayout,
+                    params: PencilParams) -> list[tuple[int, int, int, int, int]]:
+    """The boxes to draw, at most ``visual_max_boxes`` (rows merged in pairs, fours, ... when
+    needed; a merged cell takes the mean graphite and the worst damage)."""
+    n = layout.num_cells
+    rows, cols = layout.grid.rows, layout.grid.cols
+    g = state[:n].reshape(rows, cols)
+    d = state[n:].reshape(rows, cols)
+    k = 1
+    while True:
+        r = -(-rows // k)
+        pad = r * k - rows
+        gk = np.pad(g, ((0, pad), (0, 0))).reshape(r, k, cols).mean(axis=1)
+        dk = np.pad(d, ((0, pad), (0, 0))).reshape(r, k, cols).max(axis=1)
+        coarse = PencilLayout(grid=dataclasses.replace(layout.grid, rows=r),
+                              initial_graphite=np.zeros(r * cols))
+        rects = merge_rectangles(visual_levels_grid(np.concatenate([gk.ravel(), dk.ravel()]),
+                                                    coarse, params))
+        if len(rects) <= int(params.visual_max_boxes) or k >= rows:
+            return [(i0 * k, min(i1 * k, rows), j0, j1, lv) for i0, i1, j0, j1, lv in rects]
+        k *= 2
+
+
+def _rect_name(rect) -> str:
+    i0, i1, j0, j1, level = rect
+    return f"{VISUAL_SOURCE_NAME}/r{i0}_{i1}_c{j0}_{j1}_l{level}"
+
+
+def _rect_instance(rect, layout: PencilLayout, params: PencilParams) -> GeometryInstance:
+    i0, i1, j0, j1, level = rect
+    grid = layout.grid
+    h = grid.cell_size
+    x = grid.x0 + 0.5 * (j0 + j1) * h
+    y = grid.y0 + 0.5 * (i0 + i1) * h
+    z = 0.5 * params.visual_thickness + 1e-4
+    if level == TORN_LEVEL:
+        rgb = TORN_RGB
+    else:
+        g = level / max(1, int(params.visual_levels))
+        rgb = tuple(c * (1.0 - params.image_darkness * g) for c in PAPER_RGB)
+    instance = GeometryInstance(grid.X_WG @ RigidTransform([x, y, z]),
+                                Box((j1 - j0) * h, (i1 - i0) * h, params.visual_thickness),
+                                _rect_name(rect))
+    color = Rgba(*rgb, 1.0)
+    perception = PerceptionProperties()
+    perception.AddProperty("phong", "diffuse", color)
+    instance.set_perception_properties(perception)
+    illustration = IllustrationProperties()
+    illustration.AddProperty("phong", "diffuse", color)
+    instance.set_illustration_properties(illustration)
+    return instance
+
+
+def register_marks_visuals(scene_graph, layout: PencilLayout, state: np.ndarray,
+                           params: PencilParams):
+    """Register the marks in the SceneGraph's model (before the diagram's context exists);
+    returns the visual source id."""
+    source_id = scene_graph.RegisterSource(VISUAL_SOURCE_NAME)
+    for rect in mark_rectangles(state, layout, params):
+        scene_graph.RegisterAnchoredGeometry(source_id, _rect_instance(rect, layout, params))
+    return source_id
+
+
+def update_marks_visuals(scene_graph, sg_context, source_id, layout: PencilLayout,
+                         state: np.ndarray, params: PencilParams) -> int:
+    """Make the boxes in the SceneGraph context match ``state``: remove the boxes that are no
+    longer wanted, register the new ones. Returns the number of boxes removed plus added."""
+    inspector = scene_graph.get_query_output_port().Eval(sg_context).inspector()
+    drawn = {}
+    for gid in inspector.GetGeometries(inspector.world_frame_id()):
+        if inspector.BelongsToSource(gid, source_id):
+            drawn[inspector.GetName(gid)] = gid
+    wanted = {_rect_name(r): r for r in mark_rectangles(state, layout, params)}
+    changes = 0
+    for name, gid in drawn.items():
+        if name not in wanted:
+            scene_graph.RemoveGeometry(sg_context, source_id, gid)
+            changes += 1
+    world = inspector.world_frame_id()
+    for name, rect in wanted.items():
+        if name not in drawn:
+            scene_graph.RegisterGeometry(sg_context, source_id, world,
+                                         _rect_instance(rect, layout, params))
+            changes += 1
+    return changes
+
+
+# ---------------------------------------------------------------------------------------
+# The system.
+# ---------------------------------------------------------------------------------------
+class PencilMarks(LeafSystem):
+    """The pencil marks on the notepad, erased by the eraser.
+
+    ```
+                              ┌─────────────┐
+            contact_results ─►│             ├─► percent_erased  (1: 0..100)
+                 body_poses ─►│ PencilMarks ├─► paper_damaged   (1: 0 or 1)
+    body_spatial_velocities ─►│             ├─► success         (1: 0 or 1)
+                              │             ├─► graphite        (N: G per cell)
+                              │             ├─► damage          (N: D per cell [s])
+                              └─────────────┘
+    ```
+
+    Inputs are the plant's ``get_contact_results_output_port()``, ``get_body_poses_output_port()``
+    and ``get_body_spatial_velocities_output_port()``. The discrete state is [G (N), D (N)],
+    updated every ``marks_update_period`` by :func:`marks_update` from the contacts between
+    ``eraser_geometry_ids`` and ``notepad_geometry_ids``. ``X_WP`` is the pose of the paper
+    frame (centre of the welded notepad's top surface, z out of the paper), ``paper_size`` its
+    (x, y) extent [m]. With ``scene_graph`` the marks are registered for the cameras; refresh
+    them with :meth:`UpdateVisuals` between ``AdvanceTo`` calls.
+    """
+
+    def __init__(self, plant, eraser_geometry_ids, notepad_geometry_ids, X_WP: RigidTransform,
+                 paper_size, params: PencilParams | dict | None = None, scene_graph=None,
+                 text: str = DEFAULT_TEXT):
+        super().__init__()
+        if not isinstance(params, PencilParams):
+            params = PencilParams.from_params(params)
+        self.params = params
+        self.layout = make_pencil_layout(X_WP, paper_size, params, text)
+        self._plant = plant
+        self._ids_eraser = list(eraser_geometry_ids)
+        self._ids_notepad = list(notepad_geometry_ids)
+        self._body_of = geometry_body_map(plant, self._ids_eraser + self._ids_notepad)
+        band = params.marks_zone_height
+        self._z_range = (-band, band)
+        self._scene_graph = scene_graph
+        initial = initial_marks_state(self.layout)
+        self.visual_source_id = None
+        if scene_graph is not None:
+            self.visual_source_id = register_marks_visuals(scene_graph, self.layout, initial,
+                                                           params)
+        self.contact_results_input = self.DeclareAbstractInputPort(
+            "contact_results", plant.get_contact_results_output_port().Allocate())
+        self.body_poses_input = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate())
+        self.body_spatial_velocities_input = self.DeclareAbstractInputPort(
+            "body_spatial_velocities",
+            plant.get_body_spatial_velocities_output_port().Allocate())
+        self._state_index = self.DeclareDiscreteState(initial)
+        self.DeclarePeriodicDiscreteUpdateEvent(params.marks_update_period, 0.0, self._Update)
+        n = self.layout.num_cells
+        ticket = {self.discrete_state_ticket(self._state_index)}
+        self.percent_erased_output = self.DeclareVectorOutputPort(
+            "percent_erased", 1, self.CalcPercentErased, prerequisites_of_calc=ticket)
+        self.paper_damaged_output = self.DeclareVectorOutputPort(
+            "paper_damaged", 1, self.CalcPaperDamaged, prerequisites_of_calc=ticket)
+        self.success_output = self.DeclareVectorOutputPort(
+            "success", 1, self.CalcSuccess, prerequisites_of_calc=ticket)
+        self.graphite_output = self.DeclareVectorOutputPort(
+            "graphite", n, self.CalcGraphite, prerequisites_of_calc=ticket)
+        self.damage_output = self.DeclareVectorOutputPort(
+            "damage", n, self.CalcDamage, prerequisites_of_calc=ticket)
+
+    def get_state_vector(self, context) -> np.ndarray:
+        """[G (N), D (N)] (a copy)."""
+        return np.array(context.get_discrete_state(self._state_index).get_value())
+
+    def set_state_vector(self, context, state: np.ndarray) -> None:
+        context.get_mutable_discrete_state(self._state_index).SetFromVector(state)
+
+    def CalcContactSamples(self, context) -> GridSamples:
+        """The eraser-paper contact footprint on the grid, from the inputs."""
+        patches = contact_patches(
+            self.contact_results_input.Eval(context), self._body_of, self._ids_eraser,
+            self._ids_notepad, self._plant, self.body_spatial_velocities_input.Eval(context),
+            body_poses=self.body_poses_input.Eval(context))
+        return sample_patches_on_grid(patches, self.layout.grid,
+                                      int(self.params.marks_supersample), z_range=self._z_range)
+
+    def _Update(self, context, discrete_state):
+        state = context.get_discrete_state(self._state_index).get_value()
+        new = marks_update(state, self.CalcContactSamples(context), self.layout, self.params,
+                           self.params.marks_update_period)
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(new)
+
+    def CalcPercentErased(self, context, output):
+        output.SetAtIndex(0, percent_erased(self.get_state_vector(context),
+                                            self.layout.initial_graphite))
+
+    def CalcPaperDamaged(self, context, output):
+        output.SetAtIndex(0, float(paper_damaged(self.get_state_vector(context), self.params)))
+
+    def CalcSuccess(self, context, output):
+        output.SetAtIndex(0, float(marks_success(self.get_state_vector(context),
+                                                 self.layout.initial_graphite, self.params)))
+
+    def CalcGraphite(self, context, output):
+        output.SetFromVector(self.get_state_vector(context)[:self.layout.num_cells])
+
+    def CalcDamage(self, context, output):
+        output.SetFromVector(self.get_state_vector(context)[self.layout.num_cells:])
+
+    def RenderTopDown(self, context) -> np.ndarray:
+        """:func:`render_top_down` of the graphite in this system's context."""
+        return render_top_down(self.get_state_vector(context), self.layout, self.params)
+
+    def UpdateVisuals(self, root_context) -> int:
+        """Redraw the marks from this system's state in ``root_context`` (the simulator's
+        context); returns the number of boxes removed plus added. Call between AdvanceTo
+        steps."""
+        if self._scene_graph is None:
+            raise RuntimeError("PencilMarks.UpdateVisuals: built without a scene_graph")
+        state = self.get_state_vector(self.GetMyContextFromRoot(root_context))
+        sg_context = self._scene_graph.GetMyMutableContextFromRoot(root_context)
+        return update_marks_visuals(self._scene_graph, sg_context, self.visual_source_id,
+                                    self.layout, state, self.params)

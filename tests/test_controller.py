@@ -1,0 +1,155 @@
+"""Physics checks of the Cartesian impedance controller in the full cell."""
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import ExternallyAppliedSpatialForce
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.primitives import ConstantVectorSource
+
+from dipcom_drake.cell import build_cell, initial_action
+from dipcom_drake.kinematics import make_arm_control_model
+from dipcom_drake.scenario import load_scenario
+from dipcom_drake.systems.impedance_controller import EVENT_NAMES, CartesianImpedanceController
+
+# The grinding scene with the pestle welded and the tcp in free air above the mortar.
+TASK = "grinding"
+
+
+def _cell_with_constant_action(scenario, action):
+    holder = {}
+
+    def source(builder, cell):
+        holder["source"] = builder.AddNamedSystem("test_action", ConstantVectorSource(action))
+        return holder["source"].get_output_port()
+
+    cell = build_cell(scenario, cameras=False, action_source=source, task_systems=False)
+    return cell, holder["source"]
+
+
+def _tcp_position(cell, context):
+    station_context = cell.station.GetMyContextFromRoot(context)
+    return cell.station.GetOutputPort("r1.pose_measured").Eval(station_context)[:3].copy()
+
+
+def _settle_position(stiffness, force_world, duration=2.0):
+    scenario = load_scenario(TASK)
+    action = initial_action(scenario)
+    action[10:13] = stiffness
+    action[13:16] = 150.0
+    cell, _ = _cell_with_constant_action(scenario, action)
+    simulator = Simulator(cell.diagram)
+    context = simulator.get_mutable_context()
+    plant = cell.info.plant
+    gripper = plant.GetBodyByName("gripper_base", cell.info.gripper_instances["r1"])
+    push = ExternallyAppliedSpatialForce()
+    push.body_index = gripper.index()
+    push.p_BoBq_B = [0.0, 0.0, 0.15]  # the tcp
+    push.F_Bq_W = SpatialForce(np.zeros(3), np.asarray(force_world, dtype=float))
+    cell.station.GetInputPort("applied_spatial_force").FixValue(
+        cell.station.GetMyMutableContextFromRoot(context), [push])
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    return _tcp_position(cell, context)
+
+
+@pytest.mark.parametrize("stiffness", [300.0, 800.0, 1200.0])
+def test_static_push_displaces_force_over_stiffness(stiffness):
+    force = np.array([6.0, -4.0, 5.0])
+    rest = _settle_position(stiffness, np.zeros(3))
+    pushed = _settle_position(stiffness, force)
+    displacement = pushed - rest
+    expected = force / stiffness
+    assert np.allclose(displacement, expected, rtol=0.05, atol=0.02 * np.abs(expected).max())
+
+
+@pytest.mark.parametrize("k_pos,k_rot", [(300.0, 100.0), (800.0, 150.0), (1200.0, 300.0),
+                                         (200.0, 100.0)])
+def test_step_response_overshoot_below_10_percent(k_pos, k_rot):
+    scenario = load_scenario(TASK)
+    action = initial_action(scenario)
+    action[10:13] = k_pos
+    action[13:16] = k_rot
+    cell, source = _cell_with_constant_action(scenario, action)
+    simulator = Simulator(cell.diagram)
+    context = simulator.get_mutable_context()
+    simulator.Initialize()
+    simulator.AdvanceTo(0.5)
+    start = _tcp_position(cell, context)
+    step = np.array([0.03, 0.0, -0.02])
+    stepped = action.copy()
+    stepped[:3] += step
+    source.get_mutable_source_value(source.GetMyMutableContextFromRoot(context)).set_value(stepped)
+    direction = step / np.linalg.norm(step)
+    progress = []
+    t = simulator.get_context().get_time()
+    for _ in range(200):  # 2 s at 10 ms
+        t += 0.01
+        simulator.AdvanceTo(t)
+        progress.append((_tcp_position(cell, context) - start) @ direction)
+    progress = np.array(progress) / np.linalg.norm(step)
+    assert progress[-1] == pytest.approx(1.0, abs=0.03)  # reaches the target
+    assert progress.max() < 1.10, f"overshoot {100 * (progress.max() - 1):.1f} %"
+
+
+def _controller_alone():
+    scenario = load_scenario(TASK)
+    model = make_arm_control_model(scenario, "r1")
+    action = initial_action(scenario)
+    from dipcom_drake.station import make_station
+
+    _, info = make_station(scenario, cameras=False)
+    q0 = info.initial_q["r1"]
+    controller = CartesianImpedanceController(model, scenario.controller, q0, action[:9],
+                                              action[10:16])
+    return controller, q0, action, scenario
+
+
+_KEEP_ALIVE = []
+
+
+def _step_once(controller, target, stiffness, q0):
+    context = controller.CreateDefaultContext()
+    controller.target_input.FixValue(context, target)
+    controller.stiffness_input.FixValue(context, stiffness)
+    controller.state_input.FixValue(context, np.concatenate([q0, np.zeros(6)]))
+    # Initializing runs the controller's update once (its initialization event).
+    simulator = Simulator(controller, context)
+    simulator.Initialize()
+    _KEEP_ALIVE.append(simulator)  # the returned context belongs to the simulator
+    return simulator.get_context()
+
+
+def test_non_finite_target_and_stiffness_are_rejected_and_counted():
+    controller, q0, action, _ = _controller_alone()
+    good = _step_once(controller, action[:9], action[10:16], q0)
+    tau_good = controller.actuation_output.Eval(good)
+    target = action[:9].copy()
+    target[0] = np.nan
+    stiffness = action[10:16].copy()
+    stiffness[2] = np.inf
+    bad = _step_once(controller, target, stiffness, q0)
+    tau = controller.actuation_output.Eval(bad)
+    events = dict(zip(EVENT_NAMES, controller.events_output.Eval(bad)))
+    assert np.all(np.isfinite(tau))
+    assert events["rejected_target"] == 1 and events["rejected_stiffness"] == 1
+    # It kept its last valid target and stiffness: the same torque as the valid command.
+    np.testing.assert_allclose(tau, tau_good, atol=1e-9)
+
+
+def test_stiffness_is_clamped_and_torque_within_limits():
+    controller, q0, action, scenario = _controller_alone()
+    target = action[:9].copy()
+    target[:3] += [0.5, 0.5, -0.5]  # far away: the wrench saturates
+    context = _step_once(controller, target, np.full(6, 1e6), q0)
+    events = dict(zip(EVENT_NAMES, controller.events_output.Eval(context)))
+    assert events["stiffness_clamped"] == 1 and events["wrench_saturated"] == 1
+    wrench = controller.wrench_output.Eval(context)
+    assert np.linalg.norm(wrench[:3]) <= scenario.controller.max_force + 1e-9
+    assert np.linalg.norm(wrench[3:]) <= scenario.controller.max_torque + 1e-9
+    applied = controller.stiffness_output.Eval(context)
+    assert np.all(applied[:3] <= scenario.controller.max_translational_stiffness)
+    tau = controller.actuation_output.Eval(context)
+    limits = np.array([150, 150, 150, 28, 28, 28.0])
+    assert np.all(np.abs(tau) <= limits + 1e-9)
