@@ -25,7 +25,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform
 from dipcom_drake.scenario import Scenario
-from dipcom_drake.station import StationInfo, initial_gripper_width, make_station
+from dipcom_drake.station import StationInfo, make_station, squeeze_width
 from dipcom_drake.systems.action_interpolator import ActionInterpolator
 from dipcom_drake.systems.impedance_controller import CartesianImpedanceController
 from dipcom_drake.systems.joint_hold import JointHoldController
@@ -42,16 +42,6 @@ class Cell:
     systems: dict = field(default_factory=dict)
     # Task output ports of the cell diagram by name (metrics, contact force, ...).
     task_ports: dict = field(default_factory=dict)
-
-
-def squeeze_width(scenario: Scenario, arm_name: str) -> float:
-    """The width command that holds the arm's object: a little narrower than the object, so the
-    force-limited finger PD squeezes it (friction grasp); the start width otherwise."""
-    arm = scenario.arm(arm_name)
-    width = initial_gripper_width(scenario, arm_name)
-    if arm.held_object and scenario.objects[arm.held_object].grasp == "friction":
-        width = max(0.0, width - 0.01)
-    return width
 
 
 def initial_action(scenario: Scenario) -> np.ndarray:

@@ -228,6 +228,16 @@ def initial_gripper_width(scenario: Scenario, arm_name: str) -> float:
     return min(obj.grasp_width + WELDED_TOOL_PAD_GAP, 0.085)
 
 
+def squeeze_width(scenario: Scenario, arm_name: str) -> float:
+    """The width command that holds the arm's object: a little narrower than the object, so the
+    force-limited finger PD squeezes it (friction grasp); the start width otherwise."""
+    arm = scenario.arm(arm_name)
+    width = initial_gripper_width(scenario, arm_name)
+    if arm.held_object and scenario.objects[arm.held_object].grasp == "friction":
+        width = max(0.0, width - 0.01)
+    return width
+
+
 def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
                  cameras: bool = True) -> tuple[Diagram, StationInfo]:
     """Builds the station diagram for `scenario`; returns (diagram, info).

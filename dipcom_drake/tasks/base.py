@@ -2,19 +2,45 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Callable
+
+import numpy as np
+
+
+def randomize_start(scenario, seed: int, position_range: float = 0.015):
+    """A copy of `scenario` whose active arms start up to `position_range` metres (per axis,
+    uniform, from `seed`) away from the nominal start, as a person never starts twice alike."""
+    out = copy.deepcopy(scenario)
+    rng = np.random.default_rng([int(seed), 7919])
+    for arm in out.arms:
+        if arm.active:
+            offset = rng.uniform(-position_range, position_range, size=3)
+            arm.initial_tcp_position = list(np.asarray(arm.initial_tcp_position) + offset)
+    out.random_seed = int(seed)
+    return out
 
 
 @dataclass(frozen=True)
 class Task:
     # Task name, as in the scenario and the registry.
     name: str
-    # (builder, cell) -> {port name: OutputPort}: task-state systems, metrics, visuals.
+    # (builder, cell) -> {port name: OutputPort}: task-state systems, metrics, visuals. Must
+    # include "task_observation" when task_observation_size > 0.
     add_systems: Callable
-    # (cell, root context) -> {metric: value}: the task's metrics at the end of an episode.
+    # (EpisodeLog) -> {metric: value}: the task's metrics of a finished episode.
     metrics: Callable
     # (scenario, style, seed) -> ScriptedExpert, or None when the task has no demonstrator.
     make_expert: Callable | None = None
+    # Size of the task observation the demonstrator reads (what a person sees of the task).
+    task_observation_size: int = 0
+    # The metric that summarizes an episode (for progress lines and tables).
+    primary_metric: str = ""
     # Number of demonstrator styles (the paper's three demonstrators).
     num_styles: int = 3
+    # (scenario, seed) -> scenario with a randomized start.
+    randomize: Callable = randomize_start
+    # Called between simulation steps with (cell, root context): visual updates of task state
+    # that must write the SceneGraph context (a system cannot write another's context).
+    between_steps: Callable | None = None

@@ -2,4 +2,4 @@
 
 from dipcom_drake.tasks.base import Task
 
-TASK = Task(name="eraser", add_systems=lambda builder, cell: {}, metrics=lambda cell, context: {})
+TASK = Task(name="eraser", add_systems=lambda builder, cell: {}, metrics=lambda log: {})

@@ -2,4 +2,4 @@
 
 from dipcom_drake.tasks.base import Task
 
-TASK = Task(name="grinding", add_systems=lambda builder, cell: {}, metrics=lambda cell, context: {})
+TASK = Task(name="grinding", add_systems=lambda builder, cell: {}, metrics=lambda log: {})

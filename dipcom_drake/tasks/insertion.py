@@ -1,7 +1,233 @@
-"""Task placeholder (filled in by the compliance issue)."""
+"""Tasks C and D: bimanual peg insertion (round and cuboid peg, 2 mm tolerance).
 
+R1 holds the peg, R2 holds the mating part (hole up). Success as in the paper: the peg is
+inserted (here: to at least 90 % of the hole depth), released (gripper open) and still inserted
+1 s later.
+
+Task observation (what a person sees, 18 values): the mating part's pose [p 3, R 6-D 6] and the
+peg's pose [p 3, R 6-D 6] in the world.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from dipcom_drake.assets import PART_DIMENSIONS
+from dipcom_drake.kinematics import r6_to_matrix
+from dipcom_drake.systems.contact_force import ContactForceMonitor
+from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.tasks.base import Task
+from dipcom_drake.tasks.expert import ScriptedExpert, tcp_from_tool_tip
 
-TASK_ROUND = Task(name="peg", add_systems=lambda builder, cell: {}, metrics=lambda cell, context: {})
-TASK_CUBOID = Task(name="peg_cuboid", add_systems=lambda builder, cell: {},
-                   metrics=lambda cell, context: {})
+HOLE_DEPTH = PART_DIMENSIONS["hole_depth"]
+SUCCESS_DEPTH_FRACTION = 0.9
+# The peg counts as released when the gripper opened this much wider than the peg.
+RELEASE_MARGIN = 0.008
+# Inserted must still hold this long after the release [s].
+HOLD_AFTER_RELEASE = 1.0
+
+
+class InsertionMonitor(LeafSystem):
+    """Peg depth in the mating part and the task observation.
+
+    ```
+                 ┌──────────────────┐
+    body_poses ─►│ InsertionMonitor ├─► insertion_depth (1) [m], -z of the peg tip in the part
+                 └──────────────────┘─► lateral_error   (1) [m], peg tip off the hole axis
+                                     ─► task_observation (18)
+    ```
+    """
+
+    def __init__(self, plant, peg_body, block_body):
+        super().__init__()
+        self._peg = int(peg_body.index())
+        self._block = int(block_body.index())
+        self.body_poses_input = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate())
+        self.DeclareVectorOutputPort("insertion_depth", 1, self.CalcDepth)
+        self.DeclareVectorOutputPort("lateral_error", 1, self.CalcLateral)
+        self.DeclareVectorOutputPort("task_observation", 18, self.CalcObservation)
+
+    def _tip_in_block(self, context):
+        poses = self.body_poses_input.Eval(context)
+        return poses[self._block].inverse() @ poses[self._peg].translation()
+
+    def CalcDepth(self, context, output: BasicVector):
+        output.SetFromVector([-self._tip_in_block(context)[2]])
+
+    def CalcLateral(self, context, output: BasicVector):
+        p = self._tip_in_block(context)
+        output.SetFromVector([float(np.hypot(p[0], p[1]))])
+
+    def CalcObservation(self, context, output: BasicVector):
+        poses = self.body_poses_input.Eval(context)
+        output.SetFromVector(np.concatenate([pose_to_vector9(poses[self._block]),
+                                             pose_to_vector9(poses[self._peg])]))
+
+
+def _object_body(cell, name):
+    plant = cell.info.plant
+    return plant.get_body(plant.GetBodyIndices(cell.info.object_instances[name])[0])
+
+
+def add_systems(builder, cell) -> dict:
+    plant = cell.info.plant
+    station = cell.station
+    peg, block = _object_body(cell, "peg"), _object_body(cell, "hole_block")
+    monitor = builder.AddNamedSystem("insertion_monitor", InsertionMonitor(plant, peg, block))
+    builder.Connect(station.GetOutputPort("body_poses"), monitor.body_poses_input)
+    force = builder.AddNamedSystem("peg_contact_force", ContactForceMonitor(plant, [peg], [block]))
+    builder.Connect(station.GetOutputPort("contact_results"), force.contact_results_input)
+    return {
+        "insertion_depth": monitor.GetOutputPort("insertion_depth"),
+        "lateral_error": monitor.GetOutputPort("lateral_error"),
+        "task_observation": monitor.GetOutputPort("task_observation"),
+        "r1.contact_normal_force": force.GetOutputPort("normal_force"),
+    }
+
+
+def insertion_success(times, depth, r1_width, peg_width) -> dict:
+    """The paper's success from logged signals: inserted >= 90 % of the depth, released, and
+    still inserted 1 s after the release (and at the end)."""
+    times, depth, r1_width = map(np.asarray, (times, depth, r1_width))
+    inserted = depth >= SUCCESS_DEPTH_FRACTION * HOLE_DEPTH
+    released = r1_width >= peg_width + RELEASE_MARGIN
+    idx = np.flatnonzero(released)
+    release_time = float(times[idx[0]]) if len(idx) else None
+    held = False
+    if release_time is not None:
+        after = times >= release_time + HOLD_AFTER_RELEASE
+        held = bool(after.any() and inserted[after].all() and inserted[idx[0]])
+    return {
+        "success": float(held),
+        "max_insertion_depth_mm": float(1000 * depth.max()),
+        "final_insertion_depth_mm": float(1000 * depth[-1]),
+        "released": float(release_time is not None),
+        "release_time_s": release_time if release_time is not None else float("nan"),
+    }
+
+
+class InsertionExpert(ScriptedExpert):
+    """Align, insert compliantly (with a spiral search when it does not go in), release, retract.
+
+    Styles, like three demonstrators:
+      0: R1 brings the peg to the part (R2 keeps it still), straight approach from above;
+      1: R2 raises the part to meet the peg (R1 waits above), then R1 inserts;
+      2: both arms move to a meeting point, R1 approaching along an arc from the side.
+    Stiffness: both arms high while moving freely; R1 switches to low for the insertion; R2
+    switches to high while R1 pushes (it braces the part).
+    """
+
+    PHASES = ("approach", "align", "insert", "search", "release", "retract", "done")
+
+    def __init__(self, scenario, style, seed, dt):
+        super().__init__(scenario, style, seed, dt)
+        self.peg_grasp = np.asarray(scenario.objects["peg"].grasp_position, float)
+        self.peg_width = scenario.objects["peg"].grasp_width
+        self.phase = "approach"
+        self.phase_start = 0.0
+        self.speed = float(self.rng.uniform(0.05, 0.08))
+        self.push_depth = float(self.rng.uniform(0.006, 0.010))  # beyond the hole floor [m]
+        self.meet_height = float(self.rng.uniform(0.22, 0.26))
+        # A person eyeballs the opening: the aim is off by up to 1.5 mm (1 mm is the clearance),
+        # so some insertions land on the rim and need the search.
+        self.aim_error = self.rng.uniform(-0.0015, 0.0015, size=2)
+        self.search_angle = 0.0
+        self.best_depth = -1.0
+        self.stall_time = 0.0
+
+    @property
+    def phase_id(self) -> int:  # type: ignore[override]
+        return self.PHASES.index(self.phase)
+
+    def _set_phase(self, name, t):
+        self.phase, self.phase_start = name, t
+
+    def act(self, t, obs):
+        dt = self.dt
+        r1, r2 = self.targets["r1"], self.targets["r2"]
+        task = obs["task_observation"]
+        p_hole, R_hole = task[:3], r6_to_matrix(task[3:9])
+        axis = R_hole[:, 2]  # out of the hole
+        p_hole = p_hole + self.aim_error[0] * R_hole[:, 0] + self.aim_error[1] * R_hole[:, 1]
+        p_tip = task[9:12]
+        depth = float(-(p_tip - p_hole) @ axis)
+        above = lambda h: p_hole + h * axis  # noqa: E731
+        goal_tcp = lambda p: tcp_from_tool_tip(p, r1.R, self.peg_grasp)  # noqa: E731
+
+        if self.phase == "approach":
+            r1.stiffness, r2.stiffness = self.high["r1"].copy(), self.high["r2"].copy()
+            if self.style == 1:
+                # R2 raises the part toward the peg; R1 waits.
+                lift_goal = r2.position + np.array([0.0, 0.0, 0.0])
+                lift_goal[2] = self.meet_height - 0.025 - 0.06
+                r2.move_toward(lift_goal, self.speed, dt)
+            elif self.style == 2:
+                meet = r2.position.copy()
+                meet[2] = 0.5 * (r2.position[2] + self.meet_height - 0.085)
+                r2.move_toward(meet, 0.5 * self.speed, dt)
+            goal = goal_tcp(above(0.03))
+            if self.style == 2:
+                # Arc: come in from the side, above the part.
+                mid = goal + np.array([0.0, -0.04, 0.04])
+                if np.linalg.norm(r1.position - goal) > 0.05:
+                    goal = mid
+            remaining = r1.move_toward(goal, self.speed, dt)
+            if remaining < 1e-4 and np.linalg.norm(r1.position - goal_tcp(above(0.03))) < 1e-3 \
+                    and t - self.phase_start > 0.5:
+                self._set_phase("align", t)
+        elif self.phase == "align":
+            # Track the part as seen (it may have moved), go down to just above the opening.
+            remaining = r1.move_toward(goal_tcp(above(0.004)), 0.5 * self.speed, dt)
+            if remaining < 1e-4 and t - self.phase_start > 0.3:
+                self._set_phase("insert", t)
+                self.best_depth, self.stall_time = depth, t
+        elif self.phase in ("insert", "search"):
+            r1.stiffness = self.low["r1"].copy()
+            r2.stiffness = self.high["r2"].copy()
+            target_tip = above(-(HOLE_DEPTH + self.push_depth))
+            if self.phase == "search":
+                # Spiral in the plane of the opening, radius growing to 2 mm.
+                self.search_angle += 2 * np.pi * 1.5 * dt
+                radius = min(0.002, 0.0004 * self.search_angle / (2 * np.pi))
+                ex, ey = R_hole[:, 0], R_hole[:, 1]
+                target_tip = target_tip + radius * (np.cos(self.search_angle) * ex
+                                                    + np.sin(self.search_angle) * ey)
+                target_tip = target_tip + (HOLE_DEPTH + self.push_depth - 0.006) * axis \
+                    if depth < 0.002 else target_tip
+            r1.move_toward(goal_tcp(target_tip), 0.02, dt)
+            if depth > self.best_depth + 0.001:
+                self.best_depth, self.stall_time = depth, t
+            if depth >= 0.97 * HOLE_DEPTH or (depth >= 0.92 * HOLE_DEPTH
+                                              and t - self.stall_time > 0.5):
+                self._set_phase("release", t)
+            elif self.phase == "insert" and t - self.stall_time > 1.0 and depth < 0.5 * HOLE_DEPTH:
+                self._set_phase("search", t)
+        elif self.phase == "release":
+            r1.width = min(0.085, self.peg_width + 0.03)
+            if t - self.phase_start > 0.6:
+                self._set_phase("retract", t)
+        elif self.phase == "retract":
+            r1.stiffness = self.high["r1"].copy()
+            goal = r1.position.copy()
+            goal[2] = max(goal[2], p_hole[2] + 0.14)
+            if r1.move_toward(goal, self.speed, dt) < 1e-4:
+                self._set_phase("done", t)
+        return self.action()
+
+
+def make_expert(scenario, style, seed):
+    return InsertionExpert(scenario, style, seed, 1.0 / scenario.controller.action_rate)
+
+
+def metrics(log) -> dict:
+    """Metrics of an episode log (see dipcom_drake.rollout.EpisodeLog)."""
+    return insertion_success(log.times, log.signals["insertion_depth"][:, 0],
+                             log.obs["r1.gripper_width"][:, 0], log.scenario.objects["peg"].grasp_width)
+
+
+TASK_ROUND = Task(name="peg", add_systems=add_systems, metrics=metrics, make_expert=make_expert,
+                  task_observation_size=18, primary_metric="success")
+TASK_CUBOID = Task(name="peg_cuboid", add_systems=add_systems, metrics=metrics,
+                   make_expert=make_expert, task_observation_size=18, primary_metric="success")

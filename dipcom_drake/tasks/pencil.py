@@ -177,23 +177,41 @@ class PencilLayout:
         return self.grid.num_cells
 
 
+def _ink_box(canvas: np.ndarray) -> tuple[int, int, int, int]:
+    ys, xs = np.nonzero(canvas)
+    return int(xs.min()), int(xs.max()) + 1, int(ys.min()), int(ys.max()) + 1
+
+
 def rasterize_text(text: str, rows: int, cols: int, params: PencilParams) -> np.ndarray:
-    """G0 (rows, cols) in [0, 1], row 0 at -y: ``text`` written with cv2.putText."""
+    """G0 (rows, cols) in [0, 1], row 0 at -y: ``text`` written with cv2.putText so that its
+    ink is ``text_width`` wide and centred at (text_center_x, text_center_y)."""
     s = TEXT_SUPERSAMPLE
     px = params.marks_cell_size / s  # metres per pixel
-    width_px = params.text_width / px
     thickness = max(1, int(round(params.text_stroke_width / px)))
     font = cv2.FONT_HERSHEY_SIMPLEX
-    scale = 1.0
-    for _ in range(8):  # the stroke adds a constant to the width: iterate on the scale
-        (w, _), _ = cv2.getTextSize(text, font, scale, thickness)
-        scale *= width_px / max(w, 1)
-    (w, h), _ = cv2.getTextSize(text, font, scale, thickness)
-    canvas = np.zeros((rows * s, cols * s), dtype=np.uint8)
-    cx = cols * s / 2 + params.text_center_x / px
-    cy = rows * s / 2 - params.text_center_y / px  # image rows grow toward -y
-    origin = (int(round(cx - w / 2)), int(round(cy + h / 2)))
-    cv2.putText(canvas, text, origin, font, scale, 255, thickness, cv2.LINE_AA)
+    H, W = rows * s, cols * s
+
+    def draw(scale: float) -> np.ndarray:
+        (w, h), _ = cv2.getTextSize(text, font, scale, thickness)
+        canvas = np.zeros((max(H, 2 * h + 4 * thickness), max(W, w + 4 * thickness)), np.uint8)
+        origin = (2 * thickness, canvas.shape[0] // 2 + h // 2)
+        cv2.putText(canvas, text, origin, font, scale, 255, thickness, cv2.LINE_AA)
+        return canvas
+
+    # The ink width is affine in the scale (the stroke adds a constant): two probes solve it.
+    widths = []
+    for probe in (1.0, 2.0):
+        x0, x1, _, _ = _ink_box(draw(probe))
+        widths.append(x1 - x0)
+    slope = widths[1] - widths[0]
+    scale = max(0.05, (params.text_width / px - (widths[0] - slope)) / slope)
+    canvas = draw(scale)
+    x0, x1, y0, y1 = _ink_box(canvas)
+    cx = W / 2 + params.text_center_x / px
+    cy = H / 2 - params.text_center_y / px  # image rows grow toward -y
+    shift = np.float32([[1, 0, cx - 0.5 * (x0 + x1)], [0, 1, cy - 0.5 * (y0 + y1)]])
+    canvas = cv2.warpAffine(canvas, shift, (W, H), flags=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     small = cv2.resize(canvas.astype(np.float32) / 255.0, (cols, rows),
                        interpolation=cv2.INTER_AREA)
     return np.clip(np.flipud(small), 0.0, 1.0).astype(float)

@@ -243,7 +243,8 @@ def make_powder_layout(X_WM: RigidTransform, floor_height: float,
         R_MT = RotationMatrix(np.stack([x, np.cross(z, x), z], axis=1))
         p_MT = p + normal * (0.5 * params.visual_thickness + 2e-4)
         X_WT.append(X_WM @ RigidTransform(R_MT, p_MT))
-        sizes.append(hi - lo)
+        # 15 % larger than the cells they stand for: tilted neighbours overlap, no gaps.
+        sizes.append(1.15 * (hi - lo))
     return PowderLayout(grid=grid, cell_of_grid=cell_of_grid, grid_of_cell=grid_of_cell,
                         cell_xy=cell_xy, edges=edges, tile_of_cell=tile_of_cell,
                         X_WT=tuple(X_WT), tile_size=np.asarray(sizes))

@@ -1,0 +1,92 @@
+"""Building blocks of the scripted demonstrators (numpy only).
+
+A demonstrator is a small phase machine that, every action period, reads what the robot observes
+and returns the 16-D action of every active arm: target tcp pose (position + 6-D rotation),
+gripper width and stiffness diagonal. Like the paper's teleoperators it moves the target smoothly
+(bounded speed), and switches between the arm's two stiffness modes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dipcom_drake.kinematics import matrix_to_r6, r6_to_matrix, rpy_deg_transform
+from dipcom_drake.scenario import Scenario
+from dipcom_drake.station import squeeze_width
+
+
+def arm_action(position, R, width, stiffness) -> np.ndarray:
+    return np.concatenate([np.asarray(position, float), matrix_to_r6(np.asarray(R, float)),
+                           [float(width)], np.asarray(stiffness, float)])
+
+
+def tcp_from_tool_tip(p_tip_W, R_WT, grasp_position_T) -> np.ndarray:
+    """tcp position that puts the held object's frame origin (its tip) at p_tip_W."""
+    return np.asarray(p_tip_W, float) - np.asarray(R_WT) @ np.asarray(grasp_position_T, float)
+
+
+class ArmTarget:
+    """A target that moves toward a goal at bounded speed (m/s), as a hand on a VR controller."""
+
+    def __init__(self, position, R, width, stiffness):
+        self.position = np.asarray(position, float).copy()
+        self.R = np.asarray(R, float).copy()
+        self.width = float(width)
+        self.stiffness = np.asarray(stiffness, float).copy()
+
+    def move_toward(self, goal, speed: float, dt: float) -> float:
+        """Steps toward `goal`; returns the remaining distance."""
+        delta = np.asarray(goal, float) - self.position
+        dist = float(np.linalg.norm(delta))
+        step = speed * dt
+        if dist <= step:
+            self.position = np.asarray(goal, float).copy()
+            return 0.0
+        self.position = self.position + delta * (step / dist)
+        return dist - step
+
+    def action(self) -> np.ndarray:
+        return arm_action(self.position, self.R, self.width, self.stiffness)
+
+
+class ScriptedExpert:
+    """Base class: subclasses set `arms` and implement `act(t, obs)`.
+
+    `obs` has, per active arm, "<arm>.pose_measured" (9), "<arm>.wrench_measured" (6),
+    "<arm>.gripper_width_measured" (1), and "task_observation" (what a person would see of the
+    task, defined by each task).
+    """
+
+    #: Integer id of the current phase, recorded with demonstrations.
+    phase_id: int = 0
+
+    def __init__(self, scenario: Scenario, style: int, seed: int, dt: float):
+        self.style = int(style)
+        self.seed = int(seed)
+        self.dt = float(dt)
+        self.rng = np.random.default_rng(seed)
+        self.targets: dict[str, ArmTarget] = {}
+        for name in scenario.active_arms:
+            arm = scenario.arm(name)
+            X = rpy_deg_transform(arm.initial_tcp_rpy_deg, arm.initial_tcp_position)
+            self.targets[name] = ArmTarget(X.translation(), X.rotation().matrix(),
+                                           squeeze_width(scenario, name),
+                                           arm.stiffness_high.diagonal())
+        self.low = {n: np.array(scenario.arm(n).stiffness_low.diagonal())
+                    for n in scenario.active_arms}
+        self.high = {n: np.array(scenario.arm(n).stiffness_high.diagonal())
+                     for n in scenario.active_arms}
+
+    def initial_action(self) -> np.ndarray:
+        return np.concatenate([t.action() for t in self.targets.values()])
+
+    def action(self) -> np.ndarray:
+        return np.concatenate([t.action() for t in self.targets.values()])
+
+    def act(self, t: float, obs: dict) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+def pose_from_obs(obs: dict, arm: str):
+    x = obs[f"{arm}.pose_measured"]
+    return x[:3], r6_to_matrix(x[3:9])
