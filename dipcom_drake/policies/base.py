@@ -1,0 +1,254 @@
+"""The policy interface, and the shared machinery of the learned (torch) policies.
+
+``Policy`` is what the simulation's policy system calls; learned policies (DIPCOM, Comp-ACT)
+and the scripted expert all implement it::
+
+    policy.reset()                                   # at the start of an episode
+    chunk = policy.predict_action_chunk(obs)         # (B, Tp, 16 * n_arms), unnormalized
+    loss, info = policy.compute_loss(batch)          # learned policies only
+    policy.save(directory); Policy.load(directory)   # learned policies only
+
+``obs`` holds the observation keys of the data contract, unnormalized, with a leading batch
+and a To time axis: ``observation.images.<camera>`` (B, To, 3, H, W) in [0, 1],
+``observation.state`` (B, To, 10 n_arms), ``observation.wrench`` (B, To, 6 n_arms); torch
+tensors or numpy arrays. The chunk's 6-D rotations are re-orthonormalized.
+
+``TorchPolicy`` holds (config, spec, normalizer) and the model; it normalizes inputs,
+unnormalizes outputs, and saves/loads checkpoint directories (see ``checkpoint.py``).
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from dipcom_drake.policies import checkpoint as ckpt
+from dipcom_drake.policies.config import (
+    ACTION_DIM_PER_ARM,
+    ROT6D_SLICE_IN_ACTION,
+    Horizons,
+    PolicyConfig,
+    PolicySpec,
+)
+from dipcom_drake.policies.normalizer import MinMaxNormalizer
+from dipcom_drake.policies.rotation import orthonormalize_rotation_6d
+
+STATE_KEY = "observation.state"
+WRENCH_KEY = "observation.wrench"
+ACTION_KEY = "action"
+PAD_KEY = "action_is_pad"
+NORMALIZED_KEYS = (STATE_KEY, WRENCH_KEY, ACTION_KEY)
+
+
+class Policy(abc.ABC):
+    """What every policy offers to the simulation (see the module docstring)."""
+
+    name: ClassVar[str] = ""
+    spec: PolicySpec
+
+    @property
+    def horizons(self) -> Horizons:
+        """To, Tp, Ta of this policy."""
+        raise NotImplementedError
+
+    @abc.abstractmethod
+    def reset(self) -> None:
+        """Forget any per-episode state."""
+
+    @abc.abstractmethod
+    def predict_action_chunk(self, obs: Mapping[str, Any], **kwargs) -> torch.Tensor:
+        """(B, Tp, 16 n_arms) unnormalized actions for the observation window ``obs``."""
+
+    def compute_loss(self, batch: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        raise NotImplementedError(f"{type(self).__name__} is not trainable")
+
+    def save(self, directory: str | Path) -> None:
+        raise NotImplementedError(f"{type(self).__name__} has no checkpoint")
+
+    @classmethod
+    def load(cls, directory: str | Path, expected_task: str | None = None,
+             expected_spec: PolicySpec | Mapping[str, Any] | None = None, **kwargs) -> "Policy":
+        raise NotImplementedError(f"{cls.__name__} has no checkpoint")
+
+
+def orthonormalize_action_rotations(actions: torch.Tensor, n_arms: int) -> torch.Tensor:
+    """Re-orthonormalize each arm's 6-D target rotation in (..., 16 n_arms) actions (new tensor)."""
+    a = actions.unflatten(-1, (n_arms, ACTION_DIM_PER_ARM))
+    s = ROT6D_SLICE_IN_ACTION
+    r6 = orthonormalize_rotation_6d(a[..., s])
+    return torch.cat((a[..., : s.start], r6, a[..., s.stop :]), dim=-1).flatten(-2)
+
+
+class TorchPolicy(nn.Module, Policy):
+    """Base of the learned policies: normalization, input checks, checkpoints.
+
+    Subclasses set ``name`` and ``config_class``, build their model in ``__init__`` after
+    calling ``super().__init__(config, spec, stats, preset)``, and implement
+    ``compute_loss`` and ``predict_action_chunk``. ``forward(batch)`` is ``compute_loss``
+    so that DistributedDataParallel sees the loss computation.
+    """
+
+    config_class: ClassVar[type[PolicyConfig]] = PolicyConfig
+
+    def __init__(self, config: PolicyConfig, spec: PolicySpec,
+                 stats: Mapping[str, Mapping[str, np.ndarray]], preset: str | None = None):
+        super().__init__()
+        if not isinstance(config, self.config_class):
+            raise TypeError(f"{type(self).__name__} needs a {self.config_class.__name__}, got {type(config).__name__}")
+        config.check_spec(spec)
+        self.config = config
+        self.spec = spec
+        self.preset = preset
+        self.normalizer = MinMaxNormalizer(stats, keys=NORMALIZED_KEYS)
+        dims = {STATE_KEY: spec.state_dim, WRENCH_KEY: spec.wrench_dim, ACTION_KEY: spec.action_dim}
+        for key, dim in dims.items():
+            if self.normalizer.dim(key) != dim:
+                raise ValueError(f"stats[{key!r}] has {self.normalizer.dim(key)} dims but the spec needs {dim}")
+
+    # Interface --------------------------------------------------------------------------------
+    @property
+    def horizons(self) -> Horizons:
+        return self.config.horizons
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    def reset(self) -> None:
+        """The learned policies keep no per-episode state (chunk queues live in the systems)."""
+
+    def forward(self, batch: Mapping[str, torch.Tensor]):
+        return self.compute_loss(batch)
+
+    # Input / output ---------------------------------------------------------------------------
+    def prepare_observation(self, obs: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """Check keys and shapes, move to the policy's device, normalize state and wrench."""
+        spec = self.spec
+        expected = {k: (3, *spec.image_shape[1:]) for k in spec.image_keys}
+        expected[STATE_KEY] = (spec.state_dim,)
+        expected[WRENCH_KEY] = (spec.wrench_dim,)
+        device = self.device
+        out = {}
+        for key, tail in expected.items():
+            if key not in obs:
+                raise KeyError(f"observation is missing {key!r}; the policy needs {sorted(expected)}")
+            x = torch.as_tensor(obs[key], device=device, dtype=torch.float32)
+            if x.dim() != 2 + len(tail) or x.shape[1] != spec.To or tuple(x.shape[2:]) != tail:
+                raise ValueError(f"observation {key!r} has shape {tuple(x.shape)}, expected (B, {spec.To}, "
+                                 f"{', '.join(map(str, tail))})")
+            out[key] = x
+        return self.normalizer.normalize_batch(out)
+
+    def prepare_batch(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """A training batch: observation (normalized), normalized action and the pad mask."""
+        out = self.prepare_observation(batch)
+        device = self.device
+        action = torch.as_tensor(batch[ACTION_KEY], device=device, dtype=torch.float32)
+        if tuple(action.shape[1:]) != (self.spec.Tp, self.spec.action_dim):
+            raise ValueError(f"batch 'action' has shape {tuple(action.shape)}, expected "
+                             f"(B, {self.spec.Tp}, {self.spec.action_dim})")
+        out[ACTION_KEY] = self.normalizer.normalize(ACTION_KEY, action)
+        pad = batch.get(PAD_KEY)
+        out[PAD_KEY] = (torch.zeros(action.shape[:2], dtype=torch.bool, device=device) if pad is None
+                        else torch.as_tensor(pad, device=device, dtype=torch.bool))
+        return out
+
+    def finalize_actions(self, normalized_actions: torch.Tensor) -> torch.Tensor:
+        """Unnormalize and re-orthonormalize the rotations: the chunk the simulation executes."""
+        actions = self.normalizer.unnormalize(ACTION_KEY, normalized_actions)
+        return orthonormalize_action_rotations(actions, self.spec.n_arms)
+
+    # Checkpoints ------------------------------------------------------------------------------
+    def checkpoint_config(self) -> dict:
+        return {
+            "format": ckpt.FORMAT,
+            "format_version": ckpt.FORMAT_VERSION,
+            "policy": self.name,
+            "preset": self.preset,
+            "task": self.spec.task,
+            "config": self.config.to_dict(),
+            "spec": self.spec.to_dict(),
+            "versions": ckpt.versions(),
+        }
+
+    def save(self, directory: str | Path, train_meta: Mapping[str, Any] | None = None) -> Path:
+        """Write model.safetensors (these weights), normalizer.safetensors, config.json."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        ckpt.write_tensors(directory / ckpt.MODEL_FILE, self.state_dict(), metadata={"policy": self.name})
+        ckpt.write_tensors(directory / ckpt.NORMALIZER_FILE, self.normalizer.stats_tensors())
+        ckpt.write_json(directory / ckpt.CONFIG_FILE, self.checkpoint_config())
+        if train_meta is not None:
+            ckpt.write_json(directory / ckpt.TRAIN_META_FILE, dict(train_meta))
+        return directory
+
+    @classmethod
+    def load(cls, directory: str | Path, expected_task: str | None = None,
+             expected_spec: PolicySpec | Mapping[str, Any] | None = None,
+             device: str | torch.device | None = None) -> "TorchPolicy":
+        """Load a checkpoint directory strictly, checking task and spec; returns an eval() policy.
+
+        ``TorchPolicy.load`` picks the class from config.json through the registry;
+        ``DipcomPolicy.load`` refuses a Comp-ACT checkpoint. ``expected_spec`` is a PolicySpec
+        or a mapping of some of its fields.
+        """
+        directory = ckpt.check_checkpoint_dir(directory)
+        config_path = directory / ckpt.CONFIG_FILE
+        meta = ckpt.read_json(config_path)
+        for field_name in ("policy", "config", "spec"):
+            if field_name not in meta:
+                raise ckpt.CheckpointError(f"{config_path}: field {field_name!r} missing")
+        if meta.get("format") != ckpt.FORMAT or meta.get("format_version") != ckpt.FORMAT_VERSION:
+            raise ckpt.CheckpointError(
+                f"{config_path}: field 'format'/'format_version' is {meta.get('format')!r}/"
+                f"{meta.get('format_version')!r}, expected {ckpt.FORMAT!r}/{ckpt.FORMAT_VERSION}")
+        name = meta["policy"]
+        if cls.name:
+            if name != cls.name:
+                raise ckpt.CheckpointMismatchError(
+                    f"{config_path}: field 'policy' is {name!r} but {cls.__name__}.load expects {cls.name!r}")
+            klass = cls
+        else:
+            from dipcom_drake.policies import POLICY_REGISTRY
+
+            if name not in POLICY_REGISTRY:
+                raise ckpt.CheckpointError(f"{config_path}: field 'policy' is {name!r}, not one of {sorted(POLICY_REGISTRY)}")
+            klass = POLICY_REGISTRY[name]
+        try:
+            spec = PolicySpec.from_dict(meta["spec"])
+        except (TypeError, ValueError) as e:
+            raise ckpt.CheckpointError(f"{config_path}: field 'spec' is invalid: {e}") from e
+        if expected_task is not None and spec.task != expected_task:
+            raise ckpt.CheckpointMismatchError(
+                f"{config_path}: field 'spec.task' is {spec.task!r}, expected task {expected_task!r}")
+        if expected_spec is not None:
+            wanted = expected_spec.to_dict() if isinstance(expected_spec, PolicySpec) else dict(expected_spec)
+            have = spec.to_dict()
+            unknown = sorted(set(wanted) - set(have))
+            if unknown:
+                raise ValueError(f"expected_spec has unknown field(s) {unknown}")
+            bad = [f"'spec.{k}' is {_tuple(have[k])!r}, expected {_tuple(v)!r}"
+                   for k, v in wanted.items() if _tuple(have[k]) != _tuple(v)]
+            if bad:
+                raise ckpt.CheckpointMismatchError(f"{config_path}: field {'; field '.join(bad)}")
+        try:
+            config = klass.config_class.from_dict(meta["config"])
+        except (TypeError, ValueError) as e:
+            raise ckpt.CheckpointError(f"{config_path}: field 'config' is invalid: {e}") from e
+        stats = MinMaxNormalizer.stats_from_tensors(ckpt.read_tensors(directory / ckpt.NORMALIZER_FILE))
+        policy = klass(config, spec, stats, preset=meta.get("preset"))
+        ckpt.load_state_dict_strict(policy, directory / ckpt.MODEL_FILE)
+        policy.eval()
+        if device is not None:
+            policy.to(device)
+        return policy
+
+
+def _tuple(v):
+    return tuple(_tuple(x) for x in v) if isinstance(v, (list, tuple)) else v

@@ -1,0 +1,73 @@
+"""DIPCOM configuration and presets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dipcom_drake.policies.config import Horizons, PolicyConfig
+
+
+@dataclass
+class DipcomConfig(PolicyConfig):
+    """DIPCOM: transformer encoder over observation tokens, DDIM-denoised action chunk.
+
+    Defaults are the paper's architecture; see PRESETS for the sizes we train.
+    """
+
+    num_train_timesteps: int = 100  # diffusion steps in training (DDIM scheduler)
+    num_inference_steps: int = 10  # DDIM steps per chunk at inference
+    beta_schedule: str = "squaredcos_cap_v2"  # diffusers beta schedule
+    clip_sample: bool = True  # clip the predicted clean chunk to [-clip_sample_range, +]
+    clip_sample_range: float = 1.0  # normalized actions live in [-1, 1]
+    prediction_type: str = "sample"  # "sample": predict a0 (the paper); "epsilon": the noise
+    causal_attn: bool = True  # causal self-attention over the action tokens of the decoder
+    mask_loss_for_padding: bool = False  # drop padded actions from the MSE (sampler pads by copy)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.prediction_type not in ("sample", "epsilon"):
+            raise ValueError(f"prediction_type must be 'sample' or 'epsilon', got {self.prediction_type!r}")
+        if self.beta_schedule not in ("linear", "scaled_linear", "squaredcos_cap_v2"):
+            raise ValueError(f"unknown beta_schedule {self.beta_schedule!r}")
+        if self.num_train_timesteps < 2:
+            raise ValueError("num_train_timesteps must be >= 2")
+        if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
+            raise ValueError(
+                f"num_inference_steps must be in [1, num_train_timesteps={self.num_train_timesteps}], "
+                f"got {self.num_inference_steps}"
+            )
+        if self.clip_sample_range <= 0:
+            raise ValueError("clip_sample_range must be > 0")
+
+
+# Overrides of the DipcomConfig defaults. Each preset first resizes any camera image to a fixed
+# size (a no-op for the 96x96 sim cameras), then crops.
+PRESETS: dict[str, dict] = {
+    # Unit tests: trains in seconds on a CPU (any image of at least 32x32 pixels).
+    "tiny": dict(
+        horizons=Horizons(To=2, Tp=8, Ta=4),
+        backbone="small_cnn", small_cnn_channels=(8, 16, 16), resize_shape=(32, 32), crop_shape=(28, 28),
+        spatial_softmax_num_keypoints=8, d_model=32, n_heads=2, dim_feedforward=64,
+        n_encoder_layers=1, n_decoder_layers=1, dropout=0.0, actions_per_token=2,
+        lr=1e-3, weight_decay=0.0, warmup_steps=10, batch_size=8, train_steps=200, ema_decay=0.9,
+        num_inference_steps=5,
+    ),
+    # A useful policy on 2 CPU cores in about an hour (10k steps of 64 at ~180 samples/s).
+    "cpu": dict(
+        horizons=Horizons(To=2, Tp=48, Ta=8),
+        backbone="small_cnn", resize_shape=(72, 72), crop_shape=(64, 64),
+        spatial_softmax_num_keypoints=32, d_model=128, n_heads=4, dim_feedforward=512,
+        n_encoder_layers=2, n_decoder_layers=2, dropout=0.1, actions_per_token=4,
+        lr=3e-4, weight_decay=1e-4, warmup_steps=500, batch_size=64, train_steps=10_000,
+        ema_decay=0.999, num_inference_steps=10,
+    ),
+    # The paper: ResNet18 (GroupNorm), d_model 256, 4 + 4 layers, Tp 48; sized for GPUs.
+    "paper": dict(
+        horizons=Horizons(To=2, Tp=48, Ta=8),
+        backbone="resnet18", resize_shape=(96, 96), crop_shape=(84, 84),
+        spatial_softmax_num_keypoints=32, d_model=256, n_heads=4, dim_feedforward=1024,
+        n_encoder_layers=4, n_decoder_layers=4, dropout=0.1, actions_per_token=1,
+        lr=1e-4, weight_decay=1e-3, warmup_steps=1000, batch_size=64, train_steps=100_000,
+        ema_decay=0.9995, num_inference_steps=10,
+    ),
+}

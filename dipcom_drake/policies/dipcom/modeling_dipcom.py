@@ -1,0 +1,128 @@
+"""DIPCOM: a transformer diffusion policy predicting pose, gripper and stiffness chunks.
+
+    obs window ──► ObservationTokenizer ──► TransformerEncoder ──► memory (B, S, d)   once per chunk
+                                                                     │
+    diffusion step n ──► sinusoidal + MLP ──► [time token] ++ memory ┘ (cross-attention)
+    noisy chunk a^n (B, Tp, Da) ──► groups of k actions ──► Linear ──► + position
+                                 ──► TransformerDecoder (causal self-attn, cross-attn)
+                                 ──► Linear ──► â0 (prediction_type "sample") or ε̂ ("epsilon")
+
+Training: a0 is the normalized chunk, n ~ U{0..N-1}, a^n = add_noise(a0, ε, n); loss =
+MSE(â0, a0) (the paper) or MSE(ε̂, ε). Inference: DDIM (diffusers) from Gaussian noise with
+``num_inference_steps`` steps; the encoder runs once per chunk, only the decoder per step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler
+from torch import nn
+
+from dipcom_drake.policies.base import ACTION_KEY, PAD_KEY, TorchPolicy
+from dipcom_drake.policies.config import PolicySpec
+from dipcom_drake.policies.dipcom.configuration_dipcom import DipcomConfig
+from dipcom_drake.policies.layers import SinusoidalPosEmb, transformer_decoder, transformer_encoder
+from dipcom_drake.policies.observation import ObservationTokenizer
+
+
+class DipcomModel(nn.Module):
+    """The network: ``encode(obs) -> memory`` and ``denoise(a^n, n, memory) -> prediction``."""
+
+    def __init__(self, config: DipcomConfig, spec: PolicySpec):
+        super().__init__()
+        d, k = config.d_model, config.actions_per_token
+        self.k = k
+        self.action_dim = spec.action_dim
+        self.n_action_tokens = spec.Tp // k
+        self.tokenizer = ObservationTokenizer(config, spec)
+        self.encoder = transformer_encoder(d, config.n_heads, config.dim_feedforward, config.dropout,
+                                           config.n_encoder_layers)
+        self.time_embed = nn.Sequential(SinusoidalPosEmb(d), nn.Linear(d, 4 * d), nn.Mish(), nn.Linear(4 * d, d))
+        self.action_in = nn.Linear(k * spec.action_dim, d)
+        self.action_pos = nn.Parameter(torch.zeros(1, self.n_action_tokens, d))
+        self.decoder = transformer_decoder(d, config.n_heads, config.dim_feedforward, config.dropout,
+                                           config.n_decoder_layers)
+        self.action_out = nn.Linear(d, k * spec.action_dim)
+        mask = None
+        if config.causal_attn:
+            n = self.n_action_tokens
+            mask = torch.triu(torch.full((n, n), float("-inf")), diagonal=1)
+        self.register_buffer("causal_mask", mask, persistent=False)
+        nn.init.normal_(self.action_pos, std=0.02)
+
+    def encode(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Normalized observation window -> memory (B, S, d)."""
+        return self.encoder(self.tokenizer(obs))
+
+    def denoise(self, noisy_actions: torch.Tensor, timesteps: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        """(B, Tp, Da) noisy chunk, (B,) diffusion steps, memory -> (B, Tp, Da)."""
+        b = noisy_actions.shape[0]
+        x = self.action_in(noisy_actions.reshape(b, self.n_action_tokens, self.k * self.action_dim))
+        x = x + self.action_pos
+        cond = torch.cat((self.time_embed(timesteps)[:, None, :], memory), dim=1)
+        x = self.decoder(x, cond, tgt_mask=self.causal_mask, tgt_is_causal=self.causal_mask is not None)
+        return self.action_out(x).reshape(b, self.n_action_tokens * self.k, self.action_dim)
+
+
+class DipcomPolicy(TorchPolicy):
+    """DIPCOM behind the Policy interface (normalization, DDIM sampling, checkpoints)."""
+
+    name = "dipcom"
+    config_class = DipcomConfig
+
+    def __init__(self, config: DipcomConfig, spec: PolicySpec, stats, preset: str | None = None):
+        super().__init__(config, spec, stats, preset)
+        self.model = DipcomModel(config, spec)
+        self.noise_scheduler = DDIMScheduler(
+            num_train_timesteps=config.num_train_timesteps,
+            beta_schedule=config.beta_schedule,
+            clip_sample=config.clip_sample,
+            clip_sample_range=config.clip_sample_range,
+            prediction_type=config.prediction_type,
+        )
+
+    def compute_loss(self, batch, generator: torch.Generator | None = None):
+        """MSE of the denoiser's prediction; ``generator`` fixes the noise (validation)."""
+        b = self.prepare_batch(batch)
+        a0 = b[ACTION_KEY]
+        memory = self.model.encode(b)
+        noise = torch.randn(a0.shape, generator=generator, device=a0.device, dtype=a0.dtype)
+        n = torch.randint(0, self.config.num_train_timesteps, (a0.shape[0],), generator=generator,
+                          device=a0.device)
+        noisy = self.noise_scheduler.add_noise(a0, noise, n)
+        pred = self.model.denoise(noisy, n, memory)
+        target = a0 if self.config.prediction_type == "sample" else noise
+        err = F.mse_loss(pred, target, reduction="none")
+        if self.config.mask_loss_for_padding:
+            valid = (~b[PAD_KEY]).unsqueeze(-1).to(err.dtype)
+            loss = (err * valid).sum() / (valid.sum() * err.shape[-1]).clamp_min(1.0)
+        else:
+            loss = err.mean()
+        return loss, {"loss": float(loss.detach())}
+
+    @torch.inference_mode()
+    def predict_action_chunk(self, obs, noise: torch.Tensor | None = None,
+                             generator: torch.Generator | None = None,
+                             num_inference_steps: int | None = None) -> torch.Tensor:
+        """(B, Tp, Da) unnormalized actions. ``noise`` (B, Tp, Da) or ``generator`` fix the sample."""
+        o = self.prepare_observation(obs)
+        batch = next(iter(o.values())).shape[0]
+        memory = self.model.encode(o)
+        shape = (batch, self.spec.Tp, self.spec.action_dim)
+        device = memory.device
+        if noise is None:
+            sample_device = generator.device if generator is not None else device
+            x = torch.randn(shape, generator=generator, device=sample_device).to(device, memory.dtype)
+        else:
+            if tuple(noise.shape) != shape:
+                raise ValueError(f"noise has shape {tuple(noise.shape)}, expected {shape}")
+            x = noise.to(device=device, dtype=memory.dtype)
+        scheduler = self.noise_scheduler
+        scheduler.set_timesteps(num_inference_steps or self.config.num_inference_steps, device=device)
+        for t in scheduler.timesteps:
+            pred = self.model.denoise(x, t.expand(batch), memory)
+            x = scheduler.step(pred, t, x).prev_sample
+        return self.finalize_actions(x)

@@ -1,0 +1,55 @@
+"""Observation tokens shared by DIPCOM and Comp-ACT.
+
+Per observation step (To of them) the tokens are, in this order::
+
+    [ image(cam_1) ... image(cam_C) | wrench(arm_1) ... wrench(arm_N) | state(arm_1) ... state(arm_N) ]
+
+image tokens come from one ImageEncoder per camera; wrench (6) and state (10) tokens from one
+Linear per arm. A learned embedding per (step, slot) marks time and type. Output
+(B, To * tokens_per_step, d_model), step-major. Inputs are the normalized batch dict.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from dipcom_drake.policies.config import STATE_DIM_PER_ARM, WRENCH_DIM_PER_ARM, PolicyConfig, PolicySpec
+from dipcom_drake.policies.vision import ImageEncoder
+
+
+class ObservationTokenizer(nn.Module):
+    def __init__(self, config: PolicyConfig, spec: PolicySpec):
+        super().__init__()
+        d = config.d_model
+        self.image_keys = spec.image_keys
+        self.n_arms = spec.n_arms
+        self.use_wrench = config.use_wrench
+        self.image_encoders = nn.ModuleList(
+            ImageEncoder(
+                backbone=config.backbone,
+                image_hw=spec.image_shape[1:],
+                resize_shape=config.resize_shape,
+                crop_shape=config.crop_shape,
+                num_keypoints=config.spatial_softmax_num_keypoints,
+                d_model=d,
+                small_cnn_channels=config.small_cnn_channels,
+            )
+            for _ in spec.cameras
+        )
+        self.wrench_proj = nn.ModuleList(nn.Linear(WRENCH_DIM_PER_ARM, d) for _ in spec.arms) if self.use_wrench else None
+        self.state_proj = nn.ModuleList(nn.Linear(STATE_DIM_PER_ARM, d) for _ in spec.arms)
+        self.tokens_per_step = len(spec.cameras) + (2 if self.use_wrench else 1) * spec.n_arms
+        self.n_tokens = spec.To * self.tokens_per_step
+        self.pos_embed = nn.Parameter(torch.zeros(1, spec.To, self.tokens_per_step, d))
+        nn.init.normal_(self.pos_embed, std=0.02)
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        tokens = [enc(obs[key]) for enc, key in zip(self.image_encoders, self.image_keys)]
+        if self.use_wrench:
+            wrench = obs["observation.wrench"].unflatten(-1, (self.n_arms, WRENCH_DIM_PER_ARM))
+            tokens += [proj(wrench[..., i, :]) for i, proj in enumerate(self.wrench_proj)]
+        state = obs["observation.state"].unflatten(-1, (self.n_arms, STATE_DIM_PER_ARM))
+        tokens += [proj(state[..., i, :]) for i, proj in enumerate(self.state_proj)]
+        x = torch.stack(tokens, dim=2) + self.pos_embed  # (B, To, tokens_per_step, d)
+        return x.flatten(1, 2)

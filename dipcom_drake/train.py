@@ -1,0 +1,483 @@
+"""Train a DIPCOM or Comp-ACT policy on a demonstration dataset.
+
+    python -m dipcom_drake.train --policy dipcom --dataset outputs/grinding.h5 --out outputs/train/grinding_dipcom
+    python -m dipcom_drake.train --policy dipcom --dataset outputs/grinding.h5 --out outputs/train/grinding_dipcom --resume --steps 20000
+    torchrun --nproc-per-node 4 -m dipcom_drake.train --policy dipcom --preset paper --device cuda ...
+
+What it writes under --out DIR (only rank 0 writes):
+
+    DIR/checkpoints/step_000500/   a policy checkpoint: model.safetensors (EMA weights),
+                                   normalizer.safetensors, config.json, train_meta.json
+    DIR/checkpoints/step_001000/   ... the newest one also holds train_state/ for --resume:
+                                   model.safetensors (raw weights), optimizer.safetensors,
+                                   state.json (step, optimizer groups, LR scheduler, EMA step)
+    DIR/last -> checkpoints/step_001000    symlink, replaced atomically after each save
+    DIR/loss.csv, DIR/loss.png     training and validation loss curve
+
+Checkpoints are written to a temporary folder and renamed into place, so a crash never leaves
+a half-written checkpoint. The last K episode ids (--val-episodes) are held out for
+validation. On --resume the config comes from DIR/last; data order and augmentation are
+reseeded from (seed, step), so a resumed run is reproducible but not bit-identical to an
+uninterrupted one. AdamW, linear warm-up then cosine decay to 0, gradient-norm clipping, EMA.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import random
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Subset
+
+from dipcom_drake.policies import POLICY_REGISTRY, PRESETS, PolicySpec, TorchPolicy, make_config
+from dipcom_drake.policies import checkpoint as ckpt
+from dipcom_drake.policies.ema import EMA
+
+TRAIN_STATE_DIR = "train_state"
+LOSS_CSV = "loss.csv"
+LOSS_PNG = "loss.png"
+CSV_FIELDS = ("step", "lr", "train_loss", "val_loss", "grad_norm", "samples_per_s")
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+
+
+def build_parser() -> argparse.ArgumentParser:
+    learned = sorted(n for n, c in POLICY_REGISTRY.items() if issubclass(c, TorchPolicy))
+    ap = argparse.ArgumentParser(prog="python -m dipcom_drake.train", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policy", required=True, choices=learned, help="policy to train (registry name)")
+    ap.add_argument("--dataset", required=True, type=Path, help="HDF5 dataset file (dipcom_drake.data format)")
+    ap.add_argument("--out", required=True, type=Path, help="output directory (checkpoints, loss curve)")
+    ap.add_argument("--preset", default="cpu", choices=sorted(PRESETS["dipcom"]),
+                    help="config preset: tiny (tests), cpu (2 cores, ~1 h), paper (GPU) [cpu]")
+    ap.add_argument("--steps", type=int, default=None, help="total optimizer steps [preset's train_steps]")
+    ap.add_argument("--batch", type=int, default=None, help="batch size summed over DDP ranks [preset's]")
+    ap.add_argument("--lr", type=float, default=None, help="AdamW peak learning rate [preset's]")
+    ap.add_argument("--weight-decay", type=float, default=None, help="AdamW weight decay [preset's]")
+    ap.add_argument("--warmup-steps", type=int, default=None, help="linear LR warm-up steps [preset's]")
+    ap.add_argument("--grad-clip", type=float, default=None, help="gradient-norm clip, 0 disables [preset's]")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config field (VALUE parsed as JSON, else a string), e.g. "
+                         "--set num_inference_steps=16 --set crop_shape=[60,60]; repeatable")
+    ap.add_argument("--device", default=None,
+                    help="torch device: cpu | cuda | cuda:N [cuda if available, else cpu]")
+    ap.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentation [0]")
+    ap.add_argument("--val-episodes", type=int, default=1, help="hold out the last K episode ids [1]")
+    ap.add_argument("--val-batches", type=int, default=10, help="batches per validation [10]")
+    ap.add_argument("--val-every", type=int, default=None, help="validate every N steps [= --save-every]")
+    ap.add_argument("--save-every", type=int, default=None, help="checkpoint every N steps [steps / 10]")
+    ap.add_argument("--log-every", type=int, default=10, help="loss.csv row every N steps [10]")
+    ap.add_argument("--num-workers", type=int, default=0, help="DataLoader worker processes per rank [0]")
+    ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads [torch's default]")
+    ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast for forward and loss")
+    ap.add_argument("--resume", action="store_true", help="continue from DIR/last (config, weights, optimizer)")
+    ap.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    return ap
+
+
+def parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Optimizer, schedule, train state (safetensors + JSON, no pickle)
+
+
+def make_optimizer(policy: TorchPolicy, cfg) -> torch.optim.Optimizer:
+    """AdamW; no weight decay on biases, norms and embeddings (parameters with dim < 2)."""
+    groups: dict[tuple[bool, bool], list] = {}
+    for name, p in policy.named_parameters():
+        if p.requires_grad:
+            is_backbone = ".image_encoders." in f".{name}" and cfg.lr_backbone is not None
+            groups.setdefault((is_backbone, p.dim() >= 2), []).append(p)
+    param_groups = []
+    for (is_backbone, decay), params in sorted(groups.items()):
+        param_groups.append({"params": params, "lr": cfg.lr_backbone if is_backbone else cfg.lr,
+                             "weight_decay": cfg.weight_decay if decay else 0.0})
+    return torch.optim.AdamW(param_groups, lr=cfg.lr, betas=tuple(cfg.betas))
+
+
+def lr_factor(step: int, warmup: int, total: int) -> float:
+    """Linear warm-up from 0 over ``warmup`` steps, then cosine decay to 0 at ``total``."""
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def optimizer_state(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    sd = opt.state_dict()
+    tensors, scalars = {}, {}
+    for pid, state in sd["state"].items():
+        for k, v in state.items():
+            if torch.is_tensor(v):
+                tensors[f"state.{pid}.{k}"] = v
+            else:
+                scalars.setdefault(str(pid), {})[k] = v
+    return tensors, {"param_groups": sd["param_groups"], "state_scalars": scalars}
+
+
+def load_optimizer_state(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    state: dict[int, dict] = {}
+    for name, t in tensors.items():
+        _, pid, k = name.split(".", 2)
+        state.setdefault(int(pid), {})[k] = t
+    for pid, d in meta["state_scalars"].items():
+        state.setdefault(int(pid), {}).update(d)
+    groups = [dict(g, betas=tuple(g["betas"])) if "betas" in g else dict(g) for g in meta["param_groups"]]
+    opt.load_state_dict({"state": state, "param_groups": groups})
+
+
+def scheduler_state(sched) -> dict:
+    return {k: v for k, v in sched.state_dict().items() if k != "lr_lambdas"}
+
+
+# ---------------------------------------------------------------------------------------------
+# Checkpoints
+
+
+def save_checkpoint(out: Path, step: int, inference_policy: TorchPolicy, raw_policy: TorchPolicy,
+                    opt, sched, ema: EMA | None, train_meta: dict) -> Path:
+    """Write checkpoints/step_<step> atomically, point DIR/last at it, drop older train states."""
+    root = out / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step_{step:06d}"
+    tmp = root / f".tmp_step_{step:06d}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    inference_policy.save(tmp, train_meta=train_meta)
+    state_dir = tmp / TRAIN_STATE_DIR
+    state_dir.mkdir()
+    ckpt.write_tensors(state_dir / ckpt.MODEL_FILE, raw_policy.state_dict())
+    opt_tensors, opt_meta = optimizer_state(opt)
+    ckpt.write_tensors(state_dir / "optimizer.safetensors", opt_tensors)
+    ckpt.write_json(state_dir / "state.json", {
+        "step": step, "optimizer": opt_meta, "scheduler": scheduler_state(sched),
+        "ema_step": None if ema is None else ema.step,
+    })
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    link_tmp = out / ".last.tmp"
+    if link_tmp.is_symlink() or link_tmp.exists():
+        link_tmp.unlink()
+    os.symlink(Path("checkpoints") / final.name, link_tmp)
+    os.replace(link_tmp, out / "last")
+    for other in root.glob("step_*"):
+        if other != final and (other / TRAIN_STATE_DIR).exists():
+            shutil.rmtree(other / TRAIN_STATE_DIR)
+    return final
+
+
+def read_resume_state(last: Path):
+    if not (last.exists() and (last / TRAIN_STATE_DIR / "state.json").is_file()):
+        raise SystemExit(f"--resume: no checkpoint with {TRAIN_STATE_DIR}/ at {last}")
+    state = ckpt.read_json(last / TRAIN_STATE_DIR / "state.json")
+    return state
+
+
+# ---------------------------------------------------------------------------------------------
+# Loss curve
+
+
+def read_curve(path: Path, up_to_step: int | None = None) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [r for r in rows if up_to_step is None or int(r["step"]) <= up_to_step]
+
+
+def write_curve(out: Path, rows: list[dict]) -> None:
+    tmp = out / f".{LOSS_CSV}.tmp"
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, out / LOSS_CSV)
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    for key, label in (("train_loss", "train"), ("val_loss", "validation (inference weights)")):
+        pts = [(int(r["step"]), float(r[key])) for r in rows if r.get(key) not in (None, "")]
+        if pts:
+            ax.plot(*zip(*pts), marker="o" if key == "val_loss" else None, label=label)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    if any(float(r["train_loss"]) > 0 for r in rows if r.get("train_loss")):
+        ax.set_yscale("log")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / f".{LOSS_PNG}.tmp.png")
+    plt.close(fig)
+    os.replace(out / f".{LOSS_PNG}.tmp.png", out / LOSS_PNG)
+
+
+# ---------------------------------------------------------------------------------------------
+# Data
+
+
+def load_data(args, cfg):
+    from dipcom_drake.data.reader import DatasetReader
+    from dipcom_drake.data.sampler import WindowDataset
+    from dipcom_drake.data.stats import dataset_hash, load_or_compute_stats
+
+    with DatasetReader(args.dataset) as reader:
+        ids = reader.select()
+    k = args.val_episodes
+    if k < 0 or (k > 0 and len(ids) <= k):
+        raise SystemExit(f"--val-episodes {k}: the dataset has {len(ids)} usable episode(s); "
+                         f"need more than {k} (use --val-episodes 0 to train on all)")
+    train_ids, val_ids = (ids[:-k], ids[-k:]) if k else (ids, [])
+    h = cfg.horizons
+    train_ds = WindowDataset(args.dataset, To=h.To, Tp=h.Tp, episodes=train_ids)
+    val_ds = WindowDataset(args.dataset, To=h.To, Tp=h.Tp, episodes=val_ids) if val_ids else None
+    stats = load_or_compute_stats(args.dataset)
+    spec = PolicySpec.from_dataset_spec(train_ds.spec, To=h.To, Tp=h.Tp)
+    return train_ds, val_ds, stats, spec, dataset_hash(args.dataset), train_ids, val_ids
+
+
+def infinite_batches(loader: DataLoader, sampler, epoch: int):
+    while True:
+        if isinstance(sampler, DistributedSampler):
+            sampler.set_epoch(epoch)
+        yield from loader
+        epoch += 1
+
+
+def seed_everything(*parts: int) -> int:
+    seed = int(np.random.SeedSequence(list(parts)).generate_state(1)[0])
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    return seed
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+
+
+@torch.no_grad()
+def validate(policy: TorchPolicy, batches: list[dict], seed: int, bf16: bool) -> float:
+    policy.eval()
+    g = torch.Generator(device=policy.device).manual_seed(seed)
+    losses = []
+    for batch in batches:
+        with torch.autocast(device_type=policy.device.type, dtype=torch.bfloat16, enabled=bf16):
+            loss, _ = policy.compute_loss(batch, generator=g)
+        losses.append(float(loss))
+    return float(np.mean(losses))
+
+
+def to_device(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    rank, world, local_rank = 0, 1, 0
+    if distributed:
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        rank, world = dist.get_rank(), dist.get_world_size()
+        local_rank = int(os.environ.get("LOCAL_RANK", rank))
+        if device.type == "cuda":
+            device = torch.device("cuda", local_rank)
+            torch.cuda.set_device(device)
+    is_main = rank == 0
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    out: Path = args.out
+    last = out / "last"
+
+    # Config: from the checkpoint on --resume, else preset + flags.
+    resume_state = None
+    if args.resume:
+        resume_state = read_resume_state(last)
+        meta = ckpt.read_json(last / ckpt.CONFIG_FILE)
+        if meta["policy"] != args.policy:
+            raise SystemExit(f"--resume: {last / ckpt.CONFIG_FILE} holds policy {meta['policy']!r}, not {args.policy!r}")
+        cfg = POLICY_REGISTRY[args.policy].config_class.from_dict(meta["config"])
+        preset = meta.get("preset")
+        ignored = [f for f in ("lr", "weight_decay", "warmup_steps", "grad_clip", "batch")
+                   if getattr(args, f) is not None] + (["--set"] if args.overrides else [])
+        if ignored and is_main:
+            print(f"--resume: the config comes from {last}; ignoring {ignored}", file=sys.stderr)
+    else:
+        preset = args.preset
+        overrides = parse_overrides(args.overrides)
+        for flag, field in (("lr", "lr"), ("weight_decay", "weight_decay"), ("warmup_steps", "warmup_steps"),
+                            ("grad_clip", "grad_clip_norm"), ("batch", "batch_size")):
+            if getattr(args, flag) is not None:
+                overrides[field] = getattr(args, flag)
+        cfg = make_config(args.policy, preset, **overrides)
+    total_steps = args.steps or cfg.train_steps
+    if total_steps < 1:
+        raise SystemExit("--steps must be >= 1")
+    save_every = args.save_every or max(1, total_steps // 10)
+    val_every = args.val_every or save_every
+    if cfg.batch_size % world:
+        raise SystemExit(f"batch size {cfg.batch_size} is not divisible by {world} DDP ranks")
+    per_rank_batch = cfg.batch_size // world
+
+    train_ds, val_ds, stats, spec, data_hash, train_ids, val_ids = load_data(args, cfg)
+    if resume_state is not None:
+        saved_meta = ckpt.read_json(last / ckpt.TRAIN_META_FILE) if (last / ckpt.TRAIN_META_FILE).is_file() else {}
+        if saved_meta.get("dataset_hash") not in (None, data_hash) and is_main:
+            print(f"warning: --resume with a different dataset (hash {data_hash} vs "
+                  f"{saved_meta.get('dataset_hash')} in {last / ckpt.TRAIN_META_FILE})", file=sys.stderr)
+    start_step = resume_state["step"] if resume_state else 0
+    seed_everything(args.seed, start_step, rank)
+
+    policy = POLICY_REGISTRY[args.policy](cfg, spec, stats, preset=preset)
+    if resume_state is not None:
+        TorchPolicy.load(last, expected_spec=spec)  # checks task and spec, with clear errors
+        ckpt.load_state_dict_strict(policy, last / TRAIN_STATE_DIR / ckpt.MODEL_FILE)
+    policy.to(device)
+    ema = None
+    if cfg.ema_decay is not None:
+        ema = EMA(policy, cfg.ema_decay)
+        if resume_state is not None:
+            ckpt.load_state_dict_strict(ema.module, last / ckpt.MODEL_FILE)
+            ema.step = int(resume_state["ema_step"] or 0)
+    opt = make_optimizer(policy, cfg)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg.warmup_steps, total_steps))
+    if resume_state is not None:
+        load_optimizer_state(opt, ckpt.read_tensors(last / TRAIN_STATE_DIR / "optimizer.safetensors"),
+                             resume_state["optimizer"])
+        sched.load_state_dict({**resume_state["scheduler"], "lr_lambdas": [None] * len(opt.param_groups)})
+    model = policy
+    if distributed:
+        model = torch.nn.parallel.DistributedDataParallel(
+            policy, device_ids=[device.index] if device.type == "cuda" else None)
+
+    # Data loaders
+    g = torch.Generator().manual_seed(int(np.random.SeedSequence([args.seed, start_step, 1]).generate_state(1)[0]))
+    if distributed:
+        sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
+                                     seed=args.seed + start_step, drop_last=True)
+    else:
+        sampler = RandomSampler(train_ds, generator=g)
+    loader = DataLoader(train_ds, batch_size=per_rank_batch, sampler=sampler, num_workers=args.num_workers,
+                        drop_last=len(train_ds) >= per_rank_batch * world, pin_memory=device.type == "cuda",
+                        persistent_workers=args.num_workers > 0)
+    val_batches = []
+    if val_ds is not None and is_main:
+        n = min(len(val_ds), args.val_batches * per_rank_batch)
+        idx = np.linspace(0, len(val_ds) - 1, n).round().astype(int).tolist()
+        val_loader = DataLoader(Subset(val_ds, idx), batch_size=per_rank_batch, shuffle=False)
+        val_batches = [to_device(b, device) for b in val_loader]
+        val_ds.close()
+
+    if is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        n_params = sum(p.numel() for p in policy.parameters())
+        print(f"{args.policy}/{preset}: {n_params / 1e6:.2f} M parameters on {device} x{world}; "
+              f"{len(train_ds)} training windows from episodes {train_ids[0]}..{train_ids[-1]}, "
+              f"{0 if val_ds is None else len(val_ds)} validation windows from {val_ids}; "
+              f"steps {start_step}..{total_steps}, batch {cfg.batch_size}", file=sys.stderr)
+    rows = read_curve(out / LOSS_CSV, up_to_step=start_step) if is_main and args.resume else []
+
+    def train_meta(step, train_loss, val_loss):
+        return {
+            "policy": args.policy, "preset": preset, "task": spec.task,
+            "dataset": os.path.abspath(args.dataset), "dataset_hash": data_hash,
+            "train_episodes": train_ids, "val_episodes": val_ids,
+            "step": step, "total_steps": total_steps, "seed": args.seed, "batch_size": cfg.batch_size,
+            "world_size": world, "device": str(device), "bf16": args.bf16,
+            "ema_decay": cfg.ema_decay, "train_loss": train_loss, "val_loss": val_loss,
+            "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "versions": ckpt.versions(),
+        }
+
+    progress = None
+    if is_main and not args.no_progress:
+        from tqdm import tqdm
+
+        progress = tqdm(total=total_steps, initial=start_step, desc=f"train {args.policy}", dynamic_ncols=True)
+    batches = infinite_batches(loader, sampler, epoch=start_step)
+    window_losses, window_norms, window_time = [], [], 0.0
+    train_loss = val_loss = None
+    step = start_step
+    policy.train()
+    while step < total_steps:
+        t_step = time.perf_counter()
+        batch = to_device(next(batches), device)
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=args.bf16):
+            loss, info = model(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip_norm > 0:
+            norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip_norm)
+        else:
+            norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), float("inf"))
+        opt.step()
+        sched.step()
+        if ema is not None:
+            ema.update(policy)
+        step += 1
+        window_time += time.perf_counter() - t_step  # data + training, without validation and saving
+        window_losses.append(info["loss"])
+        window_norms.append(float(norm))
+        if progress is not None:
+            progress.update(1)
+            progress.set_postfix(loss=f"{info['loss']:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}")
+        if not is_main:
+            continue
+        inference_policy = ema.module if ema is not None else policy
+        do_val = bool(val_batches) and (step % val_every == 0 or step == total_steps)
+        if do_val:
+            val_loss = validate(inference_policy, val_batches, seed=args.seed, bf16=args.bf16)
+            policy.train()
+        if step % args.log_every == 0 or do_val or step == total_steps:
+            train_loss = float(np.mean(window_losses))
+            rows.append({"step": step, "lr": f"{sched.get_last_lr()[0]:.6g}", "train_loss": f"{train_loss:.6g}",
+                         "val_loss": f"{val_loss:.6g}" if do_val else "",
+                         "grad_norm": f"{np.mean(window_norms):.4g}",
+                         "samples_per_s": f"{len(window_losses) * cfg.batch_size / max(window_time, 1e-9):.1f}"})
+            window_losses, window_norms, window_time = [], [], 0.0
+        if step % save_every == 0 or step == total_steps:
+            save_checkpoint(out, step, inference_policy, policy, opt, sched, ema,
+                            train_meta(step, train_loss, val_loss))
+            write_curve(out, rows)
+            policy.train()
+    if progress is not None:
+        progress.close()
+    train_ds.close()
+    if distributed:
+        dist.barrier()
+        dist.destroy_process_group()
+    if is_main:
+        print(f"done: step {step}, checkpoint {(out / 'last').resolve()}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

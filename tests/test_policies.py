@@ -1,0 +1,517 @@
+"""Tests of dipcom_drake.policies: rotations, normalizer, horizons, DIPCOM, Comp-ACT, checkpoints.
+
+Everything runs on the CPU with the ``tiny`` preset and an in-memory fake dataset that yields
+the dicts of the data contract.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from dipcom_drake.policies import (
+    POLICY_REGISTRY,
+    PRESETS,
+    CheckpointError,
+    CheckpointMismatchError,
+    CompactPolicy,
+    DipcomPolicy,
+    Horizons,
+    MinMaxNormalizer,
+    PolicySpec,
+    TorchPolicy,
+    load_policy,
+    make_config,
+    make_policy,
+)
+from dipcom_drake.policies.ema import EMA
+from dipcom_drake.policies.rotation import (
+    matrix_to_rotation_6d,
+    orthonormalize_rotation_6d,
+    rotation_6d_to_matrix,
+)
+
+POLICIES = sorted(POLICY_REGISTRY)
+
+
+# ---------------------------------------------------------------------------------------------
+# A small fake dataset with the data contract's keys, shapes and plausible magnitudes.
+
+
+def _random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=-2)
+
+
+def fake_samples(spec: PolicySpec, n: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """n samples (stacked) where the action chunk is a function of the observation."""
+    rng = np.random.default_rng(seed)
+    To, Tp, A = spec.To, spec.Tp, spec.n_arms
+    state = np.zeros((n, To, 10 * A))
+    wrench = np.zeros((n, To, 6 * A))
+    action = np.zeros((n, Tp, 16 * A))
+    for a in range(A):
+        pos = np.array([0.45, 0.2 * a, 0.1]) + rng.normal(0, 0.02, (n, 1, 3))
+        vel = rng.normal(0, 0.002, (n, 1, 3))
+        rot6 = matrix_to_rotation_6d(_random_rotations(rng, n))[:, None, :]
+        grip = 0.02 + rng.uniform(0, 0.01, (n, 1, 1))
+        force = rng.normal(0, 5.0, (n, 1, 3))
+        s = np.concatenate([pos + vel * np.arange(To)[None, :, None], np.repeat(rot6, To, 1),
+                            np.repeat(grip, To, 1)], axis=-1)
+        state[..., 10 * a: 10 * a + 10] = s
+        wrench[..., 6 * a: 6 * a + 3] = np.repeat(force, To, 1)
+        wrench[..., 6 * a + 3: 6 * a + 6] = 0.1 * np.repeat(force, To, 1)
+        k = np.arange(1, Tp + 1)[None, :, None]
+        stiff_t = np.where(force[..., 2:3] > 0, 800.0, 300.0) * np.ones((n, Tp, 3))
+        stiff_r = np.full((n, Tp, 3), 100.0)  # constant dimensions
+        action[..., 16 * a: 16 * a + 16] = np.concatenate(
+            [pos + vel * (To - 1 + k), np.repeat(rot6, Tp, 1), np.repeat(grip, Tp, 1), stiff_t, stiff_r], -1)
+    g = torch.Generator().manual_seed(seed)
+    out = {k: torch.rand(n, To, *spec.image_shape, generator=g) for k in spec.image_keys}
+    out["observation.state"] = torch.as_tensor(state, dtype=torch.float32)
+    out["observation.wrench"] = torch.as_tensor(wrench, dtype=torch.float32)
+    out["action"] = torch.as_tensor(action, dtype=torch.float32)
+    pad = torch.zeros(n, Tp, dtype=torch.bool)
+    pad[0, -2:] = True  # the first sample ends an episode
+    out["action_is_pad"] = pad
+    return out
+
+
+def stats_of(samples: dict[str, torch.Tensor]) -> dict[str, dict[str, np.ndarray]]:
+    out = {}
+    for key in ("observation.state", "observation.wrench", "action"):
+        x = samples[key].reshape(-1, samples[key].shape[-1]).double().numpy()
+        out[key] = {"min": x.min(0), "max": x.max(0), "mean": x.mean(0), "std": x.std(0)}
+    return out
+
+
+class FakeWindowDataset(torch.utils.data.Dataset):
+    """Yields single-sample dicts like dipcom_drake.data.sampler.WindowDataset."""
+
+    def __init__(self, spec: PolicySpec, n: int = 8, seed: int = 0):
+        self.spec = spec
+        self.samples = fake_samples(spec, n, seed)
+        self.episode_ids = list(range(n))
+
+    def __len__(self):
+        return next(iter(self.samples.values())).shape[0]
+
+    def __getitem__(self, i):
+        return {k: v[i] for k, v in self.samples.items()}
+
+
+def tiny_spec(task="fake_task", arms=("r1",), cameras=("wrist",), hw=(32, 32), preset="tiny") -> PolicySpec:
+    h = make_config("dipcom", preset).horizons
+    return PolicySpec.make(task=task, arms=arms, cameras=cameras, image_shape=(3, *hw), To=h.To, Tp=h.Tp)
+
+
+def observation(samples):
+    return {k: v for k, v in samples.items() if k.startswith("observation.")}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny models run best on one thread, and do not stall when other jobs share the cores."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return tiny_spec()
+
+
+@pytest.fixture(scope="module")
+def data(spec):
+    return fake_samples(spec, 8, seed=0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Rotations
+
+
+def _rz(deg):
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_rotation_6d_column_convention_numpy_and_torch():
+    R = _rz(90)
+    expected = np.array([0.0, 1.0, 0.0, -1.0, 0.0, 0.0])
+    np.testing.assert_allclose(matrix_to_rotation_6d(R), expected, atol=1e-12)
+    t = matrix_to_rotation_6d(torch.tensor(R, dtype=torch.float32))
+    assert isinstance(t, torch.Tensor) and t.dtype == torch.float32
+    torch.testing.assert_close(t, torch.tensor(expected, dtype=torch.float32), atol=1e-6, rtol=0)
+    # Columns, not rows (pytorch3d's convention would give [0, -1, 0, 1, 0, 0] here).
+    assert not np.allclose(matrix_to_rotation_6d(R), np.concatenate([R[0], R[1]]))
+    np.testing.assert_allclose(rotation_6d_to_matrix(expected), R, atol=1e-12)
+    # Identity and a rotation about x.
+    np.testing.assert_allclose(matrix_to_rotation_6d(np.eye(3)), [1, 0, 0, 0, 1, 0])
+    Rx = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=float)  # Rx(90 deg)
+    np.testing.assert_allclose(matrix_to_rotation_6d(Rx), [1, 0, 0, 0, 0, 1])
+
+
+def test_rotation_round_trips_batched():
+    rng = np.random.default_rng(1)
+    R = _random_rotations(rng, 20).reshape(4, 5, 3, 3)
+    r6 = matrix_to_rotation_6d(R)
+    assert r6.shape == (4, 5, 6)
+    np.testing.assert_allclose(rotation_6d_to_matrix(r6), R, atol=1e-12)
+    Rt = torch.tensor(R, dtype=torch.float64)
+    torch.testing.assert_close(rotation_6d_to_matrix(matrix_to_rotation_6d(Rt)), Rt)
+    Rf = torch.tensor(R, dtype=torch.float32)
+    torch.testing.assert_close(rotation_6d_to_matrix(matrix_to_rotation_6d(Rf)), Rf, atol=1e-5, rtol=0)
+
+
+def test_gram_schmidt_decoding_and_orthonormalize():
+    rng = np.random.default_rng(2)
+    raw = rng.normal(size=(50, 6)) * 3
+    R = rotation_6d_to_matrix(raw)
+    np.testing.assert_allclose(R.swapaxes(-1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    # b1 is the normalized first vector; b2 lies in the plane of a1, a2.
+    np.testing.assert_allclose(R[:, :, 0], raw[:, :3] / np.linalg.norm(raw[:, :3], axis=1, keepdims=True))
+    np.testing.assert_allclose(np.einsum("ni,ni->n", np.cross(raw[:, :3], raw[:, 3:]), R[:, :, 1]), 0, atol=1e-9)
+    o = orthonormalize_rotation_6d(raw)
+    np.testing.assert_allclose(orthonormalize_rotation_6d(o), o, atol=1e-12)
+    ot = orthonormalize_rotation_6d(torch.tensor(raw))
+    np.testing.assert_allclose(ot.numpy(), o, atol=1e-12)
+    before = raw.copy()
+    rotation_6d_to_matrix(raw)
+    np.testing.assert_array_equal(raw, before)  # inputs are not modified
+    with pytest.raises(ValueError):
+        rotation_6d_to_matrix(np.zeros(5))
+
+
+# ---------------------------------------------------------------------------------------------
+# Normalizer, horizons, configs
+
+
+def test_normalizer_round_trip_and_constant_dims():
+    x = torch.tensor([[0.0, 5.0, -2.0], [10.0, 5.0, 2.0], [2.5, 5.0, 0.0]])
+    stats = {"v": {"min": x.min(0).values.numpy(), "max": x.max(0).values.numpy(),
+                   "mean": x.mean(0).numpy(), "std": x.std(0).numpy()}}
+    norm = MinMaxNormalizer(stats)
+    y = norm.normalize("v", x)
+    torch.testing.assert_close(y, torch.tensor([[-1.0, 0.0, -1.0], [1.0, 0.0, 1.0], [-0.5, 0.0, 0.0]]))
+    torch.testing.assert_close(norm.unnormalize("v", y), x)
+    # A constant dimension maps to 0 for any input and back to the constant.
+    assert torch.all(norm.normalize("v", torch.tensor([[1.0, 123.0, 0.0]]))[:, 1] == 0)
+    assert torch.all(norm.unnormalize("v", torch.tensor([[0.3, -0.7, 0.2]]))[:, 1] == 5.0)
+    # Buffers are not in the state dict; statistics round trip through tensors.
+    assert norm.state_dict() == {}
+    again = MinMaxNormalizer(MinMaxNormalizer.stats_from_tensors(norm.stats_tensors()))
+    torch.testing.assert_close(again.normalize("v", x), y)
+    batch = {"v": x, "other": torch.ones(2)}
+    out = norm.normalize_batch(batch)
+    assert out["other"] is batch["other"] and batch["v"] is x
+    with pytest.raises(KeyError, match="missing"):
+        MinMaxNormalizer(stats, keys=("v", "w"))
+
+
+def test_horizons_validation():
+    h = Horizons()
+    assert (h.To, h.Tp, h.Ta) == (2, 48, 8)
+    with pytest.raises(ValueError, match="Ta"):
+        Horizons(To=2, Tp=8, Ta=9)
+    with pytest.raises(ValueError, match="To"):
+        Horizons(To=0)
+    with pytest.raises(ValueError, match="Ta"):
+        Horizons(Ta=0)
+    with pytest.raises(TypeError):
+        Horizons(To=2.0)
+
+
+def test_config_validation_and_overrides():
+    cfg = make_config("dipcom", "cpu", Ta=4, num_inference_steps=16)
+    assert cfg.horizons == Horizons(To=2, Tp=48, Ta=4) and cfg.num_inference_steps == 16
+    with pytest.raises(ValueError, match="actions_per_token"):
+        make_config("dipcom", "cpu", actions_per_token=5)
+    with pytest.raises(ValueError, match="unknown override"):
+        make_config("compact", "cpu", no_such_field=1)
+    with pytest.raises(ValueError, match="prediction_type"):
+        make_config("dipcom", "tiny", prediction_type="v_prediction")
+    with pytest.raises(KeyError, match="preset"):
+        make_config("dipcom", "huge")
+    with pytest.raises(KeyError, match="unknown policy"):
+        make_config("nope")
+    # JSON round trip is strict and exact.
+    d = json.loads(json.dumps(cfg.to_dict()))
+    assert type(cfg).from_dict(d) == cfg
+    with pytest.raises(ValueError, match="unknown field"):
+        type(cfg).from_dict({**d, "extra": 1})
+
+
+def test_spec_validation():
+    with pytest.raises(ValueError, match="action_dim"):
+        PolicySpec(task="t", arms=("r1",), cameras=("c",), image_shape=(3, 8, 8), state_dim=10,
+                   wrench_dim=6, action_dim=32, To=2, Tp=8)
+    two = PolicySpec.make("t", ("r1", "r2"), ("c",), (3, 8, 8), To=2, Tp=8)
+    assert (two.state_dim, two.wrench_dim, two.action_dim) == (20, 12, 32)
+    assert PolicySpec.from_dict(json.loads(json.dumps(two.to_dict()))) == two
+
+
+@pytest.mark.parametrize("name", POLICIES)
+@pytest.mark.parametrize("preset", ["tiny", "cpu", "paper"])
+def test_every_preset_builds(name, preset):
+    cfg = make_config(name, preset)
+    spec = PolicySpec.make("t", ("r1",), ("wrist",), (3, 96, 96), To=cfg.horizons.To, Tp=cfg.horizons.Tp)
+    policy = make_policy(name, spec, preset, stats_of(fake_samples(spec, 2)))
+    n = sum(p.numel() for p in policy.parameters())
+    assert n > 0
+    if preset == "cpu":
+        cnn = policy.model.tokenizer.image_encoders[0].backbone
+        assert 0.2e6 < sum(p.numel() for p in cnn.parameters()) < 0.35e6
+    if preset == "paper":
+        assert cfg.backbone == "resnet18" and cfg.d_model == 256 and cfg.horizons.Tp == 48
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in policy.modules())
+
+
+def test_make_policy_checks_spec_against_config(data):
+    spec48 = PolicySpec.make("t", ("r1",), ("wrist",), (3, 32, 32), To=2, Tp=48)
+    with pytest.raises(ValueError, match="horizons"):
+        make_policy("dipcom", spec48, "tiny", stats_of(data))
+    small = PolicySpec.make("t", ("r1",), ("wrist",), (3, 16, 16), To=2, Tp=8)
+    with pytest.raises(ValueError, match="crop_shape"):
+        make_policy("dipcom", small, "tiny", stats_of(data), resize_shape=None)
+    with pytest.raises(ValueError, match="stats"):
+        make_policy("dipcom", small, "tiny")
+
+
+def test_policies_do_not_import_pydrake():
+    root = pathlib.Path(__file__).resolve().parents[1] / "dipcom_drake"
+    files = list((root / "policies").rglob("*.py")) + [root / "train.py"]
+    pattern = re.compile(r"^\s*(import|from)\s+pydrake", re.MULTILINE)
+    for f in files:
+        if f.exists() and not f.name.startswith("scripted"):
+            assert not pattern.search(f.read_text()), f"{f} imports pydrake"
+    code = ("import sys, dipcom_drake.policies, dipcom_drake.policies.bench, dipcom_drake.train; "
+            "bad = [m for m in sys.modules if m.startswith('pydrake')]; assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=root.parent)
+
+
+# ---------------------------------------------------------------------------------------------
+# Policies
+
+
+def _train(policy, data, steps, lr=3e-3):
+    opt = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=0.0)
+    policy.train()
+    losses = []
+    for _ in range(steps):
+        loss, info = policy.compute_loss(data)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(info["loss"])
+    policy.eval()
+    return losses
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_policy_overfits_tiny_dataset(name, spec, data):
+    torch.manual_seed(0)
+    policy = make_policy(name, spec, "tiny", stats_of(data))
+    losses = _train(policy, data, steps=250)
+    first, last = np.mean(losses[:5]), np.mean(losses[-10:])
+    assert last < first / 10, f"{name}: loss {first:.4f} -> {last:.4f}"
+    # The predicted chunk follows the data (positions within a few cm, valid rotations).
+    chunk = policy.predict_action_chunk(observation(data), generator=torch.Generator().manual_seed(0))
+    assert chunk.shape == data["action"].shape
+    assert (chunk[..., :3] - data["action"][..., :3]).abs().mean() < 0.02
+    R = rotation_6d_to_matrix(chunk[..., 3:9])
+    torch.testing.assert_close(R.transpose(-1, -2) @ R, torch.eye(3).expand_as(R), atol=1e-5, rtol=0)
+    assert torch.all(chunk[..., 13:16] == 100.0)  # constant stiffness dims come back exactly
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_save_load_bit_identical(name, spec, data, tmp_path):
+    torch.manual_seed(1)
+    policy = make_policy(name, spec, "tiny", stats_of(data))
+    _train(policy, data, steps=3)
+    obs = observation(data)
+    noise = torch.randn(8, spec.Tp, spec.action_dim, generator=torch.Generator().manual_seed(3))
+    before = policy.predict_action_chunk(obs, noise=noise)
+    policy.save(tmp_path / "ckpt", train_meta={"steps": 3})
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == [
+        "config.json", "model.safetensors", "normalizer.safetensors", "train_meta.json"]
+    loaded = type(policy).load(tmp_path / "ckpt", expected_task=spec.task, expected_spec=spec)
+    assert not loaded.training
+    assert torch.equal(loaded.predict_action_chunk(obs, noise=noise), before)
+    generic = load_policy(tmp_path / "ckpt")
+    assert type(generic) is type(policy)
+    assert torch.equal(generic.predict_action_chunk(obs, noise=noise), before)
+    meta = json.loads((tmp_path / "ckpt" / "config.json").read_text())
+    assert meta["policy"] == name and meta["preset"] == "tiny" and meta["task"] == spec.task
+    assert meta["spec"]["cameras"] == ["wrist"] and meta["spec"]["image_shape"] == [3, 32, 32]
+
+
+def test_load_refuses_other_task_spec_or_policy(spec, data, tmp_path):
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data))
+    d = policy.save(tmp_path / "ckpt")
+    with pytest.raises(CheckpointMismatchError, match=r"config\.json: field 'spec\.task' is 'fake_task', expected task 'grinding'"):
+        load_policy(d, expected_task="grinding")
+    other = tiny_spec(cameras=("front",))
+    with pytest.raises(CheckpointMismatchError, match=r"config\.json: field 'spec\.cameras' is \('wrist',\), expected \('front',\)"):
+        load_policy(d, expected_spec=other)
+    with pytest.raises(CheckpointMismatchError, match="spec.arms"):
+        load_policy(d, expected_spec={"arms": ("r1", "r2")})
+    with pytest.raises(CheckpointMismatchError, match=r"field 'policy' is 'dipcom' but CompactPolicy\.load expects 'compact'"):
+        CompactPolicy.load(d)
+    (d / "normalizer.safetensors").unlink()
+    with pytest.raises(CheckpointError, match="missing normalizer.safetensors"):
+        load_policy(d)
+    with pytest.raises(CheckpointError, match="no such checkpoint directory"):
+        load_policy(tmp_path / "nothing")
+
+
+def test_load_refuses_weights_of_another_model(spec, data, tmp_path):
+    small = make_policy("dipcom", spec, "tiny", stats_of(data)).save(tmp_path / "a")
+    big = make_policy("dipcom", spec, "tiny", stats_of(data), d_model=64).save(tmp_path / "b")
+    (small / "model.safetensors").write_bytes((big / "model.safetensors").read_bytes())
+    with pytest.raises(CheckpointError, match=r"model\.safetensors: tensor shapes differ"):
+        load_policy(small)
+    cfg = json.loads((big / "config.json").read_text())
+    cfg["config"]["n_decoder_layers"] = 2
+    (big / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match=r"model\.safetensors: weights do not fit.*missing \['model\.decoder\.layers\.1"):
+        load_policy(big)
+    cfg["config"]["bogus"] = 1
+    (big / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match=r"config\.json: field 'config' is invalid.*bogus"):
+        load_policy(big)
+
+
+def test_ddim_deterministic_with_fixed_noise_or_generator(spec, data):
+    torch.manual_seed(2)
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data)).eval()
+    obs = observation(data)
+    noise = torch.randn(8, spec.Tp, spec.action_dim, generator=torch.Generator().manual_seed(0))
+    a = policy.predict_action_chunk(obs, noise=noise)
+    b = policy.predict_action_chunk(obs, noise=noise.clone())
+    assert torch.equal(a, b)
+    g1 = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(5))
+    g2 = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(5))
+    g3 = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(6))
+    assert torch.equal(g1, g2) and not torch.equal(g1, g3)
+    c = policy.predict_action_chunk(obs, noise=noise, num_inference_steps=2)
+    assert c.shape == a.shape and not torch.equal(a, c)
+    with pytest.raises(ValueError, match="noise"):
+        policy.predict_action_chunk(obs, noise=noise[:, :4])
+
+
+def test_dipcom_epsilon_prediction_trains(spec, data):
+    torch.manual_seed(0)
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data), prediction_type="epsilon")
+    losses = _train(policy, data, steps=30)
+    assert np.mean(losses[-5:]) < np.mean(losses[:5])
+    assert torch.isfinite(policy.predict_action_chunk(observation(data))).all()
+
+
+def test_observation_encoded_once_per_chunk(spec, data):
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data)).eval()
+    calls = {"tokenizer": 0, "decoder": 0}
+    for name in calls:
+        getattr(policy.model, name).register_forward_hook(lambda *a, n=name: calls.__setitem__(n, calls[n] + 1))
+    policy.predict_action_chunk(observation(data), num_inference_steps=5)
+    assert calls == {"tokenizer": 1, "decoder": 5}
+
+
+def test_dipcom_causal_decoder(spec, data):
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data)).eval()
+    m = policy.model
+    with torch.no_grad():
+        memory = m.encode(policy.prepare_observation(observation(data)))
+        x = torch.randn(8, spec.Tp, spec.action_dim)
+        y = x.clone()
+        y[:, -2:] += 1.0  # change only the last decoder token (2 actions per token)
+        t = torch.full((8,), 7)
+        a, b = m.denoise(x, t, memory), m.denoise(y, t, memory)
+    assert torch.equal(a[:, :-2], b[:, :-2]) and not torch.equal(a[:, -2:], b[:, -2:])
+
+
+def test_compact_is_deterministic_and_masks_padding(spec, data):
+    policy = make_policy("compact", spec, "tiny", stats_of(data)).eval()
+    obs = observation(data)
+    assert torch.equal(policy.predict_action_chunk(obs), policy.predict_action_chunk(obs))
+    # Padded actions do not change the loss (given the same latent noise).
+    changed = dict(data)
+    changed["action"] = data["action"].clone()
+    changed["action"][0, -2:] += 10.0
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    l1 = policy.compute_loss(data, generator=g())[1]["l1"]
+    l2 = policy.compute_loss(changed, generator=g())[1]["l1"]
+    assert l1 == pytest.approx(l2, abs=1e-6)
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_two_arms_two_cameras_through_a_dataloader(name):
+    spec = tiny_spec(arms=("r1", "r2"), cameras=("front", "wrist_r1"), hw=(40, 36))
+    ds = FakeWindowDataset(spec, n=6)
+    policy = make_policy(name, spec, "tiny", stats_of(ds.samples))
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=True)))
+    loss, info = policy.compute_loss(batch)
+    loss.backward()
+    assert math.isfinite(info["loss"])
+    policy.eval()
+    obs = {k: v.numpy() for k, v in observation(batch).items()}  # numpy inputs are accepted
+    chunk = policy.predict_action_chunk(obs)
+    assert chunk.shape == (4, spec.Tp, 32)
+    R = rotation_6d_to_matrix(chunk.unflatten(-1, (2, 16))[..., 3:9])
+    torch.testing.assert_close(torch.linalg.det(R), torch.ones(R.shape[:-2]), atol=1e-5, rtol=0)
+
+
+def test_observation_checks(spec, data):
+    policy = make_policy("compact", spec, "tiny", stats_of(data)).eval()
+    obs = observation(data)
+    with pytest.raises(KeyError, match="observation.images.wrist"):
+        policy.predict_action_chunk({k: v for k, v in obs.items() if "images" not in k})
+    with pytest.raises(ValueError, match="observation.state"):
+        policy.predict_action_chunk({**obs, "observation.state": obs["observation.state"][:, :1]})
+
+
+def test_policy_interface_and_registry():
+    assert POLICY_REGISTRY == {"dipcom": DipcomPolicy, "compact": CompactPolicy}
+    assert set(PRESETS["dipcom"]) == set(PRESETS["compact"]) == {"tiny", "cpu", "paper"}
+    for cls in POLICY_REGISTRY.values():
+        assert issubclass(cls, TorchPolicy)
+        for method in ("reset", "predict_action_chunk", "compute_loss", "save", "load"):
+            assert callable(getattr(cls, method))
+
+
+def test_ema():
+    model = torch.nn.Linear(2, 1)
+    ema = EMA(model, decay=0.5)
+    with torch.no_grad():
+        model.weight.fill_(1.0)
+    ema.update(model)  # warm-up: decay min(0.5, 1/10) = 0.1
+    w0 = ema.module.weight.detach().clone()
+    assert ema.current_decay() == pytest.approx(2 / 11)
+    assert not ema.module.weight.requires_grad
+    ema.update(model)
+    assert torch.all((ema.module.weight - 1).abs() < (w0 - 1).abs() + 1e-12)
+
+
+def test_bench_smoke():
+    from dipcom_drake.policies.bench import benchmark_policy, synthetic_spec
+
+    r = benchmark_policy("dipcom", "tiny", spec=synthetic_spec(To=2, Tp=8, image_hw=(32, 32)),
+                         reps=3, warmup=1, train_steps=2, train_batch_size=4)
+    assert r.latency_median_ms > 0 and r.latency_p95_ms >= r.latency_median_ms
+    assert r.train_samples_per_s > 0 and r.num_inference_steps == 5

@@ -1,0 +1,109 @@
+"""Tests of the training CLI (python -m dipcom_drake.train) on a tiny synthetic HDF5 dataset."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+
+import pytest
+import torch
+
+pytest.importorskip("dipcom_drake.data.sampler", reason="dipcom_drake.data (sampler, writer) not available")
+
+from dipcom_drake import train  # noqa: E402
+from dipcom_drake.data.schema import DatasetSpec  # noqa: E402
+from dipcom_drake.data.synthetic import make_synthetic_dataset  # noqa: E402
+from dipcom_drake.policies import CheckpointMismatchError, load_policy  # noqa: E402
+from dipcom_drake.policies.checkpoint import read_tensors  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny models run best on one thread, and do not stall when other jobs share the cores."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    spec = DatasetSpec(task="test_task", arms=("r1",), cameras=("wrist",), image_shape=(32, 32))
+    path = tmp_path_factory.mktemp("data") / "tiny.h5"
+    return make_synthetic_dataset(path, spec, n_episodes=3, T=20, seed=0)
+
+
+def _rows(out):
+    with open(out / "loss.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("policy", ["dipcom", "compact"])
+def test_train_cli_writes_checkpoints_and_resumes(policy, dataset, tmp_path):
+    out = tmp_path / "run"
+    common = ["--policy", policy, "--dataset", str(dataset), "--out", str(out), "--preset", "tiny",
+              "--batch", "4", "--save-every", "3", "--log-every", "2", "--val-batches", "2",
+              "--device", "cpu", "--seed", "1", "--no-progress", "--threads", "1"]
+    assert train.main(common + ["--steps", "6"]) == 0
+    assert os.readlink(out / "last") == os.path.join("checkpoints", "step_000006")
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_000003", "step_000006"]
+    assert not (out / "checkpoints" / "step_000003" / "train_state").exists()  # only the newest keeps it
+    assert (out / "last" / "train_state" / "optimizer.safetensors").is_file()
+    assert (out / "loss.png").stat().st_size > 1000
+    rows = _rows(out)
+    assert [int(r["step"]) for r in rows] == [2, 3, 4, 6]
+    assert all(float(r["train_loss"]) > 0 for r in rows)
+    assert rows[1]["val_loss"] and rows[3]["val_loss"]  # validation at each checkpoint
+    meta = json.loads((out / "last" / "train_meta.json").read_text())
+    assert meta["step"] == 6 and meta["seed"] == 1 and meta["task"] == "test_task"
+    assert meta["train_episodes"] == [0, 1] and meta["val_episodes"] == [2]
+    assert len(meta["dataset_hash"]) == 32 and "torch" in meta["versions"]
+
+    # --resume continues the step count, the optimizer state and the loss curve.
+    assert train.main(common + ["--steps", "9", "--resume"]) == 0
+    assert os.readlink(out / "last") == os.path.join("checkpoints", "step_000009")
+    assert json.loads((out / "last" / "train_meta.json").read_text())["step"] == 9
+    state = json.loads((out / "last" / "train_state" / "state.json").read_text())
+    assert state["step"] == 9 and state["scheduler"]["last_epoch"] == 9
+    opt = read_tensors(out / "last" / "train_state" / "optimizer.safetensors")
+    assert float(opt["state.0.step"]) == 9.0
+    assert [int(r["step"]) for r in _rows(out)] == [2, 3, 4, 6, 8, 9]
+
+    # The checkpoint loads for its task and refuses another.
+    p = load_policy(out / "last", expected_task="test_task")
+    obs = {"observation.images.wrist": torch.rand(1, 2, 3, 32, 32),
+           "observation.state": torch.zeros(1, 2, 10), "observation.wrench": torch.zeros(1, 2, 6)}
+    assert p.predict_action_chunk(obs).shape == (1, 8, 16)
+    with pytest.raises(CheckpointMismatchError, match="spec.task"):
+        load_policy(out / "last", expected_task="grinding")
+
+
+def test_resume_without_checkpoint_fails_clearly(dataset, tmp_path):
+    with pytest.raises(SystemExit, match="no checkpoint"):
+        train.main(["--policy", "dipcom", "--dataset", str(dataset), "--out", str(tmp_path / "none"),
+                    "--preset", "tiny", "--resume", "--no-progress"])
+
+
+def test_too_many_validation_episodes(dataset, tmp_path):
+    with pytest.raises(SystemExit, match="val-episodes"):
+        train.main(["--policy", "compact", "--dataset", str(dataset), "--out", str(tmp_path / "x"),
+                    "--preset", "tiny", "--val-episodes", "3", "--no-progress"])
+
+
+def test_every_flag_is_documented():
+    parser = train.build_parser()
+    for action in parser._actions:
+        if action.option_strings and action.dest != "help":
+            assert action.help, f"{action.option_strings} has no help text"
+    text = parser.format_help()
+    for flag in ("--policy", "--dataset", "--out", "--preset", "--steps", "--batch", "--device",
+                 "--resume", "--seed", "--val-episodes", "--num-workers", "--lr", "--bf16"):
+        assert flag in text
+
+
+def test_lr_schedule():
+    f = [train.lr_factor(s, warmup=10, total=110) for s in range(111)]
+    assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
+    assert f[10] == pytest.approx(1.0) and f[60] == pytest.approx(0.5) and f[110] == pytest.approx(0.0)
+    assert all(a >= b for a, b in zip(f[10:], f[11:]))
