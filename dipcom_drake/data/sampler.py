@@ -1,0 +1,158 @@
+"""WindowDataset: training windows (To observation steps, Tp action steps) from one dataset.
+
+For every step t of every selected episode (length T), one sample:
+
+    observation steps   t-To+1 ... t-1  t            indices below 0 repeat step 0
+    action steps                        t  t+1 ... t+Tp-1   indices above T-1 repeat step T-1
+                                                            and are flagged in action_is_pad
+
+    observation.images.<camera>  float32 (To, 3, H, W) in [0, 1]
+    observation.state            float32 (To, 10 * n_arms)  per arm pose 9, gripper width 1
+    observation.wrench           float32 (To, 6 * n_arms)   per arm force 3, torque 3
+    action                       float32 (Tp, 16 * n_arms)  per arm pose 9, gripper 1, stiffness 6
+    action_is_pad                bool    (Tp,)
+    episode_index, frame_index   int64   ()                 which episode k and step t
+
+Low-dimensional arrays are read once and kept in memory; images are read lazily, one slice of
+To frames per sample, from an HDF5 handle opened per process (so DataLoader workers started
+by fork or spawn each open their own).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Sequence
+
+import cv2
+import h5py
+import numpy as np
+import torch
+
+from dipcom_drake.data.reader import ACTION_KEY, STATE_KEY, WRENCH_KEY, DatasetReader
+from dipcom_drake.data.schema import DatasetError, DatasetSpec, episode_group_name
+
+IMAGE_KEY_PREFIX = "observation.images."
+
+
+class WindowDataset(torch.utils.data.Dataset):
+    """One sample per step of the selected episodes; see the module docstring for the layout.
+
+    episodes: episode ids to use (default all); failed episodes among them are dropped unless
+    include_failed. image_size: (height, width) or an int to resize frames to with cv2
+    (default: the stored resolution).
+    """
+
+    def __init__(self, path: str | os.PathLike, To: int = 2, Tp: int = 48,
+                 episodes: Sequence[int] | None = None,
+                 image_size: int | Sequence[int] | None = None,
+                 include_failed: bool = False, expected_spec: DatasetSpec | None = None):
+        if int(To) < 1 or int(Tp) < 1:
+            raise ValueError(f"To and Tp must be >= 1, got To={To}, Tp={Tp}")
+        self.path = os.fspath(path)
+        self.To, self.Tp = int(To), int(Tp)
+        with DatasetReader(self.path, expected_spec=expected_spec) as reader:
+            self.spec = reader.spec
+            self.episode_ids = reader.select(episodes, include_failed=include_failed)
+            if not self.episode_ids:
+                raise DatasetError(self.path, "no episodes selected (all failed or none given)")
+            lowdim = [reader.load_lowdim(k) for k in self.episode_ids]
+        self._state = [d[STATE_KEY].astype(np.float32) for d in lowdim]
+        self._wrench = [d[WRENCH_KEY].astype(np.float32) for d in lowdim]
+        self._action = [d[ACTION_KEY].astype(np.float32) for d in lowdim]
+        self.episode_lengths = [len(a) for a in self._action]
+        self._starts = np.cumsum([0] + self.episode_lengths)
+        stored = self.spec.image_shape
+        if image_size is None:
+            self.image_size = tuple(stored)
+        elif np.isscalar(image_size):
+            self.image_size = (int(image_size), int(image_size))
+        else:
+            self.image_size = tuple(int(v) for v in image_size)
+        if len(self.image_size) != 2 or min(self.image_size) < 1:
+            raise ValueError(f"image_size must be (height, width) > 0, got {image_size}")
+        self._resize = self.image_size != tuple(stored)
+        self._h5: h5py.File | None = None
+        self._h5_pid: int | None = None
+        self._image_datasets: dict[tuple[int, str], h5py.Dataset] = {}
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """(episode id k, step t) of sample `index`."""
+        position, t = self._locate(index)
+        return self.episode_ids[position], t
+
+    def _locate(self, index: int) -> tuple[int, int]:
+        if not 0 <= index < len(self):
+            raise IndexError(f"sample {index} out of range [0, {len(self)})")
+        position = int(np.searchsorted(self._starts, index, side="right")) - 1
+        return position, int(index - self._starts[position])
+
+    def window_indices(self, length: int, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(observation step indices (To,), action step indices (Tp,), action_is_pad (Tp,))."""
+        obs_steps = np.maximum(np.arange(t - self.To + 1, t + 1), 0)
+        action_steps = np.arange(t, t + self.Tp)
+        is_pad = action_steps > length - 1
+        return obs_steps, np.minimum(action_steps, length - 1), is_pad
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        index = int(index)
+        if index < 0:
+            index += len(self)
+        position, t = self._locate(index)
+        k = self.episode_ids[position]
+        obs_steps, action_steps, is_pad = self.window_indices(self.episode_lengths[position], t)
+        sample = {}
+        for camera in self.spec.cameras:
+            frames = self._frames(k, camera, obs_steps)  # (To, H, W, 3) uint8
+            # numpy, not torch: torch's elementwise kernels on a few threads stall here.
+            sample[IMAGE_KEY_PREFIX + camera] = torch.from_numpy(
+                np.divide(frames.transpose(0, 3, 1, 2), np.float32(255.0), dtype=np.float32))
+        sample["observation.state"] = torch.from_numpy(self._state[position][obs_steps])
+        sample["observation.wrench"] = torch.from_numpy(self._wrench[position][obs_steps])
+        sample["action"] = torch.from_numpy(self._action[position][action_steps])
+        sample["action_is_pad"] = torch.from_numpy(is_pad)
+        sample["episode_index"] = torch.tensor(k, dtype=torch.int64)
+        sample["frame_index"] = torch.tensor(t, dtype=torch.int64)
+        return sample
+
+    # Lazy images ------------------------------------------------------------------------------
+    def _frames(self, k: int, camera: str, steps: np.ndarray) -> np.ndarray:
+        dataset = self._image_dataset(k, camera)
+        first, last = int(steps[0]), int(steps[-1])
+        try:
+            block = dataset[first:last + 1]
+        except OSError as e:
+            raise DatasetError(self.path, f"cannot read episode {k} camera {camera} "
+                                          f"steps {first}-{last}: {e}") from None
+        frames = block[steps - first]
+        if self._resize:
+            height, width = self.image_size
+            shrink = height < frames.shape[1] or width < frames.shape[2]
+            interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+            frames = np.stack([cv2.resize(f, (width, height), interpolation=interpolation)
+                               for f in frames])
+        return frames
+
+    def _image_dataset(self, k: int, camera: str) -> h5py.Dataset:
+        if self._h5 is None or self._h5_pid != os.getpid():
+            # First use in this process (a fresh worker, or a forked copy): open our own handle.
+            self._h5 = h5py.File(self.path, "r", locking="best-effort")
+            self._h5_pid = os.getpid()
+            self._image_datasets = {}
+        key = (k, camera)
+        if key not in self._image_datasets:
+            self._image_datasets[key] = \
+                self._h5["data"][episode_group_name(k)]["obs"][self.spec.image_key(camera)]
+        return self._image_datasets[key]
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state.update(_h5=None, _h5_pid=None, _image_datasets={})  # handles do not pickle
+        return state
+
+    def close(self) -> None:
+        if self._h5 is not None and self._h5_pid == os.getpid():
+            self._h5.close()
+        self._h5, self._h5_pid, self._image_datasets = None, None, {}
