@@ -1,8 +1,12 @@
-"""Simulate one task of the cell.
+"""Simulate one task of the cell and print its metrics.
 
     python -m dipcom_drake.simulate --task peg
-    python -m dipcom_drake.simulate --task grinding --duration 5 --no-meshcat --json out.json
-    python -m dipcom_drake.simulate --task eraser --graphviz diagrams/eraser.svg
+    python -m dipcom_drake.simulate --task grinding --policy scripted --style 1 --seed 3
+    python -m dipcom_drake.simulate --task eraser --duration 5 --no-meshcat --json out.json
+    python -m dipcom_drake.simulate --task peg --graphviz diagrams/peg.svg
+
+Policies: `scripted` (the task's scripted demonstrator), `hold` (arms hold their start pose), or
+a checkpoint directory / registered policy name (see README).
 """
 
 from __future__ import annotations
@@ -11,15 +15,16 @@ import argparse
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
+
+import numpy as np
 
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
 
 
 def write_graphviz(diagram, path: Path) -> None:
     """Writes the diagram as Graphviz: .dot as text, .svg/.png through `dot` when available."""
-    dot = diagram.GetGraphvizString(max_depth=2)
+    dot = diagram.GetGraphvizString(max_depth=1)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".dot":
         path.write_text(dot)
@@ -28,10 +33,25 @@ def write_graphviz(diagram, path: Path) -> None:
     try:
         subprocess.run(["dot", f"-T{fmt}", "-o", str(path)], input=dot.encode(), check=True)
     except FileNotFoundError:
-        import pydot
+        raise SystemExit(f"error: writing {path} needs Graphviz `dot` (apt-get install graphviz);"
+                         f" or give a .dot path")
 
-        (graph,) = pydot.graph_from_dot_data(dot)
-        graph.write(str(path), format=fmt)
+
+def write_video(frames: np.ndarray, path: Path, fps: float) -> None:
+    """MP4 (mp4v) of (T, H, W, 3) RGB frames, upscaled to at least 240 px for viewing."""
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = frames.shape[1:3]
+    scale = max(1, int(np.ceil(240 / h)))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                             (w * scale, h * scale))
+    if not writer.isOpened():
+        raise SystemExit(f"error: cannot write video {path}")
+    for frame in frames:
+        big = cv2.resize(frame, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+        writer.write(cv2.cvtColor(big, cv2.COLOR_RGB2BGR))
+    writer.release()
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -39,19 +59,42 @@ def parse_args(argv=None) -> argparse.Namespace:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg", help=f"task name ({', '.join(TASK_NAMES)}) or a "
                    "scenario YAML path (default: peg)")
+    p.add_argument("--policy", default="scripted",
+                   help="scripted | hold | a checkpoint directory (default: scripted)")
+    p.add_argument("--style", type=int, default=0,
+                   help="demonstrator style 0-2 for --policy scripted (default: 0)")
     p.add_argument("--duration", type=float, default=None,
-                   help="simulated seconds (default: 5 s)")
-    p.add_argument("--seed", type=int, default=None, help="random seed (default: scenario's)")
+                   help="simulated seconds (default: the scenario's episode duration)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="random seed: start pose, demonstrator, sensor noise (default: scenario's)")
     p.add_argument("--no-meshcat", action="store_true", help="do not start Meshcat")
-    p.add_argument("--no-cameras", action="store_true", help="leave the cameras out")
-    p.add_argument("--realtime", type=float, default=0.0,
-                   help="target real-time rate (0 = as fast as possible)")
-    p.add_argument("--json", type=Path, default=None, help="write a summary JSON here")
+    p.add_argument("--no-cameras", action="store_true",
+                   help="leave the cameras out (faster; policies that need images refuse this)")
+    p.add_argument("--json", type=Path, default=None, help="write the summary JSON here")
+    p.add_argument("--log", type=Path, default=None,
+                   help="write the time series (poses, wrenches, actions, task signals) as .npz")
+    p.add_argument("--video", type=Path, default=None, help="write an MP4 of --video-camera")
+    p.add_argument("--video-camera", default=None,
+                   help="camera for --video (default: the scenario's first camera)")
+    p.add_argument("--record-html", type=Path, default=None,
+                   help="save a Meshcat recording of the run as a self-contained HTML file")
     p.add_argument("--graphviz", type=Path, default=None,
                    help="write the diagram picture (.svg, .png or .dot) and exit")
     p.add_argument("--override", default=None,
                    help="YAML merged over the scenario, e.g. 'controller: {period: 0.002}'")
     return p.parse_args(argv)
+
+
+def make_action_source(policy: str, scenario, style: int, seed: int):
+    from dipcom_drake.rollout import expert_action_source
+
+    if policy == "hold":
+        return None
+    if policy == "scripted":
+        return expert_action_source(scenario, style, seed)
+    from dipcom_drake.policy_runner import learned_action_source
+
+    return learned_action_source(policy, scenario)
 
 
 def main(argv=None) -> int:
@@ -61,47 +104,75 @@ def main(argv=None) -> int:
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if args.seed is not None:
-        scenario.random_seed = args.seed
+    from dipcom_drake.tasks import TASKS
 
-    from pydrake.common import RandomGenerator
-    from pydrake.geometry import StartMeshcat
-    from pydrake.systems.analysis import Simulator
+    task = TASKS[scenario.task]
+    seed = scenario.random_seed if args.seed is None else args.seed
+    if args.policy == "scripted" and not 0 <= args.style < task.num_styles:
+        print(f"error: --style {args.style} outside 0..{task.num_styles - 1}", file=sys.stderr)
+        return 2
+    if args.policy == "scripted":
+        scenario = task.randomize(scenario, seed)
+    scenario.random_seed = seed
 
-    from dipcom_drake.cell import build_cell
-
-    meshcat = None
-    if not args.no_meshcat and args.graphviz is None:
-        meshcat = StartMeshcat()
-        print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    cell = build_cell(scenario, meshcat=meshcat, cameras=not args.no_cameras)
     if args.graphviz is not None:
+        from dipcom_drake.cell import build_cell
+
+        cell = build_cell(scenario, cameras=not args.no_cameras,
+                          action_source=make_action_source(args.policy, scenario, args.style, seed))
         write_graphviz(cell.diagram, args.graphviz)
         print(f"wrote {args.graphviz}")
         return 0
 
-    duration = args.duration if args.duration is not None else 5.0
-    simulator = Simulator(cell.diagram)
-    context = simulator.get_mutable_context()
-    cell.diagram.SetRandomContext(context, RandomGenerator(scenario.random_seed))
-    simulator.set_target_realtime_rate(args.realtime)
-    simulator.Initialize()
-    start = time.perf_counter()
-    simulator.AdvanceTo(duration)
-    wall = time.perf_counter() - start
-    summary = {
-        "task": scenario.task,
-        "policy": "hold",
-        "seed": scenario.random_seed,
-        "sim_time_s": duration,
-        "wall_time_s": wall,
-        "real_time_factor": duration / wall if wall > 0 else float("inf"),
-        "cameras": [] if args.no_cameras else scenario.camera_names,
-    }
-    print(json.dumps(summary, indent=2))
+    from dipcom_drake.rollout import run_episode, summary
+
+    meshcat = None
+    if not args.no_meshcat or args.record_html is not None:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    if meshcat is not None and args.record_html is not None:
+        meshcat.StartRecording(frames_per_second=30.0)
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        tqdm = None
+    duration = args.duration if args.duration is not None else scenario.task_config.episode_duration
+    bar = tqdm(total=int(round(duration * scenario.controller.action_rate)), unit="step",
+               desc=f"{scenario.task} {args.policy}", file=sys.stderr, leave=False) if tqdm else None
+    log = run_episode(scenario, make_action_source(args.policy, scenario, args.style, seed),
+                      duration=duration, cameras=not args.no_cameras,
+                      record_images=args.video is not None, meshcat=meshcat,
+                      progress=(lambda k, n: bar.update(1)) if bar else None,
+                      style=args.style, seed=seed, policy_name=args.policy)
+    if bar:
+        bar.close()
+    result = summary(log)
+    print(json.dumps(result, indent=2, default=float))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2))
+        args.json.write_text(json.dumps(result, indent=2, default=float))
+    if args.log is not None:
+        args.log.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {f"obs/{k}": v for k, v in log.obs.items() if not k.endswith(".rgb")}
+        arrays.update({f"signal/{k}": v for k, v in log.signals.items()})
+        np.savez_compressed(args.log, times=log.times, actions=log.actions, **arrays)
+    if args.video is not None:
+        camera = args.video_camera or scenario.camera_names[0]
+        key = f"{camera}.rgb"
+        if key not in log.obs:
+            print(f"error: no camera {camera!r} (cameras: {scenario.camera_names})",
+                  file=sys.stderr)
+            return 2
+        write_video(log.obs[key], args.video, scenario.controller.action_rate)
+        print(f"wrote {args.video}")
+    if meshcat is not None and args.record_html is not None:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        args.record_html.parent.mkdir(parents=True, exist_ok=True)
+        args.record_html.write_text(meshcat.StaticHtml())
+        print(f"wrote {args.record_html}")
     return 0
 
 

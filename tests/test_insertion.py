@@ -1,0 +1,46 @@
+"""Peg insertion: the success metric on constructed signals, and a short scripted episode."""
+
+import numpy as np
+import pytest
+
+from dipcom_drake.assets import PART_DIMENSIONS
+from dipcom_drake.rollout import expert_action_source, run_episode
+from dipcom_drake.scenario import load_scenario
+from dipcom_drake.tasks import TASKS
+from dipcom_drake.tasks.insertion import insertion_success
+
+DEPTH = PART_DIMENSIONS["hole_depth"]
+PEG = 0.02
+
+
+def _signals(depth_after_release, release_at=2.0, end=4.0):
+    t = np.arange(0.0, end, 1 / 30)
+    depth = np.where(t < release_at, np.minimum(t / release_at, 1.0) * DEPTH,
+                     depth_after_release)
+    width = np.where(t < release_at, 0.018, 0.05)
+    return t, depth, width
+
+
+def test_success_needs_insert_release_and_hold():
+    assert insertion_success(*_signals(DEPTH), PEG)["success"] == 1.0
+    # Pulled out again after the release.
+    assert insertion_success(*_signals(0.5 * DEPTH), PEG)["success"] == 0.0
+    # Never released.
+    t, depth, _ = _signals(DEPTH)
+    assert insertion_success(t, depth, np.full_like(t, 0.018), PEG)["success"] == 0.0
+    # Released, but less than 1 s before the end.
+    assert insertion_success(*_signals(DEPTH, release_at=3.5), PEG)["success"] == 0.0
+    # Only 80 % deep.
+    t, depth, width = _signals(DEPTH)
+    assert insertion_success(t, 0.8 * depth, width, PEG)["success"] == 0.0
+
+
+@pytest.mark.parametrize("task", ["peg", "peg_cuboid"])
+def test_short_scripted_insertion_makes_progress(task):
+    scenario = TASKS[task].randomize(load_scenario(task), seed=1)
+    log = run_episode(scenario, expert_action_source(scenario, style=0, seed=1), duration=4.0,
+                      cameras=False)
+    depth = log.signals["insertion_depth"][:, 0]
+    assert depth[0] < -0.02  # starts above the opening
+    assert depth.max() > 0.3 * DEPTH  # the peg went in
+    assert log.events["rejected_target"] == 0
