@@ -1,0 +1,95 @@
+"""Learned policies in the cell: PolicySystem -> TemporalEnsemble -> action interpolator.
+
+``learned_action_source(checkpoint, scenario)`` is an action source for
+:func:`dipcom_drake.cell.build_cell`:
+
+```
+ station ports ──► PolicySystem (every Ta steps) ──► TemporalEnsemble (every step) ──► action
+```
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from dipcom_drake.cell import initial_action
+from dipcom_drake.scenario import MODELS_DIR, Scenario
+from dipcom_drake.systems.policy_system import PolicySystem
+from dipcom_drake.systems.temporal_ensemble import TemporalEnsemble
+
+SHIPPED_POLICIES_DIR = MODELS_DIR / "policies"
+
+
+@dataclass
+class PolicyRunOptions:
+    # Query the policy every this many action steps (None: the policy's own Ta).
+    replan_steps: int | None = None
+    # Modelled inference delay [s]: a chunk is released this long after its observation.
+    delay: float = 0.0
+    # ACT's temporal-ensemble weight exp(-k i).
+    ensemble_k: float = 0.01
+    # Seed of the diffusion noise (None: torch's global generator).
+    noise_seed: int | None = 0
+
+
+def resolve_policy_path(policy: str, task: str) -> Path:
+    """A checkpoint directory, or a shipped name: "dipcom"/"compact" -> models/policies/<task>_<name>."""
+    path = Path(policy)
+    if path.is_dir():
+        return path
+    shipped = SHIPPED_POLICIES_DIR / f"{task}_{policy}"
+    if shipped.is_dir():
+        return shipped
+    raise FileNotFoundError(
+        f"policy {policy!r}: not a checkpoint directory and no shipped checkpoint {shipped}")
+
+
+def load_policy_for(scenario: Scenario, policy: str, device: str | None = None):
+    from dipcom_drake.policies import load_policy
+
+    path = resolve_policy_path(policy, scenario.task)
+    loaded = load_policy(path, expected_task=scenario.task, device=device)
+    spec = loaded.spec
+    if tuple(spec.arms) != tuple(scenario.active_arms):
+        raise ValueError(f"{path}: policy arms {spec.arms} != scenario's active arms "
+                         f"{scenario.active_arms}")
+    cams = {c.name: c for c in scenario.cameras}
+    for cam in spec.cameras:
+        if cam not in cams:
+            raise ValueError(f"{path}: policy needs camera {cam!r}; scenario has {sorted(cams)}")
+        shape = (3, cams[cam].height, cams[cam].width)
+        if tuple(spec.image_shape) != shape:
+            raise ValueError(f"{path}: policy images {spec.image_shape} but camera {cam!r} renders "
+                             f"{shape}; set the camera size in the scenario")
+    loaded.eval()
+    return loaded, path
+
+
+def learned_action_source(policy, scenario: Scenario, options: PolicyRunOptions | None = None):
+    """An action source running a learned policy (a loaded Policy or a checkpoint/shipped name)."""
+    options = options or PolicyRunOptions()
+    if isinstance(policy, (str, Path)):
+        policy, _ = load_policy_for(scenario, str(policy))
+    period = 1.0 / scenario.controller.action_rate
+    horizons = policy.horizons
+    replan = options.replan_steps or horizons.Ta
+
+    def source(builder, cell):
+        system = builder.AddNamedSystem(
+            "policy", PolicySystem(policy, policy.spec.arms, policy.spec.cameras, period, replan,
+                                   horizons.To, delay=options.delay,
+                                   noise_seed=options.noise_seed))
+        for name, port in system.inputs.items():
+            builder.Connect(cell.station.GetOutputPort(name), port)
+        ensemble = builder.AddNamedSystem(
+            "temporal_ensemble",
+            TemporalEnsemble(policy.spec.action_dim, period, initial_action(scenario),
+                             k=options.ensemble_k))
+        builder.Connect(system.chunk_output, ensemble.chunk_input)
+        cell.systems["driver"] = system
+        cell.systems["temporal_ensemble"] = ensemble
+        cell.task_ports["policy_latency"] = system.latency_output
+        return ensemble.action_output
+
+    return source

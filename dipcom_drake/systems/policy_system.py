@@ -1,0 +1,126 @@
+"""A discrete LeafSystem that runs a policy and emits action chunks."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import ImageRgba8U
+
+from dipcom_drake.systems.temporal_ensemble import EMPTY_CHUNK, ActionChunk
+
+
+@dataclass(frozen=True)
+class _History:
+    """The last To observations (oldest first) and what is waiting to be released."""
+
+    frames: tuple = ()
+    pending: tuple = ()  # (release_step, ActionChunk), oldest first
+
+
+class PolicySystem(LeafSystem):
+    """Every ``Ta`` action steps, calls ``policy.predict_action_chunk`` on the last To observations.
+
+    ```
+                              ┌──────────────┐
+    <arm>.pose_measured  (9) ─►│              │
+    <arm>.wrench_measured(6) ─►│ PolicySystem ├─► chunk (ActionChunk: start step, Tp x Da)
+    <arm>.gripper_width  (1) ─►│              ├─► latency (1) [s] of the last chunk
+    <camera>.rgb_image       ─►│              │
+                              └──────────────┘
+    ```
+
+    At each action step n the observation is appended to the history kept in the Context's
+    abstract state (To frames; at the start of an episode the first frame is repeated, as the
+    dataset sampler pads); when n % Ta == 0 the policy is queried and the chunk, stamped with
+    start step n, is emitted. With ``delay`` > 0 the chunk is released only ``ceil(delay /
+    period)`` steps after its observation, as a slow computer would on hardware (its start
+    step stays n, so its first actions are stale when it arrives, as on hardware).
+
+    Works with any policy of :mod:`dipcom_drake.policies` (``predict_action_chunk`` taking the
+    data-contract observation dict with a batch of 1). Its inference runs inside the event, so
+    the simulation's wall-clock time includes it.
+    """
+
+    def __init__(self, policy, arms, cameras, action_period: float, replan_steps: int,
+                 To: int, delay: float = 0.0, noise_seed: int | None = None):
+        super().__init__()
+        self._policy = policy
+        self._arms = list(arms)
+        self._cameras = list(cameras)
+        self._period = float(action_period)
+        self._Ta = int(replan_steps)
+        self._To = int(To)
+        self._delay_steps = int(np.ceil(delay / self._period - 1e-9)) if delay > 0 else 0
+        self._seed = noise_seed
+        if self._Ta < 1 or self._To < 1:
+            raise ValueError("replan_steps and To must be >= 1")
+        self.inputs = {}
+        for arm in self._arms:
+            for name, size in (("pose_measured", 9), ("wrench_measured", 6),
+                               ("gripper_width_measured", 1)):
+                key = f"{arm}.{name}"
+                self.inputs[key] = self.DeclareVectorInputPort(key, size)
+        for cam in self._cameras:
+            key = f"{cam}.rgb_image"
+            self.inputs[key] = self.DeclareAbstractInputPort(
+                key, AbstractValue.Make(ImageRgba8U(1, 1)))
+        self._history_index = self.DeclareAbstractState(AbstractValue.Make(_History()))
+        self._chunk_index = self.DeclareAbstractState(AbstractValue.Make(EMPTY_CHUNK))
+        self._latency_index = self.DeclareDiscreteState(np.zeros(1))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self.Update)
+        self.chunk_output = self.DeclareStateOutputPort("chunk", self._chunk_index)
+        self.latency_output = self.DeclareStateOutputPort("latency", self._latency_index)
+
+    def read_frame(self, context) -> dict:
+        """One observation step in the data contract's per-step layout."""
+        state, wrench = [], []
+        for arm in self._arms:
+            state.append(self.inputs[f"{arm}.pose_measured"].Eval(context))
+            state.append(self.inputs[f"{arm}.gripper_width_measured"].Eval(context))
+            wrench.append(self.inputs[f"{arm}.wrench_measured"].Eval(context))
+        frame = {"observation.state": np.concatenate(state).astype(np.float32),
+                 "observation.wrench": np.concatenate(wrench).astype(np.float32)}
+        for cam in self._cameras:
+            image = self.inputs[f"{cam}.rgb_image"].Eval(context)
+            rgb = np.asarray(image.data)[:, :, :3]
+            frame[f"observation.images.{cam}"] = (
+                np.ascontiguousarray(rgb.transpose(2, 0, 1)).astype(np.float32) / 255.0)
+        return frame
+
+    def _observation(self, frames) -> dict:
+        return {key: np.stack([f[key] for f in frames])[None] for key in frames[0]}
+
+    def Update(self, context, state):
+        step = int(round(context.get_time() / self._period))
+        history: _History = context.get_abstract_state(self._history_index).get_value()
+        frame = self.read_frame(context)
+        frames = list(history.frames) + [frame]
+        if len(frames) < self._To:
+            frames = [frames[0]] * (self._To - len(frames)) + frames
+        frames = frames[-self._To:]
+        pending = list(history.pending)
+        latency = None
+        if step % self._Ta == 0:
+            start = time.perf_counter()
+            kwargs = {}
+            if self._seed is not None:
+                import torch
+
+                kwargs["generator"] = torch.Generator().manual_seed(self._seed + step)
+            chunk = self._policy.predict_action_chunk(self._observation(frames), **kwargs)
+            latency = time.perf_counter() - start
+            actions = np.asarray(chunk.detach().cpu().numpy() if hasattr(chunk, "detach")
+                                 else chunk, dtype=float)[0]
+            pending.append((step + self._delay_steps, ActionChunk(step, actions, latency)))
+        released = [c for release, c in pending if release <= step]
+        pending = [(r, c) for r, c in pending if r > step]
+        if released:
+            state.get_mutable_abstract_state(self._chunk_index).set_value(released[-1])
+        if latency is not None:
+            state.get_mutable_discrete_state(self._latency_index).set_value([latency])
+        state.get_mutable_abstract_state(self._history_index).set_value(
+            _History(frames=tuple(frames), pending=tuple(pending)))

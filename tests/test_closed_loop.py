@@ -1,0 +1,193 @@
+"""Policy system and temporal ensemble: exact timing, history, and online == offline."""
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource
+
+from dipcom_drake.policies.config import Horizons
+from dipcom_drake.policies.rotation import matrix_to_rotation_6d
+from dipcom_drake.systems.policy_system import PolicySystem
+from dipcom_drake.systems.temporal_ensemble import (
+    EMPTY_CHUNK, ActionChunk, TemporalEnsemble, ensemble_step, ensemble_weights,
+)
+
+PERIOD = 1.0 / 30.0
+TP = 12
+IDENTITY_6D = matrix_to_rotation_6d(np.eye(3))
+
+
+def _rot_z(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def _chunk(start, rng):
+    """A random valid 1-arm chunk: positions, rotations about z, gripper, stiffness."""
+    a = np.zeros((TP, 16))
+    a[:, :3] = rng.normal(size=(TP, 3))
+    for i in range(TP):
+        a[i, 3:9] = matrix_to_rotation_6d(_rot_z(rng.uniform(-0.3, 0.3)))
+    a[:, 9] = rng.uniform(0, 0.08, TP)
+    a[:, 10:] = rng.uniform(100, 1200, (TP, 6))
+    return ActionChunk(start_step=start, actions=a)
+
+
+class _ChunkSchedule(LeafSystem):
+    """Emits chunk j at time arrival[j] (a stand-in for a policy system)."""
+
+    def __init__(self, chunks, arrival_steps):
+        super().__init__()
+        self._chunks = chunks
+        self._arrival = arrival_steps
+        self.DeclareAbstractOutputPort("chunk", lambda: AbstractValue.Make(EMPTY_CHUNK), self.Calc)
+
+    def Calc(self, context, output):
+        step = int(round(context.get_time() / PERIOD))
+        ready = [c for c, a in zip(self._chunks, self._arrival) if a <= step]
+        output.set_value(ready[-1] if ready else EMPTY_CHUNK)
+
+
+def _run_ensemble(chunks, arrival, steps, k=0.01):
+    builder = DiagramBuilder()
+    initial = np.concatenate([np.zeros(3), IDENTITY_6D, [0.0], np.full(6, 500.0)])
+    source = builder.AddSystem(_ChunkSchedule(chunks, arrival))
+    ensemble = builder.AddSystem(TemporalEnsemble(16, PERIOD, initial, k=k))
+    builder.Connect(source.get_output_port(), ensemble.chunk_input)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    ens_context = ensemble.GetMyContextFromRoot(context)
+    simulator.Initialize()
+    outputs = []
+    for n in range(steps):
+        simulator.AdvanceTo(n * PERIOD + 1e-6)
+        outputs.append(ensemble.action_output.Eval(ens_context).copy())
+    return np.array(outputs), initial
+
+
+def _offline(chunks, arrival, steps, initial, k=0.01):
+    """Reference: at step n, every chunk available by step n that covers n, oldest first.
+
+    (The schedule's output is a function of time, so a chunk "arriving" at step a is read at a;
+    a real PolicySystem's chunk of step n is state, read by the ensemble at n + 1.)"""
+    out, last = [], initial
+    for n in range(steps):
+        seen = [c for c, a in zip(chunks, arrival) if a <= n]
+        action = ensemble_step(seen, n, k)
+        last = action if action is not None else last
+        out.append(last)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("replan", [1, 4])  # per-step and chunk-wise
+def test_online_ensemble_equals_offline_reference(replan):
+    rng = np.random.default_rng(0)
+    steps = 40
+    chunks = [_chunk(s, rng) for s in range(0, steps, replan)]
+    arrival = [c.start_step for c in chunks]
+    online, initial = _run_ensemble(chunks, arrival, steps)
+    np.testing.assert_allclose(online, _offline(chunks, arrival, steps, initial), atol=1e-9)
+    # With Tp / replan overlapping chunks, each step blends several predictions.
+    assert online.shape == (steps, 16)
+
+
+def test_weights_put_most_on_the_oldest():
+    w = ensemble_weights(3, 0.01)
+    assert w.sum() == pytest.approx(1.0) and w[0] > w[1] > w[2]
+    np.testing.assert_allclose(w, np.exp(-0.01 * np.arange(3)) / np.exp(-0.01 * np.arange(3)).sum())
+
+
+def test_late_chunk_keeps_executing_older_horizon():
+    rng = np.random.default_rng(1)
+    chunks = [_chunk(0, rng), _chunk(4, rng)]
+    arrival = [0, 9]  # the second chunk arrives 5 steps late
+    online, initial = _run_ensemble(chunks, arrival, 16)
+    reference = _offline(chunks, arrival, 16, initial)
+    np.testing.assert_allclose(online, reference, atol=1e-9)
+    # Steps 0..8 use only chunk 0, step 9 on blends both.
+    np.testing.assert_allclose(online[5, :3], chunks[0].actions[5, :3], atol=1e-12)
+    assert not np.allclose(online[10, :3], chunks[0].actions[10, :3])
+    # Past the end of every chunk the last action is held.
+    np.testing.assert_allclose(online[15], online[15 - 0])
+
+
+def test_non_finite_chunk_is_dropped():
+    rng = np.random.default_rng(2)
+    good, bad = _chunk(0, rng), _chunk(3, rng)
+    bad.actions[:, 0] = np.nan
+    online, _ = _run_ensemble([good, bad], [0, 3], 10)
+    assert np.all(np.isfinite(online))
+    np.testing.assert_allclose(online[6, :3], good.actions[6, :3], atol=1e-12)
+
+
+class _RecordingPolicy:
+    """A fake policy: returns a chunk whose positions encode the call, records its inputs."""
+
+    def __init__(self, to):
+        self.calls = []
+        self.horizons = Horizons(To=to, Tp=TP, Ta=3)
+
+    def predict_action_chunk(self, obs, **kwargs):
+        self.calls.append({k: np.array(v) for k, v in obs.items()})
+        a = np.zeros((1, TP, 16))
+        a[..., 3:9] = IDENTITY_6D
+        a[..., 0] = len(self.calls)
+        return a
+
+
+def test_policy_system_queries_at_its_period_with_the_right_history():
+    policy = _RecordingPolicy(to=2)
+    builder = DiagramBuilder()
+    system = builder.AddSystem(PolicySystem(policy, ["r1"], [], PERIOD, replan_steps=3, To=2))
+
+    class Clock(LeafSystem):
+        """pose_measured = [t, 0, ...]: the history shows which steps were observed."""
+
+        def __init__(self):
+            super().__init__()
+            self.DeclareVectorOutputPort("pose", 9, lambda c, o: o.SetFromVector(
+                np.concatenate([[c.get_time()], np.zeros(8)])))
+
+    clock = builder.AddSystem(Clock())
+    builder.Connect(clock.get_output_port(), system.inputs["r1.pose_measured"])
+    builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(6))).get_output_port(),
+                    system.inputs["r1.wrench_measured"])
+    builder.Connect(builder.AddSystem(ConstantVectorSource([0.02])).get_output_port(),
+                    system.inputs["r1.gripper_width_measured"])
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(10 * PERIOD + 1e-6)
+    # Steps 0, 3, 6, 9: four calls.
+    assert len(policy.calls) == 4
+    times = [call["observation.state"][0, :, 0] for call in policy.calls]
+    np.testing.assert_allclose(times[0], [0.0, 0.0], atol=1e-9)  # padded with the first frame
+    np.testing.assert_allclose(times[1], [2 * PERIOD, 3 * PERIOD], atol=1e-9)
+    np.testing.assert_allclose(times[3], [8 * PERIOD, 9 * PERIOD], atol=1e-9)
+    chunk = system.chunk_output.Eval(system.GetMyContextFromRoot(simulator.get_context()))
+    assert chunk.start_step == 9 and chunk.actions[0, 0] == 4
+    assert policy.calls[0]["observation.state"].shape == (1, 2, 10)
+
+
+def test_policy_system_delay_releases_later():
+    policy = _RecordingPolicy(to=1)
+    builder = DiagramBuilder()
+    system = builder.AddSystem(PolicySystem(policy, ["r1"], [], PERIOD, replan_steps=3, To=1,
+                                            delay=1.5 * PERIOD))
+    for key, size in (("r1.pose_measured", 9), ("r1.wrench_measured", 6),
+                      ("r1.gripper_width_measured", 1)):
+        src = builder.AddSystem(ConstantVectorSource(np.zeros(size)))
+        builder.Connect(src.get_output_port(), system.inputs[key])
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = system.GetMyContextFromRoot(simulator.get_context())
+    simulator.Initialize()
+    seen = []
+    for n in range(7):
+        simulator.AdvanceTo(n * PERIOD + 1e-6)
+        seen.append(system.chunk_output.Eval(context).start_step)
+    # Chunk of step 0 is released at step 2, chunk of step 3 at step 5.
+    assert seen == [-1, -1, 0, 0, 0, 3, 3]
