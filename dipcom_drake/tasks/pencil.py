@@ -25,15 +25,21 @@ Graphite comes off in proportion to the pressure above a minimum times the dista
     p_min  erase_pressure_threshold   = 2000   [Pa]
 
 integrated exactly over a step with p and v held: G <- G exp(-k_e E dt). One pass of the
-50 x 20 mm eraser moved along its 20 mm side (a 50 mm wide lane) at uniform pressure p = F /
-1e-3 m^2 multiplies G by exp(-k_e (p - p_min) * 0.02 m):
+50 x 20 mm eraser at uniform pressure p = F / 1e-3 m^2 multiplies G by exp(-k_e (p - p_min)
+L), L the eraser's length along the motion:
 
-    F [N]                 3      5     10     15
-    G after one pass     0.82   0.55   0.20   0.074
-    passes to G < 0.01    23      8     2.9    1.8
+    F [N]                                 3      5     10     15
+    moved along its 20 mm side (lane 50 mm, covers the 42 mm high word in one lane):
+      G after one pass                  0.82   0.55   0.20   0.074
+      passes to G < 0.01                 23      8      3      2
+    moved along its 50 mm side (lane 20 mm, three lanes for the word):
+      G after one pass                  0.61   0.22   0.018  0.0015
+      passes to G < 0.01                 10      4      2      1
 
-so an expert rubbing at 5-15 N erases a lane in 2-8 passes, and the pass count doubles when
-half of the eraser misses the marks. The speed drops out (the law is per distance rubbed).
+so an expert rubbing at 5-15 N erases a lane in 1-8 passes, more when part of the eraser misses
+the marks. The speed drops out (the law is per distance rubbed). Checked on the models of
+:mod:`dipcom_drake.assets` (eraser E 3e6 Pa on notepad E 5e6 Pa, pushed at F and slid at
+0.1 m/s): G/G0 in the lane matched exp(-k_e (F / A - p_min) L) to 0.3 %.
 
 Tearing
 -------
@@ -43,11 +49,12 @@ damage while p_s exceeds ``tear_pressure`` p_tear (32 kPa)::
 
     dD/dt = max(0, p_s / p_tear - 1)            [D in seconds at twice the tear pressure]
 
-The paper is *damaged* when any cell reaches D >= ``tear_damage_limit`` (0.05). Flat, the
-eraser's pressure is F / 1e-3 m^2, so p_s peaks at 0.95 F / 1e-3 m^2: 40 N tears in 0.26 s,
-35 N in 1.3 s, 33 N never. A 2 degree tilt (the eraser on one long edge) raises p_s by about
-1.6 x (measured on the models of :mod:`dipcom_drake.assets`: 10 N -> 17 kPa, 15 N -> 24 kPa,
-25 N -> 37 kPa), so 5-15 N never tears and 25 N on an edge slowly does.
+The paper is *damaged* when any cell reaches D >= ``tear_damage_limit`` (0.01 s). Flat, the
+eraser's pressure is F / 1e-3 m^2 and p_s peaks at about 0.95 F / 1e-3 m^2. Measured on the
+models (one pass at 0.1 m/s along the 20 mm side): 33 N gives D = 0, 36 N 0.0044 (torn after
+three passes), 40 N 0.016 (torn in one pass), 45 N 0.035; held still, 40 N tears in 0.05 s. A 2
+degree tilt (the eraser on one long edge) raises p_s by about 1.6 x (10 N -> 17 kPa, 15 N ->
+24 kPa, 25 N -> 37 kPa), so 5-15 N never tears, even tilted, and 25 N on an edge can.
 
 Metrics (the paper's two, plus the state's own)
 -----------------------------------------------
@@ -64,7 +71,7 @@ The notepad's own texture cannot change at run time, so the marks are thin dark 
 illustration and perception roles, no proximity) lying on the sheet: runs of cells of one row
 with the same grey level (G quantized to ``visual_levels`` = 4 steps, cells below G = 0.1 not
 drawn) merged into one box, and boxes of identical runs in consecutive rows merged again
-(about 200 boxes for "OSX"; if more than ``visual_max_boxes``, rows are drawn in pairs). Torn
+(about 260 boxes for "OSX"; if more than ``visual_max_boxes``, rows are drawn in pairs). Torn
 cells are drawn brown. The simulation loop redraws them between ``AdvanceTo`` steps with
 :meth:`PencilMarks.UpdateVisuals` (or
 :func:`dipcom_drake.tasks.contact.advance_with_visual_updates`): boxes that changed are removed
@@ -120,7 +127,7 @@ class PencilParams:
     # Standard deviation of the load spreading in the paper [m].
     tear_smoothing_length: float = 0.005
     # Damage dose at which the paper counts as torn [s].
-    tear_damage_limit: float = 0.05
+    tear_damage_limit: float = 0.01
     # G below which a cell's graphite is invisible.
     visible_graphite: float = 0.1
     # Fraction of marked cells that must be invisible for success.

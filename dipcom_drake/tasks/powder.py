@@ -4,7 +4,7 @@ and what the cameras see of it.
 The bed
 -------
 The powder lies on the mortar floor in a disc of radius ``powder_radius`` (25 mm) around the
-mortar axis, cut into square cells of side ``powder_cell_size`` (2 mm; 489 cells). The cells are
+mortar axis, cut into square cells of side ``powder_cell_size`` (2 mm; 484 cells). The cells are
 laid out in the xy plane of the mortar frame M and see the floor from above: a cell is the
 vertical prism over its square, whatever the bowl's curvature. Each cell holds a coarse mass
 m_c and a fine mass m_f [kg]; at t = 0 the mass ``powder_mass`` (2 g) is spread evenly, with
@@ -22,8 +22,8 @@ strength AND slides over them::
     p   local hydroelastic pressure between pestle and mortar [Pa]
     v   local sliding speed of the pestle on the mortar [m/s]
     <>  mean over the cell's area (points of the cell outside the contact add 0)
-    k   grind_rate                 = 0.034   [Pa^-a (m/s)^-b s^-1]
-    p0  grind_pressure_threshold   = 1.5e5   [Pa]
+    k   grind_rate                 = 0.045   [Pa^-a (m/s)^-b s^-1]
+    p0  grind_pressure_threshold   = 2.5e5   [Pa]
     a   grind_pressure_exponent    = 0.5
     b   grind_speed_exponent       = 1.0
 
@@ -46,28 +46,31 @@ it, as the powder is pushed back under the pestle in a real mortar.
 Calibration (why these numbers)
 -------------------------------
 Measured on the models of :mod:`dipcom_drake.assets` (capsule pestle r 12 mm, hydroelastic
-modulus 2e7 Pa, hint 5 mm, in the rigid 40 mm hemispherical bowl), pressed vertically at force
-F at the bottom and 12 mm off the axis: the bed integral I(F) = sum over cells of
-<(p - p0)^a> * cell area, in units of I(15 N) = 0.0168 Pa^0.5 m^2:
+modulus 2e7 Pa, hint 5 mm, in the rigid 40 mm hemispherical bowl; peak pressure 0.5-0.7 MPa
+at 15 N, contact area 44 mm^2): the pestle pushed down with force F and driven on a circle of
+radius 12 mm at 0.1 m/s for 3 s (an xy PD, free in z). The bed's grinding rate r = -d ln(1 -
+f)/dt, f the fine fraction:
 
-    F [N]      1      2      5     10     15     20     40
-    I/I(15)  0.014  0.046  0.31   0.69   1.0    1.30   2.39
+    F [N]          1        2       10      15      20
+    r [1/s]     0.00015  0.0011   0.0165  0.0271  0.0372
+    r / r(15)    0.006    0.039    0.61    1.0     1.37
 
-With the bed well stirred, the fine fraction after T seconds of grinding at sliding speed v is
-f = 1 - exp(-k v I(F) T / A_bed), A_bed = pi R^2 = 1.96e-3 m^2. The paper's demonstrations
-(80 s episodes, pestle lifted every few seconds to look, about 50 s of grinding) reached
-77 %; k = 0.034 gives, for v = 0.1 m/s and T = 50 s:
+With the bed well stirred f = 1 - exp(-r T) after T seconds of grinding. The paper's
+demonstrations (80 s episodes, the pestle lifted every few seconds to look; say 5 s of circles,
+2 s lifted: 57 s of grinding) reached 77 % fine; k = 0.045 gives for T = 57 s:
 
-    F = 15 N: 76 %     F = 10 N: 63 %     F = 20 N: 85 %     (T = 60 s at 15 N: 82 %)
-    F = 2 N (resting, "moving without pressing"): 6 %    F = 1 N: 2 %
+    F = 15 N: 79 %  (T = 50 s: 74 %)     F = 10 N: 61 %     F = 20 N: 88 %
+    F = 2 N (the pestle's weight, "moving without pressing"): 6 %     F = 1 N: 0.9 %
     pressing 15 N without moving: 0 %
 
-The threshold scales with the contact stiffness: peak pressure ~ sqrt(E F), so a pestle of a
-different modulus E needs p0 ~ 1.5e5 * sqrt(E / 2e7) and a new k.
+p0 and a trade the two ends: a lower p0 or a smaller a flattens the 10-20 N spread but grinds
+under a resting pestle (p0 = 1.5e5: 9 % at 2 N). The threshold scales with the contact
+stiffness (peak pressure ~ sqrt(E F)): a pestle of another modulus E needs p0 ~ 2.5e5 *
+sqrt(E / 2e7) and k measured again.
 
 What the cameras see
 --------------------
-The bed is drawn as flat boxes ("tiles", 3 x 3 cells = 6 mm, 57 of them) lying on the bowl's
+The bed is drawn as flat boxes ("tiles", 3 x 3 cells = 6 mm, 67 of them) lying on the bowl's
 inner surface (a sphere of radius ``floor_curvature_radius``, or flat if 0), with illustration
 and perception roles only (never proximity: no contact), in a colour that goes from coarse
 dark brown (instant-coffee granules) to fine light tan with the tile's fine fraction, quantized
@@ -83,7 +86,12 @@ or :func:`dipcom_drake.tasks.contact.advance_with_visual_updates` (every 0.2 s =
 update removes the tiles whose colour level changed and registers them again with the new
 colour (``SceneGraph.RemoveGeometry`` / ``RegisterGeometry`` on the context; ``AssignRole`` with
 ``kReplace`` does not reach the renderer). The tile's level is part of its geometry name, so the
-update keeps no state of its own. Cost: about 0.1 ms per changed tile.
+update keeps no state of its own. Cost (2 shared cores): 0.5 ms per changed tile (remove +
+register) and about 1 ms to find the drawn ones; the next camera frame after a change costs
+20-25 ms more. Colours change slowly (16 levels over an episode), so at 5 Hz most updates
+touch a few tiles. MeshcatVisualizer follows the change too (it watches the geometry
+version). ``RgbdSensorAsync`` refuses geometry changes after the simulation has started
+(Drake raises even after ``Simulator.Initialize()``): use ``RgbdSensor``.
 
 Metric: the percentage of fine powder by mass, :func:`percent_fine`.
 """
@@ -124,9 +132,9 @@ class PowderParams:
     # Fine fraction at t = 0 (0 to 1).
     initial_fine_fraction: float = 0.0
     # k of the comminution law [Pa^-a (m/s)^-b s^-1].
-    grind_rate: float = 0.035
+    grind_rate: float = 0.045
     # p0: pressure below which granules do not break [Pa].
-    grind_pressure_threshold: float = 2.0e5
+    grind_pressure_threshold: float = 2.5e5
     # a: exponent of the pressure excess.
     grind_pressure_exponent: float = 0.5
     # b: exponent of the sliding speed.
