@@ -191,3 +191,59 @@ def test_policy_system_delay_releases_later():
         seen.append(system.chunk_output.Eval(context).start_step)
     # Chunk of step 0 is released at step 2, chunk of step 3 at step 5.
     assert seen == [-1, -1, 0, 0, 0, 3, 3]
+
+
+# ------------------------------------------------------------------------------------------------
+# A tiny trained policy runs closed loop in every task's diagram.
+
+from dipcom_drake.scenario import TASK_NAMES, load_scenario  # noqa: E402
+
+
+def _tiny_trained_policy(scenario, tmp_path, name):
+    import torch
+
+    from dipcom_drake.data import DatasetSpec
+    from dipcom_drake.data.sampler import WindowDataset
+    from dipcom_drake.data.stats import load_or_compute_stats
+    from dipcom_drake.data.synthetic import make_synthetic_dataset
+    from dipcom_drake.policies import make_policy
+    from dipcom_drake.policies.config import PolicySpec
+
+    cam = scenario.cameras[0]
+    data_spec = DatasetSpec(task=scenario.task, arms=tuple(scenario.active_arms),
+                            cameras=tuple(scenario.camera_names),
+                            image_shape=(cam.height, cam.width))
+    path = tmp_path / f"{scenario.task}.h5"
+    make_synthetic_dataset(path, data_spec, n_episodes=2, T=24, seed=0)
+    n = len(scenario.active_arms)
+    spec = PolicySpec(task=scenario.task, arms=tuple(scenario.active_arms),
+                      cameras=tuple(scenario.camera_names), image_shape=(3, cam.height, cam.width),
+                      state_dim=10 * n, wrench_dim=6 * n, action_dim=16 * n, To=2, Tp=8)
+    torch.manual_seed(0)
+    policy = make_policy(name, spec, preset="tiny", stats=load_or_compute_stats(path))
+    data = WindowDataset(path, To=2, Tp=8)
+    loader = torch.utils.data.DataLoader(data, batch_size=8, shuffle=True)
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-3)
+    for _, batch in zip(range(5), loader):
+        loss, _ = policy.compute_loss(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return policy.eval()
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_tiny_trained_policy_runs_one_second_closed_loop(task, tmp_path):
+    from dipcom_drake.policy_runner import learned_action_source
+    from dipcom_drake.rollout import run_episode
+
+    scenario = load_scenario(task)
+    policy = _tiny_trained_policy(scenario, tmp_path, "dipcom" if task != "eraser" else "compact")
+    log = run_episode(scenario, learned_action_source(policy, scenario), duration=1.0,
+                      cameras=True, record_images=False, policy_name="tiny")
+    assert len(log.times) == 30
+    assert np.all(np.isfinite(log.actions))
+    latency = log.signals["policy_latency"][:, 0]
+    assert latency.max() > 0  # the policy was really queried
+    for arm in scenario.active_arms:
+        assert np.all(np.isfinite(log.obs[f"{arm}.pose"]))
