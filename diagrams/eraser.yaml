@@ -17,7 +17,7 @@ arms:
     base_rpy_deg: [0.0, 0.0, 0.0]
     seed_q: [3.1416, -1.57, 1.57, -1.57, -1.57, 0.0]
     initial_tcp_position: [0.5, -0.2, 0.07]
-    initial_tcp_rpy_deg: [180.0, 0.0, 0.0]
+    initial_tcp_rpy_deg: [180.0, 0.0, 90.0]
     initial_gripper_width: 0.085
     held_object: "eraser"
     stiffness_low:

@@ -23,6 +23,10 @@ from dipcom_drake.systems.impedance_controller import EVENT_NAMES
 from dipcom_drake.tasks import TASKS
 
 
+# Task output ports larger than this are not logged per step.
+MAX_SIGNAL_SIZE = 32
+
+
 @dataclass
 class EpisodeLog:
     scenario: Scenario
@@ -112,8 +116,9 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
     if cameras and record_images:
         for cam in scenario.camera_names:
             image_ports[f"{cam}.rgb"] = cell.station.GetOutputPort(f"{cam}.rgb_image")
+    # Per-step task signals (large per-cell vectors are read from the final state instead).
     signal_ports = {name: port for name, port in cell.task_ports.items()
-                    if name != "task_observation"}
+                    if name != "task_observation" and port.size() <= MAX_SIGNAL_SIZE}
 
     period = 1.0 / scenario.controller.action_rate
     duration = scenario.task_config.episode_duration if duration is None else duration
@@ -157,9 +162,10 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
         actions=np.stack(actions) if actions else np.zeros((0, 16 * len(arms))),
         signals={k: np.stack(v) for k, v in signals.items()} if steps else {},
         events=events, wall_time=wall, style=style, seed=seed, policy=policy_name)
-    log.metrics = task.metrics(log)
-    log.cell = cell  # kept for callers that inspect the final state (tests, visuals)
+    # Kept for metrics and callers that read the final state (tests, visuals).
+    log.cell = cell
     log.context = context
+    log.metrics = task.metrics(log)
     return log
 
 

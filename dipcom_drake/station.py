@@ -15,8 +15,9 @@ r1.gripper_width_ ─►│                               ├─► r1.position_
 r2.gripper_width_ ─►│   + cameras + F/T + Meshcat)  ├─► r1.gripper_width_measured (1)
           command   │                               ├─► r2.… (the same)
                     │                               ├─► <camera>.rgb_image   (ImageRgba8U)
-applied_spatial_ ─►│                               ├─► contact_results, body_poses,
-   force (sim only) │                               │   query_object, plant_state (sim only)
+ applied_spatial_ ─►│                               ├─► contact_results, body_poses,
+   force (sim only) │                               │   body_spatial_velocities, query_object,
+                    │                               │   plant_state (sim only)
                     └───────────────────────────────┘
 ```
 
@@ -322,6 +323,8 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
     builder.ExportInput(plant.get_applied_spatial_force_input_port(), "applied_spatial_force")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    builder.ExportOutput(plant.get_body_spatial_velocities_output_port(),
+                         "body_spatial_velocities")
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
 

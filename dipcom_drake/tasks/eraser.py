@@ -1,5 +1,225 @@
-"""Task placeholder (filled in by the compliance issue)."""
+"""Task B: erasing the pencil word "OSX" from a notepad with a rubber eraser (R1; wrist + front).
 
+The marks, the Archard-style erasing law and paper tearing are in
+:mod:`dipcom_drake.tasks.pencil`. Metrics as in the paper: percentage erased (from the state and,
+as the paper measured it, from the initial and final top-down images with OpenCV
+thresholding) and success = marks completely erased (>= 99 % of the marked cells below
+visibility) with the paper not damaged.
+
+Task observation (what the demonstrator sees, 8 values): the paper's centre [x y z] in the
+world, the fraction of the marks still visible, and the world-frame box [x_min x_max y_min
+y_max] of the marks still visible (a person sees where pencil is left).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from dipcom_drake.assets import PART_DIMENSIONS
+from dipcom_drake.kinematics import rpy_deg_transform
+from dipcom_drake.systems.contact_force import ContactForceMonitor
 from dipcom_drake.tasks.base import Task
+from dipcom_drake.tasks.expert import ScriptedExpert, pose_from_obs, tcp_from_tool_tip
+from dipcom_drake.tasks.pencil import (
+    PencilMarks, percent_erased_from_images, render_top_down, initial_marks_state,
+)
 
-TASK = Task(name="eraser", add_systems=lambda builder, cell: {}, metrics=lambda log: {})
+PAPER_SIZE = PART_DIMENSIONS["notepad_size"][:2]
+PAPER_TOP = PART_DIMENSIONS["notepad_top_height"]
+VISUAL_UPDATE_PERIOD = 0.2
+
+
+class MarksObserver(LeafSystem):
+    """What a person sees of the marks: visible fraction and where the visible ones are."""
+
+    def __init__(self, marks: PencilMarks, X_WP: RigidTransform):
+        super().__init__()
+        layout = marks.layout
+        self._visible = marks.params.visible_graphite
+        self._marked = layout.initial_graphite >= self._visible
+        centers = layout.grid.cell_centers()
+        points = np.column_stack([centers, np.zeros(len(centers))])
+        self._xy_W = (X_WP.rotation().matrix() @ points.T).T[:, :2] + X_WP.translation()[:2]
+        self._center = X_WP.translation()
+        self.graphite_input = self.DeclareVectorInputPort("graphite", layout.num_cells)
+        self.DeclareVectorOutputPort("task_observation", 8, self.Calc)
+
+    def Calc(self, context, output: BasicVector):
+        g = self.graphite_input.Eval(context)
+        visible = self._marked & (g >= self._visible)
+        fraction = visible.sum() / max(1, self._marked.sum())
+        if visible.any():
+            xy = self._xy_W[visible]
+            box = [xy[:, 0].min(), xy[:, 0].max(), xy[:, 1].min(), xy[:, 1].max()]
+        else:
+            box = [self._center[0]] * 2 + [self._center[1]] * 2
+        output.SetFromVector(np.concatenate([self._center, [fraction], box]))
+
+
+def _body(cell, name):
+    plant = cell.info.plant
+    return plant.get_body(plant.GetBodyIndices(cell.info.object_instances[name])[0])
+
+
+def paper_frame(scenario) -> RigidTransform:
+    obj = scenario.objects["notepad"]
+    return rpy_deg_transform(obj.rpy_deg, obj.position) @ RigidTransform([0.0, 0.0, PAPER_TOP])
+
+
+def add_systems(builder, cell) -> dict:
+    scenario, plant, station = cell.scenario, cell.info.plant, cell.station
+    notepad, eraser = _body(cell, "notepad"), _body(cell, "eraser")
+    X_WP = paper_frame(scenario)
+    marks = builder.AddNamedSystem(
+        "pencil_marks",
+        PencilMarks(plant, plant.GetCollisionGeometriesForBody(eraser),
+                    plant.GetCollisionGeometriesForBody(notepad), X_WP, PAPER_SIZE,
+                    params=scenario.task_config.params, scene_graph=cell.info.scene_graph))
+    builder.Connect(station.GetOutputPort("contact_results"), marks.contact_results_input)
+    builder.Connect(station.GetOutputPort("body_poses"), marks.body_poses_input)
+    builder.Connect(station.GetOutputPort("body_spatial_velocities"),
+                    marks.body_spatial_velocities_input)
+    observer = builder.AddNamedSystem("marks_observer", MarksObserver(marks, X_WP))
+    builder.Connect(marks.graphite_output, observer.graphite_input)
+    force = builder.AddNamedSystem("eraser_contact_force",
+                                   ContactForceMonitor(plant, [eraser], [notepad]))
+    builder.Connect(station.GetOutputPort("contact_results"), force.contact_results_input)
+    cell.systems["pencil_marks"] = marks
+    return {
+        "percent_erased": marks.percent_erased_output,
+        "paper_damaged": marks.paper_damaged_output,
+        "success": marks.success_output,
+        "task_observation": observer.GetOutputPort("task_observation"),
+        "r1.contact_normal_force": force.GetOutputPort("normal_force"),
+    }
+
+
+def between_steps(cell, context) -> None:
+    """Redraws the marks for the cameras at 5 Hz (see dipcom_drake.tasks.pencil)."""
+    last = cell.systems.get("_marks_visual_time", -1.0)
+    t = context.get_time()
+    if t - last >= VISUAL_UPDATE_PERIOD - 1e-9:
+        cell.systems["pencil_marks"].UpdateVisuals(context)
+        cell.systems["_marks_visual_time"] = t
+
+
+def metrics(log) -> dict:
+    marks: PencilMarks = log.cell.systems["pencil_marks"]
+    context = marks.GetMyContextFromRoot(log.context)
+    before = render_top_down(initial_marks_state(marks.layout), marks.layout, marks.params)
+    after = marks.RenderTopDown(context)
+    return {
+        "percent_erased": float(log.signals["percent_erased"][-1, 0]),
+        "percent_erased_image": float(percent_erased_from_images(
+            before, after, marks.params.image_threshold)),
+        "paper_damaged": float(log.signals["paper_damaged"][-1, 0]),
+        "success": float(log.signals["success"][-1, 0]),
+    }
+
+
+class EraserExpert(ScriptedExpert):
+    """Rub right to left along the marks, lift, move back right, repeat until they are gone.
+
+    Strokes run along the word (the paper's x axis) from its right end (+x) to its left end,
+    over the box of the marks still visible; the eraser's 50 mm side spans the word's height.
+    Styles, like three demonstrators:
+      0: one lane through the middle of the visible marks, ~10 N, 0.08 m/s;
+      1: lanes alternating 5 mm above and below the middle, ~11 N, 0.07 m/s;
+      2: one lane, ~12 N, faster strokes 0.11 m/s.
+    Stiffness: high while lifted and moving back, low while rubbing (Table I modes).
+    """
+
+    PHASES = ("approach", "press", "rub", "lift", "return", "done")
+    STYLES = (dict(force=10.0, speed=0.08, lane=0.0),
+              dict(force=11.0, speed=0.07, lane=0.005),
+              dict(force=12.0, speed=0.11, lane=0.0))
+
+    def __init__(self, scenario, style, seed, dt):
+        super().__init__(scenario, style, seed, dt)
+        s = dict(self.STYLES[self.style % 3])
+        r = self.rng
+        self.force = s["force"] * r.uniform(0.9, 1.1)
+        self.speed = s["speed"] * r.uniform(0.9, 1.1)
+        self.lane = s["lane"]
+        self.overshoot = r.uniform(0.015, 0.03)  # strokes run this far past the marks [m]
+        self.grasp = np.asarray(scenario.objects["eraser"].grasp_position, float)
+        self.phase, self.phase_start = "approach", 0.0
+        self.strokes = 0
+        self.stroke_y = None
+        self.finished = False
+        self.touch_time = None
+
+    @property
+    def phase_id(self) -> int:  # type: ignore[override]
+        return self.PHASES.index(self.phase)
+
+    def _set(self, phase, t):
+        self.phase, self.phase_start = phase, t
+
+    def act(self, t, obs):
+        arm = self.targets["r1"]
+        task = obs["task_observation"]
+        top = task[2]
+        remaining, (x0, x1, y0, y1) = task[3], task[4:8]
+        tcp = lambda p: tcp_from_tool_tip(p, arm.R, self.grasp)  # noqa: E731
+        x_right, x_left = x1 + self.overshoot, x0 - self.overshoot
+        hover = top + 0.025
+        if self.stroke_y is None or self.phase == "return":
+            sign = 1.0 if self.strokes % 2 == 0 else -1.0
+            self.stroke_y = 0.5 * (y0 + y1) + sign * self.lane
+        if remaining < 0.002 and self.phase not in ("lift", "done"):
+            p_tcp, _ = pose_from_obs(obs, "r1")
+            arm.position = p_tcp.copy()
+            self._set("lift", t)
+            self.finished = True
+        if self.phase == "approach":
+            arm.stiffness = self.high["r1"].copy()
+            goal = np.array([x_right, self.stroke_y, hover])
+            if arm.move_toward(tcp(goal), 0.08, self.dt) < 1e-4 and t - self.phase_start > 0.2:
+                self._set("press", t)
+        elif self.phase == "press":
+            if self.touch_time is None:
+                # Soften and slow down before touching the paper, as a careful hand does.
+                arm.stiffness = self.low["r1"].copy()
+                goal = np.array([x_right, self.stroke_y, top + 0.002])
+                if arm.move_toward(tcp(goal), 0.02, self.dt) < 1e-4:
+                    self.touch_time = t
+            else:
+                # Soften, then sink the target below the paper over 0.4 s.
+                arm.stiffness = self.low["r1"].copy()
+                ramp = min(1.0, (t - self.touch_time) / 0.4)
+                depth = 0.002 - ramp * (0.002 + self.force / self.low["r1"][2])
+                arm.position = tcp(np.array([x_right, self.stroke_y, top + depth]))
+                if ramp >= 1.0:
+                    self.touch_time = None
+                    self._set("rub", t)
+        elif self.phase == "rub":
+            depth = self.force / self.low["r1"][2]
+            goal = np.array([x_left, self.stroke_y, top - depth])
+            if arm.move_toward(tcp(goal), self.speed, self.dt) < 1e-4:
+                p_tcp, _ = pose_from_obs(obs, "r1")
+                arm.position = p_tcp.copy()  # relax onto the paper before stiffening
+                self.strokes += 1
+                self._set("lift", t)
+        elif self.phase == "lift":
+            if t - self.phase_start > 0.1:
+                arm.stiffness = self.high["r1"].copy()
+            goal = arm.position.copy()
+            goal[2] = tcp(np.array([0.0, 0.0, hover]))[2]
+            if arm.move_toward(goal, 0.1, self.dt) < 1e-4 and t - self.phase_start > 0.2:
+                self._set("done" if self.finished else "return", t)
+        elif self.phase == "return":
+            goal = np.array([x_right, self.stroke_y, hover])
+            if arm.move_toward(tcp(goal), 0.15, self.dt) < 1e-4:
+                self._set("press", t)
+        return self.action()
+
+
+def make_expert(scenario, style, seed):
+    return EraserExpert(scenario, style, seed, 1.0 / scenario.controller.action_rate)
+
+
+TASK = Task(name="eraser", add_systems=add_systems, metrics=metrics, make_expert=make_expert,
+            task_observation_size=8, primary_metric="percent_erased", between_steps=between_steps)

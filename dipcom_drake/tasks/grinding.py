@@ -1,5 +1,205 @@
-"""Task placeholder (filled in by the compliance issue)."""
+"""Task A: powder grinding with a pestle in a mortar (R1, wrist camera).
 
+The powder bed and its comminution law are in :mod:`dipcom_drake.tasks.powder`; the metric is
+the percentage of fine powder by mass at the end of the episode (the paper's humans: 76.67 %).
+
+Task observation (what the demonstrator sees, 4 values): the mortar's centre at its inner floor
+[x y z] in the world and the fine-powder percentage (a person looks at the powder whenever the
+pestle is lifted out; the demonstrator here only uses it for nothing but logging: it grinds in
+cycles until the episode ends, as the paper's demonstrators did).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from dipcom_drake.assets import PART_DIMENSIONS
+from dipcom_drake.kinematics import rpy_deg_transform
+from dipcom_drake.systems.contact_force import ContactForceMonitor
 from dipcom_drake.tasks.base import Task
+from dipcom_drake.tasks.expert import ScriptedExpert, pose_from_obs, tcp_from_tool_tip
+from dipcom_drake.tasks.powder import PowderBed
 
-TASK = Task(name="grinding", add_systems=lambda builder, cell: {}, metrics=lambda log: {})
+FLOOR = PART_DIMENSIONS["mortar_inner_floor_height"]
+BOWL_R = PART_DIMENSIONS["mortar_inner_radius"]
+RIM = PART_DIMENSIONS["mortar_rim_height"]
+VISUAL_UPDATE_PERIOD = 0.2
+
+
+class GrindingObserver(LeafSystem):
+    """Task observation: mortar floor centre (3) and percent fine (1)."""
+
+    def __init__(self, floor_center_W):
+        super().__init__()
+        self._center = np.asarray(floor_center_W, float)
+        self.fine_input = self.DeclareVectorInputPort("fine_fraction", 1)
+        self.DeclareVectorOutputPort("task_observation", 4, self.Calc)
+
+    def Calc(self, context, output: BasicVector):
+        output.SetFromVector(np.concatenate([self._center,
+                                             100.0 * self.fine_input.Eval(context)]))
+
+
+def _body(cell, name):
+    plant = cell.info.plant
+    return plant.get_body(plant.GetBodyIndices(cell.info.object_instances[name])[0])
+
+
+def add_systems(builder, cell) -> dict:
+    scenario, plant, station = cell.scenario, cell.info.plant, cell.station
+    mortar, pestle = _body(cell, "mortar"), _body(cell, "pestle")
+    obj = scenario.objects["mortar"]
+    X_WM = rpy_deg_transform(obj.rpy_deg, obj.position)
+    bed = builder.AddNamedSystem(
+        "powder_bed",
+        PowderBed(plant, plant.GetCollisionGeometriesForBody(pestle),
+                  plant.GetCollisionGeometriesForBody(mortar), X_WM, FLOOR,
+                  params=scenario.task_config.params, scene_graph=cell.info.scene_graph))
+    builder.Connect(station.GetOutputPort("contact_results"), bed.contact_results_input)
+    builder.Connect(station.GetOutputPort("body_poses"), bed.body_poses_input)
+    builder.Connect(station.GetOutputPort("body_spatial_velocities"),
+                    bed.body_spatial_velocities_input)
+    observer = builder.AddNamedSystem("grinding_observer",
+                                      GrindingObserver(X_WM @ np.array([0.0, 0.0, FLOOR])))
+    builder.Connect(bed.fine_fraction_output, observer.fine_input)
+    force = builder.AddNamedSystem("pestle_contact_force",
+                                   ContactForceMonitor(plant, [pestle], [mortar]))
+    builder.Connect(station.GetOutputPort("contact_results"), force.contact_results_input)
+    cell.systems["powder_bed"] = bed
+    return {
+        "fine_fraction": bed.fine_fraction_output,
+        "task_observation": observer.GetOutputPort("task_observation"),
+        "r1.contact_normal_force": force.GetOutputPort("normal_force"),
+    }
+
+
+def between_steps(cell, context) -> None:
+    """Redraws the powder for the cameras at 5 Hz (see dipcom_drake.tasks.powder)."""
+    last = cell.systems.get("_powder_visual_time", -1.0)
+    t = context.get_time()
+    if t - last >= VISUAL_UPDATE_PERIOD - 1e-9:
+        cell.systems["powder_bed"].UpdateVisuals(context)
+        cell.systems["_powder_visual_time"] = t
+
+
+def metrics(log) -> dict:
+    fine = log.signals["fine_fraction"][:, 0]
+    return {"percent_fine": float(100.0 * fine[-1]) if len(fine) else 0.0}
+
+
+def bowl_surface_height(r: float) -> float:
+    """Height of the bowl's inner surface above the mortar origin at radius r (hemisphere)."""
+    r = min(abs(r), BOWL_R - 1e-4)
+    return FLOOR + BOWL_R - np.sqrt(BOWL_R ** 2 - r ** 2)
+
+
+class GrindingExpert(ScriptedExpert):
+    """Press the pestle into the powder, circle a few seconds, lift out to look, repeat.
+
+    Styles, like three demonstrators:
+      0: clockwise circles, radius 12 mm, ~16 N, 9 s of grinding per cycle;
+      1: counter-clockwise circles, radius 10 mm, ~15 N, 8 s;
+      2: clockwise ellipses 15 x 9 mm, ~17 N, 10 s.
+    Stiffness: high while moving freely and lifted, low while pressing in the powder (the
+    paper's Table I modes). The press depth is the desired force over the low z stiffness: the
+    target goes that far below the powder, the compliance does the rest.
+    """
+
+    PHASES = ("approach", "descend", "grind", "lift", "look")
+
+    STYLES = (
+        dict(direction=-1.0, rx=0.012, ry=0.012, force=16.0, grind_time=9.0),
+        dict(direction=1.0, rx=0.010, ry=0.010, force=15.0, grind_time=8.0),
+        dict(direction=-1.0, rx=0.015, ry=0.009, force=17.0, grind_time=10.0),
+    )
+
+    def __init__(self, scenario, style, seed, dt):
+        super().__init__(scenario, style, seed, dt)
+        s = dict(self.STYLES[self.style % 3])
+        r = self.rng
+        self.direction = s["direction"]
+        self.rx = s["rx"] * r.uniform(0.9, 1.1)
+        self.ry = s["ry"] * r.uniform(0.9, 1.1)
+        self.force = s["force"] * r.uniform(0.9, 1.1)
+        self.grind_time = s["grind_time"] * r.uniform(0.85, 1.15)
+        self.look_time = r.uniform(0.8, 1.4)
+        self.speed = r.uniform(0.085, 0.11)  # tip speed along the path [m/s]
+        self.grasp = np.asarray(scenario.objects["pestle"].grasp_position, float)
+        self.phase = "approach"
+        self.phase_start = 0.0
+        self.angle = r.uniform(0, 2 * np.pi)
+        self.cycles = 0
+        # Initial lead of the target ahead of the pestle: friction (mu ~ 0.5) over stiffness.
+        self.lead = 0.5 * self.force / self.low["r1"][0]
+
+    @property
+    def phase_id(self) -> int:  # type: ignore[override]
+        return self.PHASES.index(self.phase)
+
+    def _set(self, phase, t):
+        self.phase, self.phase_start = phase, t
+
+    def act(self, t, obs):
+        arm = self.targets["r1"]
+        center = obs["task_observation"][:3]  # floor centre in the world
+        above = center + np.array([0.0, 0.0, RIM - FLOOR + 0.035])
+        tcp = lambda p: tcp_from_tool_tip(p, arm.R, self.grasp)  # noqa: E731
+        if self.phase == "approach":
+            arm.stiffness = self.high["r1"].copy()
+            if arm.move_toward(tcp(above), 0.08, self.dt) < 1e-4 and t - self.phase_start > 0.3:
+                self._set("descend", t)
+        elif self.phase == "descend":
+            arm.stiffness = self.high["r1"].copy()
+            start = center + np.array([self.rx * np.cos(self.angle),
+                                       self.ry * np.sin(self.angle), 0.0])
+            start[2] = center[2] + bowl_surface_height(np.hypot(start[0] - center[0],
+                                                                start[1] - center[1])) - FLOOR
+            goal = start + np.array([0.0, 0.0, 0.004])
+            if arm.move_toward(tcp(goal), 0.1, self.dt) < 1e-4:
+                self._set("grind", t)
+        elif self.phase == "grind":
+            arm.stiffness = self.low["r1"].copy()
+            radius = 0.5 * (self.rx + self.ry)
+            self.angle += self.direction * self.speed / radius * self.dt
+            # A soft arm drags the pestle behind the hand: lead the target outward until the
+            # pestle (as seen) runs on the wanted circle.
+            p_tcp, R = pose_from_obs(obs, "r1")
+            tip = p_tcp + R @ self.grasp
+            r_seen = np.hypot(tip[0] - center[0], tip[1] - center[1])
+            if t - self.phase_start > 0.5:
+                self.lead = float(np.clip(self.lead + 2.0 * (radius - r_seen) * self.dt,
+                                          0.0, 0.06))
+            scale = (radius + self.lead) / radius
+            p = center + scale * np.array([self.rx * np.cos(self.angle),
+                                           self.ry * np.sin(self.angle), 0.0])
+            r = min(np.hypot(self.rx, self.ry), radius)
+            # Ramp the press in over 0.5 s, like a hand settling into the powder.
+            ramp = min(1.0, (t - self.phase_start) / 0.5)
+            depth = ramp * self.force / self.low["r1"][2]
+            p[2] = center[2] + bowl_surface_height(r) - FLOOR - depth
+            arm.position = tcp(p)
+            if t - self.phase_start > self.grind_time:
+                # Bring the hand back onto the pestle before stiffening, so the switch to the
+                # high mode does not press harder.
+                arm.position = p_tcp.copy()
+                self._set("lift", t)
+        elif self.phase == "lift":
+            if t - self.phase_start > 0.1:
+                arm.stiffness = self.high["r1"].copy()
+            look = above + np.array([0.0, 0.0, 0.02])
+            if arm.move_toward(tcp(look), 0.12, self.dt) < 1e-4:
+                self._set("look", t)
+        elif self.phase == "look":
+            if t - self.phase_start > self.look_time:
+                self.cycles += 1
+                self._set("descend", t)
+        return self.action()
+
+
+def make_expert(scenario, style, seed):
+    return GrindingExpert(scenario, style, seed, 1.0 / scenario.controller.action_rate)
+
+
+TASK = Task(name="grinding", add_systems=add_systems, metrics=metrics, make_expert=make_expert,
+            task_observation_size=4, primary_metric="percent_fine", between_steps=between_steps)
