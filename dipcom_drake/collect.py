@@ -1,0 +1,352 @@
+"""Collect scripted demonstrations of a task into a dataset (one HDF5 file per task).
+
+    python -m dipcom_drake.collect --task peg --out outputs/peg.h5
+    python -m dipcom_drake.collect --task peg --episodes 6 --out /tmp/peg.h5 --workers 2 \\
+        --image-size 64 64 --duration 10
+    python -m dipcom_drake.collect --task peg --out outputs/peg.h5 --resume
+
+Episode k of a collection with base seed S runs the task's scripted demonstrator in style
+k % num_styles with seed S + k, from a start that ``TASKS[task].randomize(scenario, S + k)``
+draws, so episode k is the same whether collected fresh, resumed or in another worker. Every
+finished episode is committed through :class:`dipcom_drake.data.DatasetWriter` (crash safe:
+killing the process loses at most the episodes not yet written) with its style, seed, success
+(see ``SUCCESS_RULES``), metrics, flags and the resolved scenario YAML. Episodes whose scripted
+run failed the task are kept, with success = False and the flag ``failed_task``.
+
+Episodes are written in index order, so a file always holds episodes 0..m-1 and ``--resume``
+continues with episode m. Only the active arms of the scenario go into the dataset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import multiprocessing
+import os
+import signal
+import sys
+import time
+from typing import Callable, Mapping
+
+import numpy as np
+
+from dipcom_drake.data import DatasetError, DatasetReader, DatasetSpec, DatasetWriter, EpisodeAttrs
+from dipcom_drake.scenario import TASK_NAMES, Scenario, ScenarioError, load_scenario, \
+    scenario_to_yaml, validate_scenario
+
+# The paper's demonstration counts (Table "Task conditions"): grinding 40, eraser 60, and 60 for
+# each insertion task.
+DEFAULT_EPISODES = {"grinding": 40, "eraser": 60, "peg": 60, "peg_cuboid": 60}
+
+# Style id stored for a human (teleoperated) demonstration.
+HUMAN_STYLE = -1
+
+
+def _metric_equals_one(name: str) -> Callable[[Mapping], bool]:
+    def rule(metrics: Mapping) -> bool:
+        if name not in metrics:
+            raise KeyError(f"the task's metrics have no {name!r} (metrics: {sorted(metrics)}); "
+                           f"give the task a success rule in dipcom_drake.collect.SUCCESS_RULES")
+        return bool(metrics[name] == 1)
+    return rule
+
+
+# The per-task verdict on an episode's metrics, defined here only. Insertion: the peg went in to
+# 90 % of the depth, was released and stayed in for 1 s (dipcom_drake.tasks.insertion). Grinding
+# and eraser: their "success" metric (the eraser: the marks are completely erased, as in the
+# paper); the grinding and eraser metrics are being written, adjust when they land.
+SUCCESS_RULES: dict[str, Callable[[Mapping], bool]] = {
+    "peg": _metric_equals_one("success"),
+    "peg_cuboid": _metric_equals_one("success"),
+    "grinding": _metric_equals_one("success"),
+    "eraser": _metric_equals_one("success"),
+}
+
+
+def episode_success(task: str, metrics: Mapping) -> bool:
+    """The task's success verdict for an episode with these metrics."""
+    return SUCCESS_RULES[task](metrics)
+
+
+# Scenario and dataset spec ---------------------------------------------------------------------
+
+def with_image_size(scenario: Scenario, image_size: tuple[int, int] | None) -> Scenario:
+    """A copy of `scenario` whose cameras render (height, width) images (unchanged for None)."""
+    out = copy.deepcopy(scenario)
+    if image_size is not None:
+        height, width = (int(v) for v in image_size)
+        for camera in out.cameras:
+            camera.width, camera.height = width, height
+        validate_scenario(out, where=f"--image-size {height} {width}")
+    return out
+
+
+def episode_scenario(task: str, seed: int, image_size: tuple[int, int] | None = None) -> Scenario:
+    """The resolved scenario of the collection episode with this seed."""
+    from dipcom_drake.tasks import TASKS
+
+    scenario = TASKS[task].randomize(with_image_size(load_scenario(task), image_size), seed)
+    scenario.random_seed = int(seed)
+    return plain_scenario(scenario)
+
+
+def plain_scenario(scenario: Scenario) -> Scenario:
+    """A copy with numpy scalars turned into Python numbers (so it dumps to YAML); a
+    randomized start may hold np.float64 entries."""
+    def plain(value):
+        if dataclasses.is_dataclass(value):
+            return dataclasses.replace(value, **{f.name: plain(getattr(value, f.name))
+                                                 for f in dataclasses.fields(value)})
+        if isinstance(value, list):
+            return [plain(v) for v in value]
+        if isinstance(value, dict):
+            return {k: plain(v) for k, v in value.items()}
+        if isinstance(value, np.generic):
+            return value.item()
+        return value
+
+    return plain(scenario)
+
+
+def dataset_spec(scenario: Scenario, images: bool = True) -> DatasetSpec:
+    """The dataset spec of episodes of `scenario`: its active arms and (with images) cameras."""
+    shapes = {(c.height, c.width) for c in scenario.cameras}
+    if images and len(shapes) > 1:
+        raise ScenarioError(f"cameras of {scenario.task} render different image sizes {shapes}; "
+                            f"a dataset needs one size (pass --image-size H W)")
+    image_shape = shapes.pop() if len(shapes) == 1 else (96, 96)
+    return DatasetSpec(task=scenario.task, arms=tuple(scenario.active_arms),
+                       cameras=tuple(scenario.camera_names) if images else (),
+                       image_shape=image_shape,
+                       action_rate_hz=scenario.controller.action_rate)
+
+
+def episode_from_log(log, spec: DatasetSpec) -> dict:
+    """The dataset episode ({"obs", "actions", "timestamps"}) of an EpisodeLog, for `spec`.
+
+    Per arm of the spec: pose, wrench, gripper width and, where the task measures it, the
+    normal contact force (the task port "<arm>.contact_normal_force"); the cameras' images.
+    """
+    obs = {}
+    for camera in spec.cameras:
+        obs[spec.image_key(camera)] = log.obs[f"{camera}.rgb"]
+    for arm in spec.arms:
+        for name in ("pose", "gripper_width", "wrench"):
+            obs[spec.arm_key(arm, name)] = log.obs[f"{arm}.{name}"]
+        force = log.signals.get(f"{arm}.contact_normal_force")
+        if force is not None:
+            obs[spec.arm_key(arm, "contact_normal_force")] = np.asarray(force)[:, 0]
+    return {"obs": obs, "actions": log.actions, "timestamps": log.times}
+
+
+def episode_attrs(log, style: int, seed: int, extra_flags=()) -> EpisodeAttrs:
+    """Style, seed, success (SUCCESS_RULES), flags (controller events too), metrics, scenario."""
+    flags = list(extra_flags)
+    flags += [f"controller_{name}" for name, count in sorted(log.events.items()) if count > 0
+              and name in ("rejected_target", "rejected_stiffness")]
+    return EpisodeAttrs(style=int(style), seed=int(seed),
+                        success=episode_success(log.scenario.task, log.metrics),
+                        flags=tuple(flags), metrics=log.metrics,
+                        scenario_yaml=scenario_to_yaml(log.scenario))
+
+
+# One episode (runs in the parent or in a worker process) ---------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeJob:
+    task: str  # task name
+    index: int  # episode index k in the dataset
+    style: int  # demonstrator style, k % num_styles
+    seed: int  # S + k
+    duration: float | None  # simulated seconds (None: the scenario's episode duration)
+    image_size: tuple[int, int] | None  # (H, W) camera override, or None
+    images: bool  # render and record the cameras
+
+
+def job_for(task: str, index: int, base_seed: int, duration, image_size, images) -> EpisodeJob:
+    from dipcom_drake.tasks import TASKS
+
+    return EpisodeJob(task=task, index=index, style=index % TASKS[task].num_styles,
+                      seed=base_seed + index, duration=duration,
+                      image_size=None if image_size is None else tuple(image_size),
+                      images=images)
+
+
+def run_job(job: EpisodeJob) -> dict:
+    """Simulates one episode; returns {"index", "episode", "attrs", "summary"} (picklable)."""
+    from dipcom_drake.rollout import expert_action_source, run_episode
+    from dipcom_drake.tasks import TASKS
+
+    start = time.perf_counter()
+    scenario = episode_scenario(job.task, job.seed, job.image_size)
+    spec = dataset_spec(scenario, job.images)
+    log = run_episode(scenario, expert_action_source(scenario, job.style, job.seed),
+                      duration=job.duration, cameras=job.images, record_images=job.images,
+                      style=job.style, seed=job.seed)
+    attrs = episode_attrs(log, job.style, job.seed)
+    primary = TASKS[job.task].primary_metric
+    summary = {"episode": job.index, "style": job.style, "seed": job.seed,
+               "primary_metric": primary, "primary_value": log.metrics.get(primary),
+               "success": attrs.success, "length": len(log.times),
+               "wall_s": time.perf_counter() - start, "sim_wall_s": log.wall_time}
+    return {"index": job.index, "episode": episode_from_log(log, spec), "attrs": attrs,
+            "summary": summary}
+
+
+def format_summary(s: dict) -> str:
+    metric = ""
+    if s["primary_metric"] and s["primary_metric"] != "success":
+        metric = f"  {s['primary_metric']} {s['primary_value']:.4g}"
+    return (f"episode {s['episode']:3d}  style {s['style']}  seed {s['seed']}{metric}  "
+            f"{'success' if s['success'] else 'FAILED '}  {s['length']} steps  "
+            f"{s['wall_s']:.1f} s")
+
+
+def _worker_init() -> None:
+    """Worker processes die with the parent (a killed collect leaves no orphans behind)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    try:
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):  # not Linux: workers end when they find the pipe closed
+        pass
+
+
+def _results(jobs: list[EpisodeJob], workers: int):
+    """run_job over `jobs`, yielded in job order; in `workers` spawned processes when > 1."""
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield run_job(job)
+        return
+    context = multiprocessing.get_context("spawn")  # each worker builds its own diagram
+    pool = context.Pool(min(workers, len(jobs)), initializer=_worker_init)
+    try:
+        yield from pool.imap(run_job, jobs, chunksize=1)
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+# The collection --------------------------------------------------------------------------------
+
+def _check_existing(writer: DatasetWriter, task: str, base_seed: int) -> None:
+    """A resumed file must hold episodes 0..m-1 of this collection (same seeds and styles)."""
+    ids = writer.episode_ids
+    if ids != list(range(len(ids))):
+        raise DatasetError(writer.path, f"episodes are not 0..{len(ids) - 1} ({ids}); collect "
+                                        f"resumes only files it wrote")
+    if not ids:
+        return
+    with DatasetReader(writer.path) as reader:
+        for k in ids:
+            attrs = reader.episode_attrs(k)
+            expected = job_for(task, k, base_seed, None, None, True)
+            if (attrs.seed, attrs.style) != (expected.seed, expected.style):
+                raise DatasetError(writer.path, f"episode {k} has seed {attrs.seed} and style "
+                                                f"{attrs.style}, not seed {expected.seed} and "
+                                                f"style {expected.style} of --seed {base_seed} "
+                                                f"(resume with --seed {attrs.seed - k}?)")
+
+
+def collect(task: str, episodes: int, out: str, workers: int = 1, seed: int = 0,
+            resume: bool = False, overwrite: bool = False, duration: float | None = None,
+            image_size: tuple[int, int] | None = None, images: bool = True,
+            progress: bool = True) -> list[dict]:
+    """Collects episodes 0..episodes-1 into `out`; returns the summaries of those it ran."""
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        tqdm = None
+    # Everything that can be refused is refused before the first simulation.
+    spec = dataset_spec(with_image_size(load_scenario(task), image_size), images)
+    folder = os.path.dirname(os.path.abspath(out))
+    if not os.path.exists(folder):
+        try:
+            os.makedirs(folder)
+        except OSError as e:
+            raise DatasetError(out, f"cannot create the output folder {folder} ({e})") from None
+    if os.path.exists(out) and not (resume or overwrite):
+        raise DatasetError(out, "exists; pass --resume to continue it or --overwrite to replace it")
+    writer = DatasetWriter(out, spec, mode="a" if resume else "w")
+    summaries = []
+    try:
+        _check_existing(writer, task, seed)
+        todo = [job_for(task, k, seed, duration, image_size, images)
+                for k in range(writer.n_episodes, episodes)]
+        bar = None
+        if progress and tqdm is not None:
+            bar = tqdm(total=episodes, initial=writer.n_episodes, unit="episode",
+                       desc=f"collect {task}", file=sys.stderr, dynamic_ncols=True)
+        say = (bar.write if bar is not None else print) if progress else (lambda line: None)
+        if not todo:
+            say(f"{out} already holds {writer.n_episodes} episodes (asked for {episodes})")
+        for result in _results(todo, workers):
+            index = writer.write_episode(result["episode"], result["attrs"])
+            assert index == result["index"], (index, result["index"])
+            summaries.append(result["summary"])
+            say(format_summary(result["summary"]))
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+    finally:
+        writer.close()
+    return summaries
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m dipcom_drake.collect", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", required=True, choices=TASK_NAMES, help="task to demonstrate")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="episodes the file holds at the end (default: the paper's count: "
+                        + ", ".join(f"{t} {n}" for t, n in DEFAULT_EPISODES.items()) + ")")
+    p.add_argument("--out", required=True, help="dataset file to write (.h5)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="episodes simulated in parallel, each in its own process (default 1)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="base seed S: episode k uses seed S + k (default 0)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an existing file up to --episodes (same --seed, image size "
+                        "and images as before)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    p.add_argument("--duration", type=float, default=None,
+                   help="simulated seconds per episode (default: the scenario's duration)")
+    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), default=None,
+                   help="render the cameras at H x W pixels (default: the scenario's size)")
+    p.add_argument("--no-images", action="store_true",
+                   help="leave the cameras out (faster; a dataset without images)")
+    args = p.parse_args(argv)
+    if args.episodes is None:
+        args.episodes = DEFAULT_EPISODES[args.task]
+    if args.episodes < 0 or args.workers < 1:
+        p.error("--episodes must be >= 0 and --workers >= 1")
+    if args.duration is not None and args.duration <= 0:
+        p.error("--duration must be > 0")
+    if args.resume and args.overwrite:
+        p.error("--resume and --overwrite exclude each other")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        collect(args.task, args.episodes, args.out, workers=args.workers, seed=args.seed,
+                resume=args.resume, overwrite=args.overwrite, duration=args.duration,
+                image_size=args.image_size, images=not args.no_images)
+    except (DatasetError, ScenarioError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; the episodes written so far are kept (continue with --resume)",
+              file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
