@@ -117,7 +117,7 @@ controller:
   hold_kd: 40.0
   gripper_force_limit: 40.0
 task_config:
-  episode_duration: 20.0
+  episode_duration: 10.0
   params: {}
 visualization:
   publish_period: 0.03125

@@ -5,8 +5,9 @@ the percentage of fine powder by mass at the end of the episode (the paper's hum
 
 Task observation (what the demonstrator sees, 4 values): the mortar's centre at its inner floor
 [x y z] in the world and the fine-powder percentage (a person looks at the powder whenever the
-pestle is lifted out; the demonstrator here only uses it for nothing but logging: it grinds in
-cycles until the episode ends, as the paper's demonstrators did).
+pestle is lifted out). The demonstrator grinds in cycles until the episode ends, as the paper's
+demonstrators did, whatever it sees. "success" (for flagging demonstrations) is reaching
+SUCCESS_PERCENT_FINE; the paper reports grinding by the percentage alone.
 """
 
 from __future__ import annotations
@@ -25,6 +26,10 @@ FLOOR = PART_DIMENSIONS["mortar_inner_floor_height"]
 BOWL_R = PART_DIMENSIONS["mortar_inner_radius"]
 RIM = PART_DIMENSIONS["mortar_rim_height"]
 VISUAL_UPDATE_PERIOD = 0.2
+# Largest lead of the hand ahead of the pestle [m]; more drives the pestle up the bowl wall.
+MAX_LEAD = 0.035
+# An episode "succeeds" when it reaches the issue's target for the demonstrators [% fine].
+SUCCESS_PERCENT_FINE = 70.0
 
 
 class GrindingObserver(LeafSystem):
@@ -85,7 +90,8 @@ def between_steps(cell, context) -> None:
 
 def metrics(log) -> dict:
     fine = log.signals["fine_fraction"][:, 0]
-    return {"percent_fine": float(100.0 * fine[-1]) if len(fine) else 0.0}
+    percent = float(100.0 * fine[-1]) if len(fine) else 0.0
+    return {"percent_fine": percent, "success": float(percent >= SUCCESS_PERCENT_FINE)}
 
 
 def bowl_surface_height(r: float) -> float:
@@ -169,7 +175,7 @@ class GrindingExpert(ScriptedExpert):
             r_seen = np.hypot(tip[0] - center[0], tip[1] - center[1])
             if t - self.phase_start > 0.5:
                 self.lead = float(np.clip(self.lead + 2.0 * (radius - r_seen) * self.dt,
-                                          0.0, 0.06))
+                                          0.0, MAX_LEAD))
             scale = (radius + self.lead) / radius
             p = center + scale * np.array([self.rx * np.cos(self.angle),
                                            self.ry * np.sin(self.angle), 0.0])
