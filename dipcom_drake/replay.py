@@ -11,10 +11,10 @@ and the task metrics the replay reaches next to the recorded ones. A replay of a
 episode is a check of determinism and of the dataset (the actions alone reproduce the motion);
 a large error means the recording does not determine the episode.
 
-Timing of a recorded action: ``run_episode`` stores at row k the action its driver held when the
-observation of row k was taken, just before the driver's update at t_k = k / rate; the action
-interpolator sampled that row's action at t_{k-1} (row 0's at t = 0). The playback therefore
-presents row k + RECORDED_ACTION_LAG at sample time t_k.
+Timing of a recorded action: ``run_episode`` stores at row k the action its driver computed at
+t_k = k / rate from the observation of row k; the action interpolator (a discrete update, which
+Drake runs after the drivers' unrestricted updates at the same time) sampled that same action at
+t_k. The playback therefore presents row k + RECORDED_ACTION_LAG (= 0) at sample time t_k.
 """
 
 from __future__ import annotations
@@ -26,9 +26,8 @@ import sys
 
 import numpy as np
 
-# Rows by which a recorded action trails the sample time it was executed at (see the docstring);
-# 0 if run_episode ever records the action after the driver's update at t_k.
-RECORDED_ACTION_LAG = 1
+# Rows by which a recorded action trails the sample time it was executed at (see the docstring).
+RECORDED_ACTION_LAG = 0
 
 
 def playback_trajectory(actions: np.ndarray, period: float, lag: int = RECORDED_ACTION_LAG):
@@ -83,7 +82,7 @@ def replay_episode(path: str, episode: int, out: str | None = None,
 
     `out`: a .json path, or a folder (created) that receives replay_<episode>.json.
     """
-    from dipcom_drake.collect import episode_success
+    from dipcom_drake.recording import episode_success
     from dipcom_drake.data import DatasetError, DatasetReader
     from dipcom_drake.rollout import run_episode
     from dipcom_drake.scenario import ScenarioError, load_scenario_text

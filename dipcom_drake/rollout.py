@@ -88,6 +88,95 @@ def expert_action_source(scenario: Scenario, style: int, seed: int):
     return source
 
 
+class StepRecorder:
+    """Logs what a dataset needs, once per action step, for episodes that start and stop at any
+    time (run_episode, teleop): per active arm pose, wrench and gripper width, camera images,
+    the action, the task's signals; ``log()`` gives an EpisodeLog with the task's metrics.
+
+    ``record(simulator, t)`` reads the observations at the current time, then lets the events
+    pending at that time run (``AdvancePendingEvents``: the driver computes this step's action
+    from exactly these observations), then reads that action. So row k pairs observation k with
+    the action decided from it, as the dataset schema says.
+    """
+
+    def __init__(self, cell: Cell, record_images: bool):
+        scenario = cell.scenario
+        self._cell = cell
+        self._station = cell.station
+        self._interpolator = cell.systems["action_interpolator"]
+        self._obs_ports = {}
+        for arm in scenario.active_arms:
+            for key, port in (("pose", "pose_measured"), ("wrench", "wrench_measured"),
+                              ("gripper_width", "gripper_width_measured")):
+                self._obs_ports[f"{arm}.{key}"] = cell.station.GetOutputPort(f"{arm}.{port}")
+        self._image_ports = {}
+        if record_images:
+            for cam in scenario.camera_names:
+                self._image_ports[f"{cam}.rgb"] = cell.station.GetOutputPort(f"{cam}.rgb_image")
+        # Per-step task signals (large per-cell vectors are read from the final state instead).
+        self._signal_ports = {name: port for name, port in cell.task_ports.items()
+                              if name != "task_observation" and port.size() <= MAX_SIGNAL_SIZE}
+        self.clear()
+
+    def clear(self) -> None:
+        self.times, self.actions = [], []
+        self.obs = {k: [] for k in list(self._obs_ports) + list(self._image_ports)}
+        self.signals = {k: [] for k in self._signal_ports}
+        self._events_at_start = None
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def events(self, context) -> dict:
+        """Controller event counts so far, summed over the active arms."""
+        counts = {name: 0 for name in EVENT_NAMES}
+        for arm in self._cell.scenario.active_arms:
+            controller = self._cell.systems[f"{arm}.controller"]
+            values = controller.events_output.Eval(controller.GetMyContextFromRoot(context))
+            for name, c in zip(EVENT_NAMES, values):
+                counts[name] += int(c)
+        return counts
+
+    def record(self, simulator: Simulator, episode_time: float) -> None:
+        context = simulator.get_context()
+        if self._events_at_start is None:
+            self._events_at_start = self.events(context)
+        station_context = self._station.GetMyContextFromRoot(context)
+        self.times.append(float(episode_time))
+        for key, port in self._obs_ports.items():
+            self.obs[key].append(np.array(port.Eval(station_context)))
+        for key, port in self._image_ports.items():
+            image = port.Eval(station_context)
+            self.obs[key].append(np.array(image.data[:, :, :3], dtype=np.uint8))
+        for key, port in self._signal_ports.items():
+            system_context = port.get_system().GetMyContextFromRoot(context)
+            self.signals[key].append(np.atleast_1d(np.array(port.Eval(system_context),
+                                                            dtype=float)))
+        simulator.AdvancePendingEvents()
+        context = simulator.get_context()
+        interp_context = self._interpolator.GetMyContextFromRoot(context)
+        self.actions.append(np.array(self._interpolator.action_input.Eval(interp_context)))
+
+    def log(self, context, style: int, seed: int, wall_time: float = 0.0,
+            policy_name: str = "scripted") -> EpisodeLog:
+        scenario = self._cell.scenario
+        end = self.events(context)
+        start = self._events_at_start or {name: 0 for name in EVENT_NAMES}
+        n_act = 16 * len(scenario.active_arms)
+        log = EpisodeLog(
+            scenario=scenario, times=np.asarray(self.times, dtype=float),
+            obs={k: np.stack(v) if v else np.zeros((0,)) for k, v in self.obs.items()},
+            actions=np.stack(self.actions) if self.actions else np.zeros((0, n_act)),
+            signals={k: np.stack(v) for k, v in self.signals.items() if v},
+            events={name: end[name] - start[name] for name in EVENT_NAMES},
+            wall_time=wall_time, style=style, seed=seed, policy=policy_name)
+        # Kept for metrics and callers that read the final state (tests, visuals).
+        log.cell = self._cell
+        log.context = context
+        log.metrics = TASKS[scenario.task].metrics(log)
+        return log
+
+
 def run_episode(scenario: Scenario, action_source=None, duration: float | None = None,
                 cameras: bool = True, record_images: bool = True, meshcat=None,
                 progress=None, style: int = 0, seed: int | None = None,
@@ -96,37 +185,15 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
     task = TASKS[scenario.task]
     seed = scenario.random_seed if seed is None else seed
     cell = build_cell(scenario, meshcat=meshcat, cameras=cameras, action_source=action_source)
-    diagram = cell.diagram
-    simulator = Simulator(diagram)
+    simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
-    diagram.SetRandomContext(context, RandomGenerator(seed))
+    cell.diagram.SetRandomContext(context, RandomGenerator(seed))
     simulator.Initialize()
-    station_context = cell.station.GetMyContextFromRoot(context)
-    interpolator = cell.systems["action_interpolator"]
-    interp_context = interpolator.GetMyContextFromRoot(context)
-
-    arms = scenario.active_arms
-    obs_ports = {}
-    for arm in arms:
-        obs_ports[f"{arm}.pose"] = cell.station.GetOutputPort(f"{arm}.pose_measured")
-        obs_ports[f"{arm}.wrench"] = cell.station.GetOutputPort(f"{arm}.wrench_measured")
-        obs_ports[f"{arm}.gripper_width"] = cell.station.GetOutputPort(
-            f"{arm}.gripper_width_measured")
-    image_ports = {}
-    if cameras and record_images:
-        for cam in scenario.camera_names:
-            image_ports[f"{cam}.rgb"] = cell.station.GetOutputPort(f"{cam}.rgb_image")
-    # Per-step task signals (large per-cell vectors are read from the final state instead).
-    signal_ports = {name: port for name, port in cell.task_ports.items()
-                    if name != "task_observation" and port.size() <= MAX_SIGNAL_SIZE}
+    recorder = StepRecorder(cell, record_images=cameras and record_images)
 
     period = 1.0 / scenario.controller.action_rate
     duration = scenario.task_config.episode_duration if duration is None else duration
     steps = int(round(duration / period))
-    times = np.zeros(steps)
-    obs = {k: [] for k in list(obs_ports) + list(image_ports)}
-    actions = []
-    signals = {k: [] for k in signal_ports}
     start = time.perf_counter()
     for k in range(steps):
         # The first sample is taken one plant step in: at t = 0 the plant's sampled reaction
@@ -136,37 +203,11 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
             simulator.AdvanceTo(t)
         if task.between_steps is not None:
             task.between_steps(cell, context)
-        times[k] = k * period
-        for key, port in obs_ports.items():
-            obs[key].append(np.array(port.Eval(station_context)))
-        for key, port in image_ports.items():
-            image = port.Eval(station_context)
-            obs[key].append(np.array(image.data[:, :, :3], dtype=np.uint8))
-        # The action the driver commands now (what a dataset stores for this step).
-        actions.append(np.array(interpolator.action_input.Eval(interp_context)))
-        for key, port in signal_ports.items():
-            system_context = port.get_system().GetMyContextFromRoot(context)
-            signals[key].append(np.atleast_1d(np.array(port.Eval(system_context), dtype=float)))
+        recorder.record(simulator, k * period)
         if progress is not None:
             progress(k, steps)
-    wall = time.perf_counter() - start
-    events = {name: 0 for name in EVENT_NAMES}
-    for arm in arms:
-        controller = cell.systems[f"{arm}.controller"]
-        counts = controller.events_output.Eval(controller.GetMyContextFromRoot(context))
-        for name, c in zip(EVENT_NAMES, counts):
-            events[name] += int(c)
-    log = EpisodeLog(
-        scenario=scenario, times=times,
-        obs={k: np.stack(v) if v else np.zeros((0,)) for k, v in obs.items()},
-        actions=np.stack(actions) if actions else np.zeros((0, 16 * len(arms))),
-        signals={k: np.stack(v) for k, v in signals.items()} if steps else {},
-        events=events, wall_time=wall, style=style, seed=seed, policy=policy_name)
-    # Kept for metrics and callers that read the final state (tests, visuals).
-    log.cell = cell
-    log.context = context
-    log.metrics = task.metrics(log)
-    return log
+    return recorder.log(simulator.get_context(), style=style, seed=seed,
+                        wall_time=time.perf_counter() - start, policy_name=policy_name)
 
 
 def summary(log: EpisodeLog) -> dict:

@@ -36,13 +36,12 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem
 
 from dipcom_drake.cell import build_cell
-from dipcom_drake.collect import HUMAN_STYLE, dataset_spec, episode_attrs, episode_from_log
+from dipcom_drake.recording import HUMAN_STYLE, dataset_spec, episode_attrs, episode_from_log
 from dipcom_drake.data import DatasetWriter
 from dipcom_drake.kinematics import rpy_deg_transform
-from dipcom_drake.rollout import EpisodeLog
+from dipcom_drake.rollout import StepRecorder
 from dipcom_drake.scenario import TASK_NAMES, Scenario
 from dipcom_drake.station import squeeze_width
-from dipcom_drake.systems.impedance_controller import EVENT_NAMES
 from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.tasks import TASKS
 
@@ -125,84 +124,6 @@ def teleop_action_source(command: TeleopCommand, period: float):
         return system.action_output
 
     return source
-
-
-class StepRecorder:
-    """Logs, once per action step, what :func:`dipcom_drake.rollout.run_episode` logs.
-
-    The same port reads as run_episode's loop (per active arm pose, wrench and gripper width,
-    camera images, the interpolator's action input, the task ports), for episodes that start and
-    stop at any time; ``log()`` gives an EpisodeLog with the task's metrics.
-    """
-
-    def __init__(self, cell, record_images: bool):
-        scenario = cell.scenario
-        self._cell = cell
-        self._station = cell.station
-        self._interpolator = cell.systems["action_interpolator"]
-        self._obs_ports = {}
-        for arm in scenario.active_arms:
-            for key, port in (("pose", "pose_measured"), ("wrench", "wrench_measured"),
-                              ("gripper_width", "gripper_width_measured")):
-                self._obs_ports[f"{arm}.{key}"] = cell.station.GetOutputPort(f"{arm}.{port}")
-        self._image_ports = {}
-        if record_images:
-            for cam in scenario.camera_names:
-                self._image_ports[f"{cam}.rgb"] = cell.station.GetOutputPort(f"{cam}.rgb_image")
-        self._signal_ports = {name: port for name, port in cell.task_ports.items()
-                              if name != "task_observation"}
-        self.clear()
-
-    def clear(self) -> None:
-        self.times, self.actions = [], []
-        self.obs = {k: [] for k in list(self._obs_ports) + list(self._image_ports)}
-        self.signals = {k: [] for k in self._signal_ports}
-        self._events_at_start = None
-
-    def __len__(self) -> int:
-        return len(self.times)
-
-    def events(self, context) -> dict:
-        """Controller event counts so far, summed over the active arms."""
-        counts = {name: 0 for name in EVENT_NAMES}
-        for arm in self._cell.scenario.active_arms:
-            controller = self._cell.systems[f"{arm}.controller"]
-            values = controller.events_output.Eval(controller.GetMyContextFromRoot(context))
-            for name, c in zip(EVENT_NAMES, values):
-                counts[name] += int(c)
-        return counts
-
-    def record(self, context, episode_time: float) -> None:
-        if self._events_at_start is None:
-            self._events_at_start = self.events(context)
-        station_context = self._station.GetMyContextFromRoot(context)
-        self.times.append(float(episode_time))
-        for key, port in self._obs_ports.items():
-            self.obs[key].append(np.array(port.Eval(station_context)))
-        for key, port in self._image_ports.items():
-            image = port.Eval(station_context)
-            self.obs[key].append(np.array(image.data[:, :, :3], dtype=np.uint8))
-        interp_context = self._interpolator.GetMyContextFromRoot(context)
-        self.actions.append(np.array(self._interpolator.action_input.Eval(interp_context)))
-        for key, port in self._signal_ports.items():
-            system_context = port.get_system().GetMyContextFromRoot(context)
-            self.signals[key].append(np.atleast_1d(np.array(port.Eval(system_context),
-                                                            dtype=float)))
-
-    def log(self, context, style: int, seed: int, wall_time: float = 0.0,
-            policy_name: str = "teleop") -> EpisodeLog:
-        scenario = self._cell.scenario
-        end = self.events(context)
-        start = self._events_at_start or {name: 0 for name in EVENT_NAMES}
-        log = EpisodeLog(
-            scenario=scenario, times=np.asarray(self.times, dtype=float),
-            obs={k: np.stack(v) for k, v in self.obs.items()},
-            actions=np.stack(self.actions), signals={k: np.stack(v)
-                                                     for k, v in self.signals.items()},
-            events={name: end[name] - start[name] for name in EVENT_NAMES},
-            wall_time=wall_time, style=style, seed=seed, policy=policy_name)
-        log.metrics = TASKS[scenario.task].metrics(log)
-        return log
 
 
 class TeleopSession:
@@ -317,7 +238,7 @@ class TeleopSession:
             self.task.between_steps(self.cell, self.simulator.get_mutable_context())
 
     def _record(self) -> None:
-        self.recorder.record(self.context, self.time - self._start_time)
+        self.recorder.record(self.simulator, self.time - self._start_time)
 
     # Episodes -----------------------------------------------------------------------------
     def start(self) -> None:

@@ -17,7 +17,8 @@ def randomize_start(scenario, seed: int, position_range: float = 0.015):
     for arm in out.arms:
         if arm.active:
             offset = rng.uniform(-position_range, position_range, size=3)
-            arm.initial_tcp_position = list(np.asarray(arm.initial_tcp_position) + offset)
+            arm.initial_tcp_position = [float(v) for v in
+                                        np.asarray(arm.initial_tcp_position) + offset]
     out.random_seed = int(seed)
     return out
 
