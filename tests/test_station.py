@@ -71,3 +71,15 @@ def test_cameras_render_configured_size_and_not_blank():
         # Not blank: a real scene has spread in colour, not one flat value.
         assert rgb.std() > 5.0, cam.name
         assert len(np.unique(rgb.reshape(-1, 3), axis=0)) > 20, cam.name
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_every_task_diagram_builds_with_its_demonstrator_and_draws(task):
+    from dipcom_drake.rollout import expert_action_source
+
+    scenario = load_scenario(task)
+    cell = build_cell(scenario, cameras=True,
+                      action_source=expert_action_source(scenario, style=0, seed=0))
+    dot = cell.diagram.GetGraphvizString(max_depth=1)
+    for name in ("station", "action_interpolator", "scripted_expert", "r1.impedance_controller"):
+        assert name in dot
