@@ -210,6 +210,20 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
                         wall_time=time.perf_counter() - start, policy_name=policy_name)
 
 
+def latency_summary(log: EpisodeLog) -> dict | None:
+    """Median / p95 / max policy chunk latency [ms] of a learned-policy episode."""
+    if "policy_latency" not in log.signals:
+        return None
+    values = log.signals["policy_latency"][:, 0]
+    # The signal holds the last chunk's latency; each new chunk changes it.
+    changes = values[np.flatnonzero(np.diff(values, prepend=0.0) != 0)]
+    if not len(changes):
+        return None
+    ms = 1000.0 * changes
+    return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
+            "max_ms": float(ms.max()), "chunks": int(len(ms))}
+
+
 def summary(log: EpisodeLog) -> dict:
     """The JSON summary printed by simulate (keys documented in the README)."""
     return {
@@ -223,6 +237,7 @@ def summary(log: EpisodeLog) -> dict:
         "metrics": log.metrics,
         "force": log.contact_force_summary(),
         "controller_events": log.events,
+        "policy_latency": latency_summary(log),
     }
 
 

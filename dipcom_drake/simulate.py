@@ -59,8 +59,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg", help=f"task name ({', '.join(TASK_NAMES)}) or a "
                    "scenario YAML path (default: peg)")
-    p.add_argument("--policy", default="scripted",
-                   help="scripted | hold | a checkpoint directory (default: scripted)")
+    p.add_argument("--policy", default="default",
+                   help="default | scripted | hold | dipcom | compact | a checkpoint directory. "
+                        "dipcom/compact are the shipped checkpoints models/policies/<task>_<name>; "
+                        "default is the shipped DIPCOM checkpoint of the task, or the scripted "
+                        "demonstrator where none is shipped (default: default)")
     p.add_argument("--style", type=int, default=0,
                    help="demonstrator style 0-2 for --policy scripted (default: 0)")
     p.add_argument("--duration", type=float, default=None,
@@ -85,6 +88,15 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def resolve_default_policy(policy: str, task: str) -> str:
+    """"default" -> "dipcom" when its checkpoint is shipped for the task, else "scripted"."""
+    if policy != "default":
+        return policy
+    from dipcom_drake.policy_runner import SHIPPED_POLICIES_DIR
+
+    return "dipcom" if (SHIPPED_POLICIES_DIR / f"{task}_dipcom").is_dir() else "scripted"
+
+
 def make_action_source(policy: str, scenario, style: int, seed: int):
     from dipcom_drake.rollout import expert_action_source
 
@@ -107,11 +119,13 @@ def main(argv=None) -> int:
     from dipcom_drake.tasks import TASKS
 
     task = TASKS[scenario.task]
+    args.policy = resolve_default_policy(args.policy, scenario.task)
+    print(f"policy: {args.policy}", file=sys.stderr)
     seed = scenario.random_seed if args.seed is None else args.seed
     if args.policy == "scripted" and not 0 <= args.style < task.num_styles:
         print(f"error: --style {args.style} outside 0..{task.num_styles - 1}", file=sys.stderr)
         return 2
-    if args.policy == "scripted":
+    if args.policy != "hold":
         scenario = task.randomize(scenario, seed)
     scenario.random_seed = seed
 
