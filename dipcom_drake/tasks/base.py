@@ -23,6 +23,35 @@ def randomize_start(scenario, seed: int, position_range: float = 0.015):
     return out
 
 
+def object_body(cell, name: str):
+    """The (single) body of the scenario object `name` in the cell's plant."""
+    plant = cell.info.plant
+    return plant.get_body(plant.GetBodyIndices(cell.info.object_instances[name])[0])
+
+
+def connect_contact_inputs(builder, station, system) -> None:
+    """Feeds a task-state system (PowderBed, PencilMarks) the station's contact ground truth."""
+    builder.Connect(station.GetOutputPort("contact_results"), system.contact_results_input)
+    builder.Connect(station.GetOutputPort("body_poses"), system.body_poses_input)
+    builder.Connect(station.GetOutputPort("body_spatial_velocities"),
+                    system.body_spatial_velocities_input)
+
+
+def visual_updater(system_name: str, period: float = 0.2) -> Callable:
+    """A Task.between_steps that redraws `cell.systems[system_name]`'s visuals every `period`
+    seconds (the system's UpdateVisuals writes the SceneGraph context, which no system event
+    may do). The time of the last redraw is kept with the cell: simulation-loop state."""
+    clock = f"_{system_name}_visual_time"
+
+    def between_steps(cell, context) -> None:
+        t = context.get_time()
+        if t - cell.systems.get(clock, -np.inf) >= period - 1e-9:
+            cell.systems[system_name].UpdateVisuals(context)
+            cell.systems[clock] = t
+
+    return between_steps
+
+
 @dataclass(frozen=True)
 class Task:
     # Task name, as in the scenario and the registry.

@@ -20,7 +20,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from dipcom_drake.assets import PART_DIMENSIONS
 from dipcom_drake.kinematics import rpy_deg_transform
 from dipcom_drake.systems.contact_force import ContactForceMonitor
-from dipcom_drake.tasks.base import Task
+from dipcom_drake.tasks.base import Task, connect_contact_inputs, object_body, visual_updater
 from dipcom_drake.tasks.expert import ScriptedExpert, pose_from_obs, tcp_from_tool_tip
 from dipcom_drake.tasks.pencil import (
     PencilMarks, percent_erased_from_images, render_top_down, initial_marks_state,
@@ -58,11 +58,6 @@ class MarksObserver(LeafSystem):
         output.SetFromVector(np.concatenate([self._center, [fraction], box]))
 
 
-def _body(cell, name):
-    plant = cell.info.plant
-    return plant.get_body(plant.GetBodyIndices(cell.info.object_instances[name])[0])
-
-
 def paper_frame(scenario) -> RigidTransform:
     obj = scenario.objects["notepad"]
     return rpy_deg_transform(obj.rpy_deg, obj.position) @ RigidTransform([0.0, 0.0, PAPER_TOP])
@@ -70,17 +65,14 @@ def paper_frame(scenario) -> RigidTransform:
 
 def add_systems(builder, cell) -> dict:
     scenario, plant, station = cell.scenario, cell.info.plant, cell.station
-    notepad, eraser = _body(cell, "notepad"), _body(cell, "eraser")
+    notepad, eraser = object_body(cell, "notepad"), object_body(cell, "eraser")
     X_WP = paper_frame(scenario)
     marks = builder.AddNamedSystem(
         "pencil_marks",
         PencilMarks(plant, plant.GetCollisionGeometriesForBody(eraser),
                     plant.GetCollisionGeometriesForBody(notepad), X_WP, PAPER_SIZE,
                     params=scenario.task_config.params, scene_graph=cell.info.scene_graph))
-    builder.Connect(station.GetOutputPort("contact_results"), marks.contact_results_input)
-    builder.Connect(station.GetOutputPort("body_poses"), marks.body_poses_input)
-    builder.Connect(station.GetOutputPort("body_spatial_velocities"),
-                    marks.body_spatial_velocities_input)
+    connect_contact_inputs(builder, station, marks)
     observer = builder.AddNamedSystem("marks_observer", MarksObserver(marks, X_WP))
     builder.Connect(marks.graphite_output, observer.graphite_input)
     force = builder.AddNamedSystem("eraser_contact_force",
@@ -94,15 +86,6 @@ def add_systems(builder, cell) -> dict:
         "task_observation": observer.GetOutputPort("task_observation"),
         "r1.contact_normal_force": force.GetOutputPort("normal_force"),
     }
-
-
-def between_steps(cell, context) -> None:
-    """Redraws the marks for the cameras at 5 Hz (see dipcom_drake.tasks.pencil)."""
-    last = cell.systems.get("_marks_visual_time", -1.0)
-    t = context.get_time()
-    if t - last >= VISUAL_UPDATE_PERIOD - 1e-9:
-        cell.systems["pencil_marks"].UpdateVisuals(context)
-        cell.systems["_marks_visual_time"] = t
 
 
 def metrics(log) -> dict:
@@ -222,4 +205,4 @@ def make_expert(scenario, style, seed):
 
 
 TASK = Task(name="eraser", add_systems=add_systems, metrics=metrics, make_expert=make_expert,
-            task_observation_size=8, primary_metric="percent_erased", between_steps=between_steps)
+            task_observation_size=8, primary_metric="percent_erased", between_steps=visual_updater("pencil_marks", VISUAL_UPDATE_PERIOD))

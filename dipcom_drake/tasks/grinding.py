@@ -18,7 +18,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from dipcom_drake.assets import PART_DIMENSIONS
 from dipcom_drake.kinematics import rpy_deg_transform
 from dipcom_drake.systems.contact_force import ContactForceMonitor
-from dipcom_drake.tasks.base import Task
+from dipcom_drake.tasks.base import Task, connect_contact_inputs, object_body, visual_updater
 from dipcom_drake.tasks.expert import ScriptedExpert, pose_from_obs, tcp_from_tool_tip
 from dipcom_drake.tasks.powder import PowderBed
 
@@ -46,14 +46,9 @@ class GrindingObserver(LeafSystem):
                                              100.0 * self.fine_input.Eval(context)]))
 
 
-def _body(cell, name):
-    plant = cell.info.plant
-    return plant.get_body(plant.GetBodyIndices(cell.info.object_instances[name])[0])
-
-
 def add_systems(builder, cell) -> dict:
     scenario, plant, station = cell.scenario, cell.info.plant, cell.station
-    mortar, pestle = _body(cell, "mortar"), _body(cell, "pestle")
+    mortar, pestle = object_body(cell, "mortar"), object_body(cell, "pestle")
     obj = scenario.objects["mortar"]
     X_WM = rpy_deg_transform(obj.rpy_deg, obj.position)
     bed = builder.AddNamedSystem(
@@ -61,10 +56,7 @@ def add_systems(builder, cell) -> dict:
         PowderBed(plant, plant.GetCollisionGeometriesForBody(pestle),
                   plant.GetCollisionGeometriesForBody(mortar), X_WM, FLOOR,
                   params=scenario.task_config.params, scene_graph=cell.info.scene_graph))
-    builder.Connect(station.GetOutputPort("contact_results"), bed.contact_results_input)
-    builder.Connect(station.GetOutputPort("body_poses"), bed.body_poses_input)
-    builder.Connect(station.GetOutputPort("body_spatial_velocities"),
-                    bed.body_spatial_velocities_input)
+    connect_contact_inputs(builder, station, bed)
     observer = builder.AddNamedSystem("grinding_observer",
                                       GrindingObserver(X_WM @ np.array([0.0, 0.0, FLOOR])))
     builder.Connect(bed.fine_fraction_output, observer.fine_input)
@@ -77,15 +69,6 @@ def add_systems(builder, cell) -> dict:
         "task_observation": observer.GetOutputPort("task_observation"),
         "r1.contact_normal_force": force.GetOutputPort("normal_force"),
     }
-
-
-def between_steps(cell, context) -> None:
-    """Redraws the powder for the cameras at 5 Hz (see dipcom_drake.tasks.powder)."""
-    last = cell.systems.get("_powder_visual_time", -1.0)
-    t = context.get_time()
-    if t - last >= VISUAL_UPDATE_PERIOD - 1e-9:
-        cell.systems["powder_bed"].UpdateVisuals(context)
-        cell.systems["_powder_visual_time"] = t
 
 
 def metrics(log) -> dict:
@@ -208,4 +191,4 @@ def make_expert(scenario, style, seed):
 
 
 TASK = Task(name="grinding", add_systems=add_systems, metrics=metrics, make_expert=make_expert,
-            task_observation_size=4, primary_metric="percent_fine", between_steps=between_steps)
+            task_observation_size=4, primary_metric="percent_fine", between_steps=visual_updater("powder_bed", VISUAL_UPDATE_PERIOD))

@@ -17,7 +17,7 @@ from dipcom_drake.assets import PART_DIMENSIONS
 from dipcom_drake.kinematics import r6_to_matrix
 from dipcom_drake.systems.contact_force import ContactForceMonitor
 from dipcom_drake.systems.sensors import pose_to_vector9
-from dipcom_drake.tasks.base import Task
+from dipcom_drake.tasks.base import Task, object_body
 from dipcom_drake.tasks.expert import ScriptedExpert, tcp_from_tool_tip
 
 HOLE_DEPTH = PART_DIMENSIONS["hole_depth"]
@@ -66,15 +66,10 @@ class InsertionMonitor(LeafSystem):
                                              pose_to_vector9(poses[self._peg])]))
 
 
-def _object_body(cell, name):
-    plant = cell.info.plant
-    return plant.get_body(plant.GetBodyIndices(cell.info.object_instances[name])[0])
-
-
 def add_systems(builder, cell) -> dict:
     plant = cell.info.plant
     station = cell.station
-    peg, block = _object_body(cell, "peg"), _object_body(cell, "hole_block")
+    peg, block = object_body(cell, "peg"), object_body(cell, "hole_block")
     monitor = builder.AddNamedSystem("insertion_monitor", InsertionMonitor(plant, peg, block))
     builder.Connect(station.GetOutputPort("body_poses"), monitor.body_poses_input)
     force = builder.AddNamedSystem("peg_contact_force", ContactForceMonitor(plant, [peg], [block]))
