@@ -1,0 +1,785 @@
+"""Evaluate policies on a task with seeded rollouts and write the paper's result tables.
+
+    python -m dipcom_drake.evaluate --task grinding --policies dipcom,compact --demos \\
+        --rollouts 20 --out outputs/eval/grinding
+    python -m dipcom_drake.evaluate --all-tasks --demos --rollouts 20 --workers 2 --out outputs/eval
+    python -m dipcom_drake.evaluate --task peg --policies outputs/train/peg_dipcom/last \\
+        --rollouts 2 --duration 5 --no-video --no-html --out /tmp/eval_peg
+
+Policies (comma separated): ``dipcom`` / ``compact`` (the shipped checkpoints
+models/policies/<task>_<name>/), a checkpoint directory, ``scripted`` (the task's scripted
+demonstrator: the "demonstrations" row of the paper's tables; ``--demos`` adds it) or ``hold``
+(the arms hold their start pose, a floor). Every policy, checkpoint and task is checked before
+any simulation starts.
+
+Rollout i of every policy runs with seed S + i from the start ``TASKS[task].randomize(scenario,
+S + i)`` draws, as the demonstrations were collected (the scripted demonstrator runs style
+i % 3), so policies are compared on the same starts; a learned policy's sampling noise is
+seeded with S + i too. Rollouts run in ``--workers`` spawned processes, each building its own
+diagram and loading its own policy. Cameras that the policy does not read are left out of the
+diagram (they do not affect the physics) except the video camera of the recorded rollout.
+
+What it writes under --out DIR (with --all-tasks: DIR/<task>/ per task, plus DIR/results.md
+and DIR/results.json over all tasks):
+
+    results.json        per policy: metrics (mean, SD, min, max), success rate, normal contact
+                        force, controller events, policy latency, real-time factor, every
+                        rollout; the paper's numbers; the machine; the exact command
+    results.csv         one row per rollout
+    results.md          the paper's table of the task with the paper's numbers beside ours,
+                        per-policy details, the machine and the command
+    force_profile.png   normal contact force mean and SD over time, one curve per policy
+    forces.npz          the force series behind it ("<policy>/<rollout>", N at the action rate)
+    videos/<policy>.mp4 rollout 0 of each policy seen by --video-camera (--no-video: none)
+    rollout.html        a Meshcat recording of rollout 0 of the first learned policy
+                        (--no-html: none); open it in a browser, no server needed
+    scenario.yaml       the task's scenario before randomization
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import multiprocessing
+import os
+import platform
+import shlex
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dipcom_drake.scenario import TASK_NAMES, Scenario, ScenarioError, load_scenario
+
+SPECIAL_POLICIES = ("scripted", "hold")
+LEARNED_FAMILIES = ("dipcom", "compact")
+DISPLAY_NAMES = {"scripted": "Demonstrations (scripted)", "hold": "Hold (no motion)",
+                 "dipcom": "DIPCOM", "compact": "Comp-ACT"}
+
+# The paper's results (Tables "A - Powder grinding results", "B - Pencil eraser task results",
+# "Success rate for bimanual insertion tasks"), in percent; keyed by policy family. Grinding's
+# demonstrations were people (76.67 %), ours are the scripted demonstrator.
+PAPER_RESULTS: dict[str, dict[str, dict[str, float]]] = {
+    "grinding": {"scripted": {"mean": 76.67, "sd": 8.4},
+                 "dipcom": {"mean": 55.88, "sd": 13.54},
+                 "compact": {"mean": 9.96, "sd": 1.39}},
+    "eraser": {"dipcom": {"mean": 77.32, "sd": 19.48, "success": 52.3},
+               "compact": {"mean": 26.0, "sd": 16.6, "success": 0.0}},
+    "peg": {"dipcom": {"success": 100.0}, "compact": {"success": 100.0}},
+    "peg_cuboid": {"dipcom": {"success": 95.0}, "compact": {"success": 95.0}},
+}
+PAPER_NOTES = {
+    "grinding": "paper: human demonstrations; percentage of fine powder after sifting",
+    "eraser": "paper: 20 rollouts per policy; success = marks completely erased",
+    "peg": "paper: success = peg inserted and released (2 mm tolerance)",
+    "peg_cuboid": "paper: success = peg inserted and released (2 mm tolerance)",
+}
+TASK_TITLES = {"grinding": "A - Powder grinding", "eraser": "B - Pencil eraser",
+               "peg": "C - Bimanual round peg insertion",
+               "peg_cuboid": "D - Bimanual cuboid peg insertion"}
+
+
+class EvaluationError(ValueError):
+    """A task, policy or checkpoint that cannot be evaluated (raised before any simulation)."""
+
+
+# Policies ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PolicyRef:
+    """A policy to evaluate, resolved and checked against its task."""
+
+    name: str  # as given on the command line
+    label: str  # key in the results: the name, or a checkpoint directory's name
+    kind: str  # "scripted", "hold" or "learned"
+    family: str  # "scripted", "hold", "dipcom" or "compact": its row in the paper's tables
+    path: str | None = None  # checkpoint directory of a learned policy
+    cameras: tuple[str, ...] = ()  # cameras the policy reads
+    image_shape: tuple[int, int] | None = None  # (H, W) the policy's cameras render at
+
+    @property
+    def display(self) -> str:
+        name = DISPLAY_NAMES.get(self.family, self.family)
+        return name if self.label == self.family else f"{self.label} ({name})"
+
+
+def resolve_policy(name: str, task: str, device: str | None = None) -> PolicyRef:
+    """The PolicyRef of `name` for `task`; a learned policy is loaded once and checked against
+    the task's scenario (arms, cameras), so a bad checkpoint fails here."""
+    from dipcom_drake.tasks import TASKS
+
+    if name in SPECIAL_POLICIES:
+        if name == "scripted" and TASKS[task].make_expert is None:
+            raise EvaluationError(f"task {task!r} has no scripted demonstrator")
+        return PolicyRef(name=name, label=name, kind=name, family=name)
+
+    from dipcom_drake.policy_runner import SHIPPED_POLICIES_DIR, resolve_policy_path
+
+    try:
+        path = resolve_policy_path(name, task)
+    except FileNotFoundError:
+        if name in LEARNED_FAMILIES:
+            raise EvaluationError(
+                f"policy {name!r}: no shipped checkpoint {SHIPPED_POLICIES_DIR / f'{task}_{name}'}"
+                f" for task {task!r} (train one with python -m dipcom_drake.train, or pass a "
+                f"checkpoint directory)") from None
+        if os.sep in name or Path(name).exists():
+            raise EvaluationError(f"policy {name!r}: no such checkpoint directory") from None
+        raise EvaluationError(
+            f"unknown policy {name!r}: use {', '.join(LEARNED_FAMILIES + SPECIAL_POLICIES)} or a "
+            f"checkpoint directory") from None
+
+    from dipcom_drake.policies.checkpoint import CONFIG_FILE, read_json
+
+    config_path = path / CONFIG_FILE
+    try:
+        meta = read_json(config_path)
+        family = str(meta["policy"])
+        spec = meta["spec"]
+        cameras = tuple(spec["cameras"])
+        image_shape = (int(spec["image_shape"][1]), int(spec["image_shape"][2]))
+    except Exception as e:  # noqa: BLE001  (any unreadable checkpoint is the same error here)
+        raise EvaluationError(f"policy {name!r}: {config_path}: not a policy checkpoint ({e})") \
+            from None
+    ref = PolicyRef(name=name, label=name if name in LEARNED_FAMILIES else path.name,
+                    kind="learned", family=family, path=str(path), cameras=cameras,
+                    image_shape=image_shape)
+    from dipcom_drake.policy_runner import load_policy_for
+
+    try:
+        load_policy_for(rollout_scenario(task, ref, seed=0), str(path), device=device)
+    except Exception as e:  # noqa: BLE001
+        raise EvaluationError(f"policy {name!r} ({path}) cannot run task {task!r}: {e}") from None
+    return ref
+
+
+def resolve_policies(names: list[str], task: str, device: str | None = None) -> list[PolicyRef]:
+    refs = [resolve_policy(n, task, device) for n in names]
+    labels = [r.label for r in refs]
+    for i, ref in enumerate(refs):  # two checkpoint directories with the same name
+        if labels.count(ref.label) > 1:
+            refs[i] = dataclasses.replace(ref, label=f"{ref.label}_{i}")
+    return refs
+
+
+def rollout_scenario(task: str, ref: PolicyRef, seed: int,
+                     video_camera: str | None = None) -> Scenario:
+    """The scenario of rollout `seed` of `ref`: the randomized start, the policy's cameras at
+    its image size, plus `video_camera`; no other cameras."""
+    from dipcom_drake.tasks import TASKS
+
+    scenario = copy.deepcopy(TASKS[task].randomize(load_scenario(task), seed))
+    scenario.random_seed = int(seed)
+    keep = set(ref.cameras) | ({video_camera} if video_camera else set())
+    scenario.cameras = [c for c in scenario.cameras if c.name in keep]
+    for camera in scenario.cameras:
+        if camera.name in ref.cameras and ref.image_shape is not None:
+            camera.height, camera.width = ref.image_shape
+    return scenario
+
+
+# One rollout (runs in the parent or in a worker process) ----------------------------------------
+
+@dataclass(frozen=True)
+class RolloutJob:
+    task: str
+    policy: PolicyRef
+    index: int  # rollout i
+    seed: int  # S + i
+    style: int  # demonstrator style for the scripted policy, i % num_styles
+    duration: float  # simulated seconds
+    video_camera: str | None = None  # record this camera's frames into video_path
+    video_path: str | None = None
+    html_path: str | None = None  # save a Meshcat recording here
+    device: str | None = None
+
+
+def chunk_latencies(latency: np.ndarray) -> np.ndarray:
+    """The latency of every chunk [s] from the per-step 'last chunk latency' signal."""
+    latency = np.asarray(latency, float).ravel()
+    if latency.size == 0:
+        return latency
+    changed = np.concatenate([[latency[0] > 0], np.diff(latency) != 0])
+    return latency[changed & (latency > 0)]
+
+
+def run_rollout(job: RolloutJob) -> dict:
+    """Simulates one rollout; returns a picklable record (metrics, forces, events, timing)."""
+    from dipcom_drake.rollout import expert_action_source, run_episode
+
+    scenario = rollout_scenario(job.task, job.policy, job.seed, job.video_camera)
+    if job.policy.kind == "scripted":
+        source = expert_action_source(scenario, job.style, job.seed)
+    elif job.policy.kind == "hold":
+        source = None
+    else:
+        from dipcom_drake.policy_runner import (PolicyRunOptions, learned_action_source,
+                                                load_policy_for)
+
+        policy, _ = load_policy_for(scenario, job.policy.path, device=job.device)
+        source = learned_action_source(policy, scenario, PolicyRunOptions(noise_seed=job.seed))
+    meshcat = None
+    if job.html_path is not None:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+        meshcat.StartRecording(frames_per_second=30.0)
+    log = run_episode(scenario, source, duration=job.duration, cameras=bool(scenario.cameras),
+                      record_images=job.video_path is not None, meshcat=meshcat,
+                      style=job.style, seed=job.seed, policy_name=job.policy.label)
+    if job.video_path is not None:
+        from dipcom_drake.simulate import write_video
+
+        write_video(log.obs[f"{job.video_camera}.rgb"], Path(job.video_path),
+                    scenario.controller.action_rate)
+    if meshcat is not None:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        Path(job.html_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(job.html_path).write_text(meshcat.StaticHtml())
+    forces = {k: np.asarray(v[:, 0], np.float32) for k, v in log.signals.items()
+              if k.endswith("contact_normal_force")}
+    latency = chunk_latencies(log.signals["policy_latency"]) if "policy_latency" in log.signals \
+        else np.zeros(0)
+    sim_time = log.duration + 1.0 / scenario.controller.action_rate
+    return {
+        "policy": job.policy.label, "rollout": job.index, "seed": job.seed,
+        "style": job.style if job.policy.kind == "scripted" else None,
+        "metrics": {k: float(v) if np.isfinite(v) else None for k, v in log.metrics.items()},
+        "force": log.contact_force_summary(), "forces": forces,
+        "controller_events": dict(log.events), "policy_latency_s": latency.tolist(),
+        "sim_time_s": sim_time, "wall_time_s": log.wall_time,
+        "real_time_factor": sim_time / log.wall_time if log.wall_time > 0 else None,
+        "video": job.video_path, "html": job.html_path,
+    }
+
+
+def _worker_init() -> None:
+    """Workers ignore Ctrl-C (the parent ends them), die with the parent, use one torch thread."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def run_jobs(jobs: list[RolloutJob], workers: int, progress=None):
+    """Yields run_rollout(job) records as they finish; in `workers` spawned processes when > 1."""
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            record = run_rollout(job)
+            if progress is not None:
+                progress(record)
+            yield record
+        return
+    context = multiprocessing.get_context("spawn")  # each worker builds its own diagram
+    pool = context.Pool(min(workers, len(jobs)), initializer=_worker_init)
+    try:
+        for record in pool.imap_unordered(run_rollout, jobs, chunksize=1):
+            if progress is not None:
+                progress(record)
+            yield record
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+# Aggregation ------------------------------------------------------------------------------------
+
+def _stats(values) -> dict:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
+    if v.size == 0:
+        return {"mean": None, "sd": None, "min": None, "max": None, "n": 0}
+    return {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+            "min": float(v.min()), "max": float(v.max()), "n": int(v.size)}
+
+
+def aggregate(records: list[dict]) -> dict:
+    """Summary of one policy's rollouts. SD is the sample standard deviation (ddof 1)."""
+    names = sorted({k for r in records for k in r["metrics"]})
+    metrics = {k: _stats([r["metrics"].get(k) for r in records]) for k in names}
+    success = metrics.get("success", {}).get("mean")
+    force_keys = sorted({k for r in records for k in r["force"]})
+    force = {}
+    for key in force_keys:
+        per = [r["force"][key] for r in records if key in r["force"]]
+        touching = [p["mean_in_contact_N"] for p in per if p["fraction_in_contact"] > 0]
+        force[key] = {
+            "mean_in_contact_N": float(np.mean(touching)) if touching else 0.0,
+            "max_N": float(max(p["max_N"] for p in per)),
+            "fraction_in_contact": float(np.mean([p["fraction_in_contact"] for p in per])),
+        }
+    events = {}
+    for r in records:
+        for name, count in r["controller_events"].items():
+            events[name] = events.get(name, 0) + int(count)
+    with_events = sum(any(c > 0 for c in r["controller_events"].values()) for r in records)
+    latencies = np.concatenate([np.asarray(r["policy_latency_s"], float) for r in records]) \
+        if records else np.zeros(0)
+    sim = sum(r["sim_time_s"] for r in records)
+    wall = sum(r["wall_time_s"] for r in records)
+    return {
+        "rollouts": len(records),
+        "metrics": metrics,
+        "success_rate_percent": None if success is None else 100.0 * success,
+        "force": force,
+        "controller_events": events,
+        "rollouts_with_controller_events": int(with_events),
+        "median_policy_latency_ms": float(1e3 * np.median(latencies)) if latencies.size else None,
+        "max_policy_latency_ms": float(1e3 * latencies.max()) if latencies.size else None,
+        "policy_queries": int(latencies.size),
+        "sim_time_s": sim, "wall_time_s": wall,
+        "real_time_factor": sim / wall if wall > 0 else None,
+    }
+
+
+# Reports ----------------------------------------------------------------------------------------
+
+def machine_info() -> dict:
+    from importlib import metadata
+
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f
+                        if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    try:
+        memory_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2 ** 30
+    except (ValueError, OSError, AttributeError):
+        memory_gib = None
+    versions = {"python": platform.python_version()}
+    for package in ("drake", "torch", "numpy"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    gpu = None
+    torch = sys.modules.get("torch")  # only if already loaded (a learned policy was checked)
+    if torch is not None and torch.cuda.is_available():
+        gpu = torch.cuda.get_device_name(0)
+    return {"host": platform.node(), "platform": platform.platform(), "cpu": cpu,
+            "cpu_count": os.cpu_count(), "memory_gib": memory_gib, "gpu": gpu,
+            "load_average_at_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+            "versions": versions}
+
+
+def _pct(value, digits: int = 2) -> str:
+    return "–" if value is None else f"{value:.{digits}f}%"
+
+
+def _mean_sd(stats: dict | None) -> str:
+    if not stats or stats.get("mean") is None:
+        return "–"
+    return f"{stats['mean']:.2f}% ({stats['sd']:.2f}%)"
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def paper_table(task: str, policies: list[dict]) -> str:
+    """The paper's table of `task` (ours beside the paper's); `policies` are results.json's
+    policy entries in order."""
+    paper = PAPER_RESULTS.get(task, {})
+    rows = []
+    for p in policies:
+        ours, ref = p["summary"], paper.get(p["family"], {})
+        n = ours["rollouts"]
+        if task == "grinding":
+            m = ours["metrics"].get("percent_fine")
+            rows.append([p["display"], n, _pct(m and m["mean"]), _pct(m and m["sd"]),
+                         _pct(ref.get("mean")), _pct(ref.get("sd"))])
+        elif task == "eraser":
+            paper_erased = _mean_sd(ref) if "mean" in ref else "–"
+            rows.append([p["display"], n, _mean_sd(ours["metrics"].get("percent_erased")),
+                         _pct(ours["success_rate_percent"], 1), paper_erased,
+                         _pct(ref.get("success"), 1)])
+        else:
+            rows.append([p["display"], n, _pct(ours["success_rate_percent"], 1),
+                         _pct(ref.get("success"), 1)])
+    if task == "grinding":
+        header = ["Method", "n", "fine powder, mean", "SD", "paper: mean", "paper: SD"]
+    elif task == "eraser":
+        header = ["Method", "n", "erased, mean (SD)", "success rate", "paper: erased, mean (SD)",
+                  "paper: success rate"]
+    else:
+        header = ["Method", "n", "success rate", "paper: success rate"]
+    return _md_table(header, rows)
+
+
+def details_table(policies: list[dict]) -> str:
+    rows = []
+    for p in policies:
+        s = p["summary"]
+        force = s["force"].get("r1.contact_normal_force") or next(iter(s["force"].values()), None)
+        events = ", ".join(f"{k} {v}" for k, v in s["controller_events"].items() if v) or "none"
+        latency = s["median_policy_latency_ms"]
+        rows.append([
+            p["display"], s["rollouts"], _pct(s["success_rate_percent"], 1),
+            "–" if force is None else f"{force['mean_in_contact_N']:.2f}",
+            "–" if force is None else f"{force['max_N']:.2f}",
+            "–" if force is None else f"{100 * force['fraction_in_contact']:.0f}%",
+            f"{events} ({s['rollouts_with_controller_events']} rollouts)",
+            "–" if latency is None else f"{latency:.1f}",
+            "–" if s["real_time_factor"] is None else f"{s['real_time_factor']:.2f}"])
+    header = ["Policy", "n", "success", "mean normal force in contact [N]", "max [N]",
+              "time in contact", "controller/safety events", "median latency [ms]", "RTF"]
+    return _md_table(header, rows)
+
+
+def machine_line(machine: dict) -> str:
+    v = machine["versions"]
+    memory = f", {machine['memory_gib']:.0f} GiB" if machine.get("memory_gib") else ""
+    load = machine.get("load_average_at_start")
+    return (f"{machine['cpu']} ({machine['cpu_count']} cores{memory}), "
+            f"GPU: {machine['gpu'] or 'none'}, policies on {machine.get('policy_device') or 'cpu'}; "
+            f"{machine['platform']}; Python {v['python']}, "
+            f"Drake {v['drake']}, torch {v['torch']}, numpy {v['numpy']}"
+            + (f"; load average at start {load[0]:.2f}" if load else ""))
+
+
+def task_markdown(results: dict) -> str:
+    task = results["task"]
+    policies = list(results["policies"].values())
+    lines = [f"# Evaluation: {TASK_TITLES.get(task, task)}", "",
+             f"{results['rollouts']} rollouts per policy, seeds {results['seed']}.."
+             f"{results['seed'] + results['rollouts'] - 1}, {results['duration_s']:g} s each; "
+             f"written {results['created']}.", "",
+             "## Results beside the paper's", "", paper_table(task, policies), "",
+             f"SD is the sample standard deviation over rollouts. {PAPER_NOTES.get(task, '')}. "
+             "Our demonstrations are the scripted demonstrator (styles cycling 0, 1, 2), not "
+             "people.", "",
+             "## Per policy", "", details_table(policies), "",
+             "Normal force: the contact force of the tool on the task surface (the task's "
+             "`r1.contact_normal_force`), mean over the steps in contact (> 0.5 N), averaged over "
+             "rollouts; max over all rollouts. Latency: wall time of one policy query (chunk). "
+             "RTF: simulated time / wall time, including policy inference.", ""]
+    files = results["files"]
+    if files.get("force_profile"):
+        lines += ["## Normal contact force", "",
+                  f"![normal contact force]({files['force_profile'][0]})", ""]
+    extra = [f"- video of rollout 0, {label}: `{path}`" for label, path in files["videos"].items()]
+    if files.get("html"):
+        extra.append(f"- Meshcat recording: `{files['html']}` (open in a browser)")
+    extra += ["- every rollout: `results.csv`; all numbers: `results.json`; force series: "
+              "`forces.npz`; scenario: `scenario.yaml`"]
+    lines += ["## Files", ""] + extra + ["",
+              "## Machine and command", "", machine_line(results["machine"]), "",
+              "```", results["command"], "```", ""]
+    return "\n".join(lines)
+
+
+def combined_markdown(all_results: dict[str, dict], command: str, machine: dict) -> str:
+    lines = ["# Evaluation of every task", ""]
+    for task, results in all_results.items():
+        if task in ("peg", "peg_cuboid"):
+            continue
+        lines += [f"## {TASK_TITLES[task]}", "",
+                  paper_table(task, list(results["policies"].values())), "",
+                  f"Details: [{task}/results.md]({task}/results.md)", ""]
+    insertion = [t for t in ("peg", "peg_cuboid") if t in all_results]
+    if insertion:
+        families = []
+        for t in insertion:
+            for p in all_results[t]["policies"].values():
+                if p["label"] not in families:
+                    families.append(p["label"])
+        rows = []
+        for t in insertion:
+            entries = {p["label"]: p for p in all_results[t]["policies"].values()}
+            row = [TASK_TITLES[t]]
+            for label in families:
+                p = entries.get(label)
+                if p is None:
+                    row += ["–", "–"]
+                    continue
+                ref = PAPER_RESULTS[t].get(p["family"], {})
+                row += [_pct(p["summary"]["success_rate_percent"], 1), _pct(ref.get("success"), 1)]
+            rows.append(row)
+        header = ["Task"]
+        display = {p["label"]: p["display"] for t in insertion
+                   for p in all_results[t]["policies"].values()}
+        for label in families:
+            header += [display[label], "paper"]
+        lines += ["## Success rate for bimanual insertion tasks", "", _md_table(header, rows), "",
+                  "Details: " + ", ".join(f"[{t}/results.md]({t}/results.md)" for t in insertion),
+                  ""]
+    lines += ["SD is the sample standard deviation over rollouts; our demonstrations are the "
+              "scripted demonstrator.", "", "## Machine and command", "", machine_line(machine),
+              "", "```", command, "```", ""]
+    return "\n".join(lines)
+
+
+def write_csv(path: Path, task: str, records: list[dict]) -> None:
+    import csv
+
+    metric_names = sorted({k for r in records for k in r["metrics"]})
+    event_names = sorted({k for r in records for k in r["controller_events"]})
+    header = (["task", "policy", "rollout", "seed", "style"] + metric_names
+              + ["mean_force_in_contact_N", "max_force_N", "fraction_in_contact"]
+              + [f"events_{n}" for n in event_names]
+              + ["median_policy_latency_ms", "sim_time_s", "wall_time_s", "real_time_factor"])
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        for r in records:
+            force = r["force"].get("r1.contact_normal_force") or next(iter(r["force"].values()),
+                                                                      {})
+            latency = r["policy_latency_s"]
+            writer.writerow(
+                [task, r["policy"], r["rollout"], r["seed"], "" if r["style"] is None else r["style"]]
+                + [r["metrics"].get(k, "") for k in metric_names]
+                + [force.get("mean_in_contact_N", ""), force.get("max_N", ""),
+                   force.get("fraction_in_contact", "")]
+                + [r["controller_events"].get(n, "") for n in event_names]
+                + [f"{1e3 * np.median(latency):.3f}" if latency else "", f"{r['sim_time_s']:.3f}",
+                   f"{r['wall_time_s']:.3f}",
+                   "" if r["real_time_factor"] is None else f"{r['real_time_factor']:.3f}"])
+
+
+# One task ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class EvalOptions:
+    rollouts: int  # rollouts per policy
+    seed: int  # rollout i uses seed + i
+    duration: float | None  # simulated seconds (None: the scenario's episode duration)
+    workers: int  # worker processes
+    video: bool  # an MP4 of rollout 0 of each policy
+    html: bool  # a Meshcat recording of one rollout
+    video_camera: str | None  # camera of the videos (None: the scenario's first camera)
+    device: str | None  # torch device of learned policies
+    progress: bool = True  # tqdm bar
+
+
+def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
+              duration: float, video_camera: str | None) -> list[RolloutJob]:
+    from dipcom_drake.tasks import TASKS
+
+    html_owner = next((r for r in refs if r.kind == "learned"), refs[0]) if options.html else None
+    jobs = []
+    for i in range(options.rollouts):  # interleaved, so partial progress covers every policy
+        for ref in refs:
+            record_video = options.video and i == 0 and video_camera is not None
+            jobs.append(RolloutJob(
+                task=task, policy=ref, index=i, seed=options.seed + i,
+                style=i % TASKS[task].num_styles, duration=duration,
+                video_camera=video_camera if record_video else None,
+                video_path=str(out / "videos" / f"{ref.label}.mp4") if record_video else None,
+                html_path=str(out / "rollout.html") if ref is html_owner and i == 0 else None,
+                device=options.device))
+    return jobs
+
+
+def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
+                  command: str, machine: dict) -> dict:
+    """Runs every rollout of `refs` on `task`, writes the files under `out`, returns
+    results.json's content."""
+    from dipcom_drake.plots import force_profile, plot_force_profiles
+    from dipcom_drake.scenario import scenario_to_yaml
+
+    scenario = load_scenario(task)
+    duration = options.duration or scenario.task_config.episode_duration
+    video_camera = options.video_camera or (scenario.camera_names[0] if scenario.cameras else None)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scenario.yaml").write_text(scenario_to_yaml(scenario))
+    jobs = make_jobs(task, refs, options, out, duration, video_camera)
+
+    bar = None
+    if options.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), unit="rollout", desc=f"evaluate {task}", file=sys.stderr)
+    primary = _primary_metric(task)
+
+    def progress(record):
+        if bar is not None:
+            value = record["metrics"].get(primary)
+            bar.set_postfix_str(f"{record['policy']} #{record['rollout']} {primary}={value:.3g}"
+                                if value is not None else record["policy"])
+            bar.update(1)
+
+    started = time.perf_counter()
+    try:
+        records = list(run_jobs(jobs, options.workers, progress))
+    finally:
+        if bar is not None:
+            bar.close()
+    records.sort(key=lambda r: ([ref.label for ref in refs].index(r["policy"]), r["rollout"]))
+
+    rate = scenario.controller.action_rate
+    force_keys = sorted({k for r in records for k in r["forces"]})
+    arrays, profiles_by_key = {}, {}
+    for key in force_keys:
+        profiles = {}
+        for ref in refs:
+            series = [r["forces"][key] for r in records if r["policy"] == ref.label
+                      and key in r["forces"]]
+            for r in records:
+                if r["policy"] == ref.label and key in r["forces"]:
+                    arrays[f"{ref.label}/{r['rollout']}/{key}"] = r["forces"][key]
+            profile = force_profile(series, rate)
+            profile["n"] = len(series)
+            profiles[ref.display] = profile
+        profiles_by_key[key] = profiles
+    figures = []
+    for key, profiles in profiles_by_key.items():
+        arm = key.split(".")[0]
+        name = "force_profile.png" if arm == "r1" else f"force_profile_{arm}.png"
+        plot_force_profiles(profiles, out / name,
+                            title=f"{TASK_TITLES.get(task, task)}: {arm} normal contact force, "
+                                  f"mean and SD over rollouts",
+                            families={r.display: r.family for r in refs})
+        figures.append(name)
+    np.savez_compressed(out / "forces.npz", **arrays)
+
+    policies = {}
+    for ref in refs:
+        own = [r for r in records if r["policy"] == ref.label]
+        policies[ref.label] = {
+            "label": ref.label, "display": ref.display, "family": ref.family, "kind": ref.kind,
+            "source": ref.path or ref.name, "paper": PAPER_RESULTS.get(task, {}).get(ref.family),
+            "summary": aggregate(own),
+            "rollouts": [{k: v for k, v in r.items() if k != "forces"} for r in own],
+        }
+    videos = {ref.display: os.path.relpath(j.video_path, out) for ref in refs for j in jobs
+              if j.policy is ref and j.video_path}
+    html = next((os.path.relpath(j.html_path, out) for j in jobs if j.html_path), None)
+    results = {
+        "task": task, "primary_metric": primary, "rollouts": options.rollouts,
+        "seed": options.seed, "duration_s": duration, "workers": options.workers,
+        "created": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "wall_time_s": time.perf_counter() - started,
+        "command": command, "machine": machine,
+        "policies": policies, "paper": PAPER_RESULTS.get(task),
+        "files": {"force_profile": figures, "videos": videos, "html": html,
+                  "csv": "results.csv", "markdown": "results.md", "forces": "forces.npz",
+                  "scenario": "scenario.yaml"},
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=_json_default))
+    write_csv(out / "results.csv", task, records)
+    (out / "results.md").write_text(task_markdown(results))
+    return results
+
+
+def _primary_metric(task: str) -> str:
+    from dipcom_drake.tasks import TASKS
+
+    return TASKS[task].primary_metric
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serializable: {type(value)}")
+
+
+# Command line -----------------------------------------------------------------------------------
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m dipcom_drake.evaluate", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default=None, help=f"task to evaluate: {', '.join(TASK_NAMES)}")
+    p.add_argument("--all-tasks", action="store_true",
+                   help="evaluate every task into OUT/<task>/ and write OUT/results.md")
+    p.add_argument("--policies", default="dipcom,compact",
+                   help="comma-separated: dipcom, compact (shipped checkpoints), checkpoint "
+                        "directories, scripted, hold (default: dipcom,compact)")
+    p.add_argument("--demos", action="store_true",
+                   help="also evaluate the scripted demonstrator (the demonstrations row)")
+    p.add_argument("--rollouts", type=int, default=20, help="rollouts per policy (default: 20)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes running rollouts in parallel (default: 1)")
+    p.add_argument("--seed", type=int, default=1000,
+                   help="rollout i uses seed SEED + i (default: 1000, away from collect's seeds)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="simulated seconds per rollout (default: the task's episode duration)")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True,
+                   help="write an MP4 of rollout 0 of each policy (default: yes)")
+    p.add_argument("--video-camera", default=None,
+                   help="camera of the videos (default: the scenario's first camera)")
+    p.add_argument("--html", action=argparse.BooleanOptionalAction, default=True,
+                   help="write a Meshcat recording (HTML) of one rollout (default: yes)")
+    p.add_argument("--device", default=None,
+                   help="torch device for learned policies, e.g. cuda (default: cpu)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parse_args(argv)
+    command = "python -m dipcom_drake.evaluate " + shlex.join(argv)
+    try:
+        if args.all_tasks == (args.task is not None):
+            raise EvaluationError("give exactly one of --task TASK and --all-tasks")
+        tasks = list(TASK_NAMES) if args.all_tasks else [args.task]
+        if tasks[0] not in TASK_NAMES:
+            raise EvaluationError(f"unknown task {tasks[0]!r}; tasks: {', '.join(TASK_NAMES)}")
+        if args.rollouts < 1 or args.workers < 1:
+            raise EvaluationError("--rollouts and --workers must be >= 1")
+        if args.duration is not None and not args.duration > 0:
+            raise EvaluationError("--duration must be > 0")
+        names = [n.strip() for n in args.policies.split(",") if n.strip()]
+        if args.demos and "scripted" not in names:
+            names.insert(0, "scripted")
+        if not names:
+            raise EvaluationError("no policies given")
+        if len(set(names)) != len(names):
+            raise EvaluationError(f"a policy is listed twice: {names}")
+        # Everything is resolved and checked before the first simulation.
+        refs = {task: resolve_policies(names, task, args.device) for task in tasks}
+        for task in tasks:
+            cams = load_scenario(task).camera_names
+            if args.video_camera is not None and args.video_camera not in cams:
+                raise EvaluationError(f"--video-camera {args.video_camera!r}: task {task!r} has "
+                                      f"cameras {cams}")
+    except (EvaluationError, ScenarioError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+    options = EvalOptions(rollouts=args.rollouts, seed=args.seed, duration=args.duration,
+                          workers=args.workers, video=args.video, html=args.html,
+                          video_camera=args.video_camera, device=args.device,
+                          progress=not args.no_progress)
+    machine = dict(machine_info(), policy_device=args.device or "cpu")
+    all_results = {}
+    for task in tasks:
+        out = args.out / task if args.all_tasks else args.out
+        all_results[task] = evaluate_task(task, refs[task], options, out, command, machine)
+        print(f"wrote {out / 'results.md'}", file=sys.stderr)
+    if args.all_tasks:
+        (args.out / "results.md").write_text(combined_markdown(all_results, command, machine))
+        (args.out / "results.json").write_text(json.dumps(
+            {"command": command, "machine": machine, "tasks": all_results}, indent=2,
+            default=_json_default))
+        print(f"wrote {args.out / 'results.md'}", file=sys.stderr)
+        print((args.out / "results.md").read_text())
+    else:
+        print(paper_table(tasks[0], list(all_results[tasks[0]]["policies"].values())))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,142 @@
+"""Evaluate CLI: a tiny checkpoint on 2 short peg rollouts writes every file; bad input fails
+before any simulation."""
+
+import csv
+import json
+import time
+
+import numpy as np
+import pytest
+
+from dipcom_drake import evaluate
+from dipcom_drake.scenario import load_scenario
+
+IMAGE_SHAPE = (32, 32)  # the tiny policy's resolution: evaluate renders its camera at this size
+CAMERA = "r1_wrist"
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """A tiny DIPCOM policy for peg (one 32x32 camera), trained 5 steps, saved to a directory."""
+    import torch
+
+    from dipcom_drake.data import DatasetSpec
+    from dipcom_drake.data.sampler import WindowDataset
+    from dipcom_drake.data.stats import load_or_compute_stats
+    from dipcom_drake.data.synthetic import make_synthetic_dataset
+    from dipcom_drake.policies import make_policy
+    from dipcom_drake.policies.config import PolicySpec
+
+    tmp = tmp_path_factory.mktemp("tiny_policy")
+    arms = tuple(load_scenario("peg").active_arms)
+    path = tmp / "peg.h5"
+    make_synthetic_dataset(path, DatasetSpec(task="peg", arms=arms, cameras=(CAMERA,),
+                                             image_shape=IMAGE_SHAPE), n_episodes=2, T=24, seed=0)
+    n = len(arms)
+    spec = PolicySpec(task="peg", arms=arms, cameras=(CAMERA,), image_shape=(3, *IMAGE_SHAPE),
+                      state_dim=10 * n, wrench_dim=6 * n, action_dim=16 * n, To=2, Tp=8)
+    torch.manual_seed(0)
+    policy = make_policy("dipcom", spec, preset="tiny", stats=load_or_compute_stats(path))
+    loader = torch.utils.data.DataLoader(WindowDataset(path, To=2, Tp=8), batch_size=8,
+                                         shuffle=True)
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-3)
+    for _, batch in zip(range(5), loader):
+        loss, _ = policy.compute_loss(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return policy.eval().save(tmp / "peg_tiny")
+
+
+def test_evaluate_two_rollouts_writes_every_file(tiny_checkpoint, tmp_path):
+    out = tmp_path / "eval"
+    code = evaluate.main(["--task", "peg", "--policies", str(tiny_checkpoint), "--demos",
+                          "--rollouts", "2", "--duration", "1", "--workers", "1",
+                          "--video-camera", CAMERA, "--out", str(out), "--no-progress"])
+    assert code == 0
+    for name in ("results.json", "results.csv", "results.md", "force_profile.png", "forces.npz",
+                 "scenario.yaml", "rollout.html", "videos/peg_tiny.mp4", "videos/scripted.mp4"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+
+    results = json.loads((out / "results.json").read_text())
+    for key in ("task", "primary_metric", "rollouts", "seed", "duration_s", "command", "machine",
+                "policies", "paper", "files"):
+        assert key in results, key
+    assert results["task"] == "peg" and results["rollouts"] == 2
+    assert results["command"].startswith("python -m dipcom_drake.evaluate --task peg")
+    assert list(results["policies"]) == ["scripted", "peg_tiny"]
+    tiny = results["policies"]["peg_tiny"]
+    assert tiny["family"] == "dipcom" and tiny["paper"] == {"success": 100.0}
+    summary = tiny["summary"]
+    for key in ("metrics", "success_rate_percent", "force", "controller_events",
+                "median_policy_latency_ms", "real_time_factor"):
+        assert key in summary, key
+    assert summary["rollouts"] == 2 and summary["success_rate_percent"] in (0.0, 50.0, 100.0)
+    assert summary["median_policy_latency_ms"] > 0  # the policy was really queried
+    assert "r1.contact_normal_force" in summary["force"]
+    assert [r["seed"] for r in tiny["rollouts"]] == [results["seed"], results["seed"] + 1]
+    assert results["policies"]["scripted"]["summary"]["median_policy_latency_ms"] is None
+
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4 and {r["policy"] for r in rows} == {"scripted", "peg_tiny"}
+    forces = np.load(out / "forces.npz")
+    assert forces["peg_tiny/0/r1.contact_normal_force"].shape == (30,)  # 1 s at 30 Hz
+
+    md = (out / "results.md").read_text()
+    assert "| Method | n | success rate | paper: success rate |" in md
+    assert "| peg_tiny (DIPCOM) | 2 |" in md and "| 100.0% |" in md
+    assert "Demonstrations (scripted)" in md and "median latency" in md
+    assert results["command"] in md and "Drake 1.51.1" in md
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--task", "peg", "--policies", "nonsense"], "unknown policy 'nonsense'"),
+    (["--task", "peg", "--policies", "/no/such/checkpoint"], "no such checkpoint directory"),
+    (["--task", "peg", "--policies", "dipcom"], "no shipped checkpoint"),
+    (["--task", "pegs"], "unknown task 'pegs'"),
+    (["--task", "peg", "--all-tasks"], "exactly one of"),
+])
+def test_bad_input_fails_fast_with_a_clear_message(argv, message, tmp_path, capsys):
+    from dipcom_drake.policy_runner import SHIPPED_POLICIES_DIR
+
+    if "dipcom" in argv and (SHIPPED_POLICIES_DIR / "peg_dipcom").is_dir():
+        pytest.skip("a shipped peg DIPCOM checkpoint exists")
+    start = time.perf_counter()
+    code = evaluate.main(argv + ["--out", str(tmp_path / "eval"), "--no-progress"])
+    assert code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "eval").exists()  # nothing ran
+    assert time.perf_counter() - start < 10
+
+
+def test_checkpoint_of_another_task_is_refused(tiny_checkpoint, tmp_path, capsys):
+    code = evaluate.main(["--task", "grinding", "--policies", str(tiny_checkpoint),
+                          "--out", str(tmp_path / "eval")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "cannot run task 'grinding'" in err and "peg" in err
+    assert not (tmp_path / "eval").exists()
+
+
+def test_paper_table_of_every_task_lists_the_paper_numbers():
+    def entry(label, family, **summary):
+        base = {"rollouts": 3, "metrics": {}, "success_rate_percent": None}
+        base.update(summary)
+        return {"label": label, "family": family, "display": evaluate.DISPLAY_NAMES[family],
+                "summary": base}
+
+    grinding = evaluate.paper_table("grinding", [
+        entry("scripted", "scripted", metrics={"percent_fine": {"mean": 70.0, "sd": 5.0}}),
+        entry("dipcom", "dipcom", metrics={"percent_fine": {"mean": 50.0, "sd": 10.0}}),
+        entry("compact", "compact", metrics={"percent_fine": {"mean": 10.0, "sd": 1.0}})])
+    assert "| Demonstrations (scripted) | 3 | 70.00% | 5.00% | 76.67% | 8.40% |" in grinding
+    assert "| DIPCOM | 3 | 50.00% | 10.00% | 55.88% | 13.54% |" in grinding
+    assert "| Comp-ACT | 3 | 10.00% | 1.00% | 9.96% | 1.39% |" in grinding
+    eraser = evaluate.paper_table("eraser", [entry("dipcom", "dipcom", success_rate_percent=50.0,
+                                                   metrics={"percent_erased": {"mean": 70.0,
+                                                                               "sd": 20.0}})])
+    assert "| DIPCOM | 3 | 70.00% (20.00%) | 50.0% | 77.32% (19.48%) | 52.3% |" in eraser
+    cuboid = evaluate.paper_table("peg_cuboid", [entry("compact", "compact",
+                                                       success_rate_percent=100.0)])
+    assert "| Comp-ACT | 3 | 100.0% | 95.0% |" in cuboid
