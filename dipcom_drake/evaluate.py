@@ -54,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake.media import save_recording, start_recording, write_video
 from dipcom_drake.scenario import TASK_NAMES, Scenario, ScenarioError, load_scenario
 
 SPECIAL_POLICIES = ("scripted", "hold")
@@ -228,20 +229,15 @@ def run_rollout(job: RolloutJob) -> dict:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
-        meshcat.StartRecording(frames_per_second=30.0)
+        start_recording(meshcat)
     log = run_episode(scenario, source, duration=job.duration, cameras=bool(scenario.cameras),
                       record_images=job.video_path is not None, meshcat=meshcat,
                       style=job.style, seed=job.seed, policy_name=job.policy.label)
     if job.video_path is not None:
-        from dipcom_drake.simulate import write_video
-
         write_video(log.obs[f"{job.video_camera}.rgb"], Path(job.video_path),
                     scenario.controller.action_rate)
     if meshcat is not None:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
-        Path(job.html_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(job.html_path).write_text(meshcat.StaticHtml())
+        save_recording(meshcat, Path(job.html_path))
     forces = {k: np.asarray(v[:, 0], np.float32) for k, v in log.signals.items()
               if k.endswith("contact_normal_force")}
     latency = chunk_latencies(log.signals["policy_latency"]) if "policy_latency" in log.signals \

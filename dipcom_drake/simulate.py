@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake.media import save_recording, start_recording, write_video
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
 
 
@@ -35,23 +36,6 @@ def write_graphviz(diagram, path: Path) -> None:
     except FileNotFoundError:
         raise SystemExit(f"error: writing {path} needs Graphviz `dot` (apt-get install graphviz);"
                          f" or give a .dot path")
-
-
-def write_video(frames: np.ndarray, path: Path, fps: float) -> None:
-    """MP4 (mp4v) of (T, H, W, 3) RGB frames, upscaled to at least 240 px for viewing."""
-    import cv2
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    h, w = frames.shape[1:3]
-    scale = max(1, int(np.ceil(240 / h)))
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps,
-                             (w * scale, h * scale))
-    if not writer.isOpened():
-        raise SystemExit(f"error: cannot write video {path}")
-    for frame in frames:
-        big = cv2.resize(frame, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
-        writer.write(cv2.cvtColor(big, cv2.COLOR_RGB2BGR))
-    writer.release()
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -147,7 +131,7 @@ def main(argv=None) -> int:
         meshcat = StartMeshcat()
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     if meshcat is not None and args.record_html is not None:
-        meshcat.StartRecording(frames_per_second=30.0)
+        start_recording(meshcat)
     try:
         from tqdm import tqdm
     except ImportError:  # pragma: no cover
@@ -182,10 +166,7 @@ def main(argv=None) -> int:
         write_video(log.obs[key], args.video, scenario.controller.action_rate)
         print(f"wrote {args.video}")
     if meshcat is not None and args.record_html is not None:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
-        args.record_html.parent.mkdir(parents=True, exist_ok=True)
-        args.record_html.write_text(meshcat.StaticHtml())
+        save_recording(meshcat, args.record_html)
         print(f"wrote {args.record_html}")
     return 0
 
