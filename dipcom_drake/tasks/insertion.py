@@ -129,6 +129,7 @@ class InsertionExpert(ScriptedExpert):
         # so some insertions land on the rim and need the search.
         self.aim_error = self.rng.uniform(-0.0015, 0.0015, size=2)
         self.search_angle = 0.0
+        self.via_reached = False
         self.best_depth = -1.0
         self.stall_time = 0.0
 
@@ -163,11 +164,12 @@ class InsertionExpert(ScriptedExpert):
                 meet[2] = 0.5 * (r2.position[2] + self.meet_height - 0.085)
                 r2.move_toward(meet, 0.5 * self.speed, dt)
             goal = goal_tcp(above(0.03))
-            if self.style == 2:
-                # Arc: come in from the side, above the part.
-                mid = goal + np.array([0.0, -0.04, 0.04])
-                if np.linalg.norm(r1.position - goal) > 0.05:
-                    goal = mid
+            if self.style == 2 and not self.via_reached:
+                # Come in along a detour from the side, above the part.
+                via = goal + np.array([0.0, -0.04, 0.04])
+                if r1.move_toward(via, self.speed, dt) < 1e-4:
+                    self.via_reached = True
+                return self.action()
             remaining = r1.move_toward(goal, self.speed, dt)
             if remaining < 1e-4 and np.linalg.norm(r1.position - goal_tcp(above(0.03))) < 1e-3 \
                     and t - self.phase_start > 0.5:
