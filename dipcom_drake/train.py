@@ -80,7 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--save-every", type=int, default=None, help="checkpoint every N steps [steps / 10]")
     ap.add_argument("--log-every", type=int, default=10, help="loss.csv row every N steps [10]")
     ap.add_argument("--num-workers", type=int, default=0, help="DataLoader worker processes per rank [0]")
-    ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads [torch's default]")
+    ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads [torch's default]; on a shared "
+                    "machine use 1, or set OMP_WAIT_POLICY=PASSIVE, to avoid OpenMP spin-wait stalls")
     ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast for forward and loss")
     ap.add_argument("--resume", action="store_true", help="continue from DIR/last (config, weights, optimizer)")
     ap.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")

@@ -294,6 +294,27 @@ def test_make_policy_checks_spec_against_config(data):
         make_policy("dipcom", small, "tiny")
 
 
+def test_random_and_centre_crops():
+    from dipcom_drake.policies.vision import crop_images
+
+    n, t, c, H, W = 5, 2, 3, 12, 10
+    rows, cols = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    images = (rows * 100 + cols).float().expand(n, t, c, H, W).clone()
+    images += torch.arange(n).view(n, 1, 1, 1, 1) * 10_000  # tell samples apart
+    torch.manual_seed(0)
+    out = crop_images(images, (7, 6), random=True)
+    assert out.shape == (n, t, c, 7, 6)
+    tops = set()
+    for i in range(n):
+        v = int(out[i, 0, 0, 0, 0]) - i * 10_000
+        top, left = divmod(v, 100)
+        tops.add((top, left))
+        assert torch.equal(out[i], images[i, :, :, top:top + 7, left:left + 6])  # same window for its frames
+    assert len(tops) > 1  # per-sample windows
+    centre = crop_images(images, (8, 6), random=False)
+    assert torch.equal(centre, images[..., 2:10, 2:8])
+
+
 def test_policies_do_not_import_pydrake():
     root = pathlib.Path(__file__).resolve().parents[1] / "dipcom_drake"
     files = list((root / "policies").rglob("*.py")) + [root / "train.py"]
@@ -484,6 +505,8 @@ def test_observation_checks(spec, data):
         policy.predict_action_chunk({k: v for k, v in obs.items() if "images" not in k})
     with pytest.raises(ValueError, match="observation.state"):
         policy.predict_action_chunk({**obs, "observation.state": obs["observation.state"][:, :1]})
+    with pytest.raises(ValueError, match="float images"):
+        policy.predict_action_chunk({**obs, "observation.images.wrist": (obs["observation.images.wrist"] * 255).to(torch.uint8)})
 
 
 def test_policy_interface_and_registry():

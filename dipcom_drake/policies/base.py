@@ -38,6 +38,7 @@ from dipcom_drake.policies.config import (
 )
 from dipcom_drake.policies.normalizer import MinMaxNormalizer
 from dipcom_drake.policies.rotation import orthonormalize_rotation_6d
+from dipcom_drake.policies.vision import ImageEncoder
 
 STATE_KEY = "observation.state"
 WRENCH_KEY = "observation.wrench"
@@ -126,6 +127,27 @@ class TorchPolicy(nn.Module, Policy):
     def forward(self, batch: Mapping[str, torch.Tensor]):
         return self.compute_loss(batch)
 
+    # Run-time speed switches (not saved; measured in bench.py) --------------------------------
+    def set_channels_last(self, enabled: bool = True) -> "TorchPolicy":
+        """Image encoders in channels_last memory format (no clear gain on 2 CPU cores)."""
+        for m in self.modules():
+            if isinstance(m, ImageEncoder):
+                m.channels_last = enabled
+                m.to(memory_format=torch.channels_last if enabled else torch.contiguous_format)
+        return self
+
+    def compile_for_inference(self, **compile_kwargs) -> "TorchPolicy":
+        """torch.compile the tokenizer, encoder and decoder of ``self.model`` in place.
+
+        About 10-40 s of compilation on 2 cores for roughly 10 % lower DIPCOM chunk latency.
+        """
+        compile_kwargs.setdefault("dynamic", False)
+        for name in ("tokenizer", "encoder", "decoder"):
+            module = getattr(self.model, name, None)
+            if module is not None:
+                module.compile(**compile_kwargs)  # in place: state_dict keys stay the same
+        return self
+
     # Input / output ---------------------------------------------------------------------------
     def prepare_observation(self, obs: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         """Check keys and shapes, move to the policy's device, normalize state and wrench."""
@@ -138,7 +160,11 @@ class TorchPolicy(nn.Module, Policy):
         for key, tail in expected.items():
             if key not in obs:
                 raise KeyError(f"observation is missing {key!r}; the policy needs {sorted(expected)}")
-            x = torch.as_tensor(obs[key], device=device, dtype=torch.float32)
+            value = obs[key]
+            if key in spec.image_keys and not _is_float(value):
+                raise ValueError(f"observation {key!r} must be float images in [0, 1], not "
+                                 f"{value.dtype} (divide uint8 frames by 255)")
+            x = torch.as_tensor(value, device=device, dtype=torch.float32)
             if x.dim() != 2 + len(tail) or x.shape[1] != spec.To or tuple(x.shape[2:]) != tail:
                 raise ValueError(f"observation {key!r} has shape {tuple(x.shape)}, expected (B, {spec.To}, "
                                  f"{', '.join(map(str, tail))})")
@@ -248,6 +274,15 @@ class TorchPolicy(nn.Module, Policy):
         if device is not None:
             policy.to(device)
         return policy
+
+
+def _is_float(value) -> bool:
+    dtype = getattr(value, "dtype", None)
+    if dtype is None:
+        return True  # nested lists: torch.as_tensor decides
+    if isinstance(dtype, torch.dtype):
+        return dtype.is_floating_point
+    return bool(np.issubdtype(dtype, np.floating))
 
 
 def _tuple(v):

@@ -9,6 +9,13 @@ Synthetic inputs (random images and vectors, unit statistics) with the shapes of
 numbers depend only on shapes. Latency is one ``predict_action_chunk`` for a batch of one
 (To observations in, Tp actions out), median and 95th percentile over repetitions after a
 warm-up. Throughput is optimizer steps (forward, backward, AdamW) on a fixed batch.
+
+Measured on 2 shared cores (see the policies' commit notes): channels_last and torch.compile
+change little (compile: about -10 % DIPCOM latency after 5-40 s of compiling), so both stay
+off by default (``TorchPolicy.set_channels_last``, ``TorchPolicy.compile_for_inference``).
+Threads matter most: when another process competes for a core, torch's 2 OpenMP threads
+spin-wait and a chunk can take 10x longer; ``--threads 1`` (``torch.set_num_threads(1)``) or
+the environment variable ``OMP_WAIT_POLICY=PASSIVE`` keep latency steady.
 """
 
 from __future__ import annotations
@@ -24,7 +31,6 @@ import torch
 from dipcom_drake.policies import make_policy
 from dipcom_drake.policies.base import TorchPolicy
 from dipcom_drake.policies.config import PolicySpec
-from dipcom_drake.policies.vision import ImageEncoder
 
 
 @dataclasses.dataclass
@@ -69,22 +75,6 @@ def synthetic_batch(spec: PolicySpec, batch_size: int, seed: int = 0, device="cp
     batch["action"] = torch.rand(b, Tp, spec.action_dim, generator=g) * 2 - 1
     batch["action_is_pad"] = torch.zeros(b, Tp, dtype=torch.bool)
     return {k: v.to(device) for k, v in batch.items()}
-
-
-def set_channels_last(policy: TorchPolicy, enabled: bool = True) -> None:
-    """Store the image encoders' conv weights and inputs in channels_last memory format."""
-    for m in policy.modules():
-        if isinstance(m, ImageEncoder):
-            m.channels_last = enabled
-            m.to(memory_format=torch.channels_last if enabled else torch.contiguous_format)
-
-
-def compile_policy(policy: TorchPolicy) -> None:
-    """torch.compile the model's submodules used at inference (in place)."""
-    model = policy.model
-    for name in ("tokenizer", "encoder", "decoder"):
-        if hasattr(model, name):
-            setattr(model, name, torch.compile(getattr(model, name), dynamic=False))
 
 
 def measure_chunk_latency(policy: TorchPolicy, obs: dict, reps: int = 50, warmup: int = 5,
@@ -159,7 +149,7 @@ def benchmark_policy(name: str, preset: str = "cpu", *, num_inference_steps: int
         spec = spec or synthetic_spec(To=cfg.horizons.To, Tp=cfg.horizons.Tp)
         policy = make_policy(name, spec, preset, unit_stats(spec), **overrides).to(device)
         if channels_last:
-            set_channels_last(policy)
+            policy.set_channels_last()
         n_params = sum(p.numel() for p in policy.parameters() if p.requires_grad)
         samples = None
         bs = train_batch_size or cfg.batch_size
@@ -167,7 +157,7 @@ def benchmark_policy(name: str, preset: str = "cpu", *, num_inference_steps: int
             batch = synthetic_batch(spec, bs, seed=seed, device=device)
             samples = measure_train_throughput(policy, batch, steps=train_steps)
         if compile:
-            compile_policy(policy)
+            policy.compile_for_inference()
         obs = synthetic_batch(spec, 1, seed=seed + 1, device=device)
         obs = {k: v for k, v in obs.items() if k.startswith("observation.")}
         kwargs = {}
