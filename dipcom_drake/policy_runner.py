@@ -31,6 +31,9 @@ class PolicyRunOptions:
     ensemble_k: float = 0.01
     # Seed of the diffusion noise (None: torch's global generator).
     noise_seed: int | None = 0
+    # torch threads for inference (None: leave torch's setting). One thread avoids OpenMP
+    # spin-waiting against the simulation on a small CPU (measured: 10x slower chunks with 2).
+    num_threads: int | None = 1
 
 
 def resolve_policy_path(policy: str, task: str) -> Path:
@@ -69,6 +72,10 @@ def load_policy_for(scenario: Scenario, policy: str, device: str | None = None):
 def learned_action_source(policy, scenario: Scenario, options: PolicyRunOptions | None = None):
     """An action source running a learned policy (a loaded Policy or a checkpoint/shipped name)."""
     options = options or PolicyRunOptions()
+    if options.num_threads is not None:
+        import torch
+
+        torch.set_num_threads(options.num_threads)
     if isinstance(policy, (str, Path)):
         policy, _ = load_policy_for(scenario, str(policy))
     period = 1.0 / scenario.controller.action_rate
