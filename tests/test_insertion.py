@@ -33,6 +33,11 @@ def test_success_needs_insert_release_and_hold():
     # Only 80 % deep.
     t, depth, width = _signals(DEPTH)
     assert insertion_success(t, 0.8 * depth, width, PEG)["success"] == 0.0
+    # Dropped: the tip far below the hole floor, or beside the part, is not inserted.
+    assert insertion_success(*_signals(0.19), PEG)["success"] == 0.0
+    lateral = np.where(t < 2.0, 0.0, 0.03)
+    assert insertion_success(t, depth, width, PEG, lateral=lateral)["success"] == 0.0
+    assert insertion_success(t, depth, width, PEG, lateral=np.zeros_like(t))["success"] == 1.0
 
 
 @pytest.mark.parametrize("task", ["peg", "peg_cuboid"])

@@ -22,6 +22,10 @@ from dipcom_drake.tasks.expert import ScriptedExpert, tcp_from_tool_tip
 
 HOLE_DEPTH = PART_DIMENSIONS["hole_depth"]
 SUCCESS_DEPTH_FRACTION = 0.9
+# Inserted means IN the hole: the tip no deeper than the floor (plus contact penetration) and
+# within the bore's clearance of its axis (a dropped peg below the part is not inserted).
+DEPTH_TOLERANCE = 0.003
+LATERAL_TOLERANCE = 0.002
 # The peg counts as released when the gripper opened this much wider than the peg.
 RELEASE_MARGIN = 0.008
 # Inserted must still hold this long after the release [s].
@@ -82,11 +86,14 @@ def add_systems(builder, cell) -> dict:
     }
 
 
-def insertion_success(times, depth, r1_width, peg_width) -> dict:
-    """The paper's success from logged signals: inserted >= 90 % of the depth, released, and
-    still inserted 1 s after the release (and at the end)."""
+def insertion_success(times, depth, r1_width, peg_width, lateral=None) -> dict:
+    """The paper's success from logged signals: inserted (>= 90 % of the depth, not below the
+    floor, within the bore), released, and still inserted 1 s after the release (and at the
+    end). `lateral` is the tip's distance from the hole axis [m] (None: not checked)."""
     times, depth, r1_width = map(np.asarray, (times, depth, r1_width))
-    inserted = depth >= SUCCESS_DEPTH_FRACTION * HOLE_DEPTH
+    lateral = np.zeros_like(depth) if lateral is None else np.asarray(lateral)
+    inserted = ((depth >= SUCCESS_DEPTH_FRACTION * HOLE_DEPTH)
+                & (depth <= HOLE_DEPTH + DEPTH_TOLERANCE) & (lateral <= LATERAL_TOLERANCE))
     released = r1_width >= peg_width + RELEASE_MARGIN
     idx = np.flatnonzero(released)
     release_time = float(times[idx[0]]) if len(idx) else None
@@ -94,10 +101,12 @@ def insertion_success(times, depth, r1_width, peg_width) -> dict:
     if release_time is not None:
         after = times >= release_time + HOLD_AFTER_RELEASE
         held = bool(after.any() and inserted[after].all() and inserted[idx[0]])
+    in_hole = np.where(lateral <= LATERAL_TOLERANCE, np.minimum(depth, HOLE_DEPTH), -np.inf)
     return {
         "success": float(held),
-        "max_insertion_depth_mm": float(1000 * depth.max()),
+        "max_insertion_depth_mm": float(1000 * max(in_hole.max(), -1.0)),
         "final_insertion_depth_mm": float(1000 * depth[-1]),
+        "final_lateral_error_mm": float(1000 * lateral[-1]),
         "released": float(release_time is not None),
         "release_time_s": release_time if release_time is not None else float("nan"),
     }
@@ -221,7 +230,9 @@ def make_expert(scenario, style, seed):
 def metrics(log) -> dict:
     """Metrics of an episode log (see dipcom_drake.rollout.EpisodeLog)."""
     return insertion_success(log.times, log.signals["insertion_depth"][:, 0],
-                             log.obs["r1.gripper_width"][:, 0], log.scenario.objects["peg"].grasp_width)
+                             log.obs["r1.gripper_width"][:, 0],
+                             log.scenario.objects["peg"].grasp_width,
+                             lateral=log.signals["lateral_error"][:, 0])
 
 
 TASK_ROUND = Task(name="peg", add_systems=add_systems, metrics=metrics, make_expert=make_expert,
