@@ -86,7 +86,8 @@ def learned_action_source(policy, scenario: Scenario, options: PolicyRunOptions 
         system = builder.AddNamedSystem(
             "policy", PolicySystem(policy, policy.spec.arms, policy.spec.cameras, period, replan,
                                    horizons.To, delay=options.delay,
-                                   noise_seed=options.noise_seed))
+                                   noise_seed=options.noise_seed,
+                                   offset=scenario.plant.time_step))
         for name, port in system.inputs.items():
             builder.Connect(cell.station.GetOutputPort(name), port)
         ensemble = builder.AddNamedSystem(

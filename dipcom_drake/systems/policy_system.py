@@ -40,13 +40,19 @@ class PolicySystem(LeafSystem):
     period)`` steps after its observation, as a slow computer would on hardware (its start
     step stays n, so its first actions are stale when it arrives, as on hardware).
 
+    ``offset`` delays every query by a fixed time within the action period; the cell uses one
+    plant step, so that the first observation already has an F/T reading and a camera frame (at
+    t = 0 the plant's sampled reaction forces are not computed and the frame holds are empty),
+    as the datasets' first rows do.
+
     Works with any policy of :mod:`dipcom_drake.policies` (``predict_action_chunk`` taking the
     data-contract observation dict with a batch of 1). Its inference runs inside the event, so
     the simulation's wall-clock time includes it.
     """
 
     def __init__(self, policy, arms, cameras, action_period: float, replan_steps: int,
-                 To: int, delay: float = 0.0, noise_seed: int | None = None):
+                 To: int, delay: float = 0.0, noise_seed: int | None = None,
+                 offset: float = 0.0):
         super().__init__()
         self._policy = policy
         self._arms = list(arms)
@@ -56,6 +62,7 @@ class PolicySystem(LeafSystem):
         self._To = int(To)
         self._delay_steps = int(np.ceil(delay / self._period - 1e-9)) if delay > 0 else 0
         self._seed = noise_seed
+        self._offset = float(offset)
         if self._Ta < 1 or self._To < 1:
             raise ValueError("replan_steps and To must be >= 1")
         self.inputs = {}
@@ -71,7 +78,7 @@ class PolicySystem(LeafSystem):
         self._history_index = self.DeclareAbstractState(AbstractValue.Make(_History()))
         self._chunk_index = self.DeclareAbstractState(AbstractValue.Make(EMPTY_CHUNK))
         self._latency_index = self.DeclareDiscreteState(np.zeros(1))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self.Update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, self._offset, self.Update)
         self.chunk_output = self.DeclareStateOutputPort("chunk", self._chunk_index)
         self.latency_output = self.DeclareStateOutputPort("latency", self._latency_index)
 
@@ -95,7 +102,7 @@ class PolicySystem(LeafSystem):
         return {key: np.stack([f[key] for f in frames])[None] for key in frames[0]}
 
     def Update(self, context, state):
-        step = int(round(context.get_time() / self._period))
+        step = int(round((context.get_time() - self._offset) / self._period))
         history: _History = context.get_abstract_state(self._history_index).get_value()
         frame = self.read_frame(context)
         frames = list(history.frames) + [frame]
