@@ -1,0 +1,721 @@
+"""Benchmarks of the whole stack, written as JSON and a markdown table with the machine.
+
+    python -m dipcom_drake.benchmark all --out benchmarks/run            # about 10 min, 2 cores
+    python -m dipcom_drake.benchmark all --quick --out /tmp/bench       # smoke test, < 1 min
+    python -m dipcom_drake.benchmark policy controller --reps 5 --out /tmp/bench.json
+
+Sections (each measurement repeated ``--reps`` times; medians reported):
+
+  sim          real-time factor of every task with its scripted demonstrator, without cameras
+               and with every camera rendered at its frame rate (as when collecting data);
+               short episodes, timed after the build and the first render
+  controller   wall time per 1 kHz control period of the two peg-task arms, via a Simulator
+               on a diagram of just those systems with fixed inputs: the impedance
+               controllers, the safety layer, and both (microseconds)
+  policy       chunk latency (median, p95) of DIPCOM at 1, 10, 16 and 100 DDIM steps and of
+               Comp-ACT, `cpu` preset, one camera 96x96, To 2, Tp 48, untrained weights
+               (dipcom_drake.policies.bench)
+  train        training samples/s of every preset of both policies (forward, backward,
+               AdamW; dipcom_drake.policies.bench)
+  closed-loop  real-time factor of the peg task (two arms, three cameras) driven by a freshly
+               initialized `cpu`-preset DIPCOM policy (statistics of a tiny synthetic
+               dataset) through PolicySystem and the temporal ensemble, with the chunk
+               latency measured in the loop; with torch's threads as set and with 1
+  data         dataset sampler windows/s on a synthetic dataset (dipcom_drake.data.bench)
+
+Output: ``--out DIR`` writes DIR/benchmark.json and DIR/benchmark.md; ``--out FILE.json`` writes
+FILE.json and FILE.md. ``--quick`` runs every section at its smallest size (a smoke test; its
+numbers mean little).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+SECTIONS = ("sim", "controller", "policy", "train", "closed-loop", "data")
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """How big each section's measurements are."""
+
+    # sim: tasks, episode length [s].
+    sim_tasks: tuple[str, ...]
+    sim_duration: float
+    # controller: simulated time per timing run [s].
+    controller_duration: float
+    # policy: DDIM step counts of DIPCOM; timed chunks per repetition; untimed warm-up chunks.
+    ddim_steps: tuple[int, ...]
+    chunks_per_rep: int
+    warmup_chunks: int
+    # train: presets per policy; timed optimizer steps per repetition; batch size (None:
+    # the preset's).
+    train_presets: tuple[str, ...] | None
+    train_steps: int
+    train_batch_size: int | None
+    # closed-loop: preset, episode length [s].
+    closed_loop_preset: str
+    closed_loop_duration: float
+    # data: synthetic episodes x steps, batch size, timed batches, DataLoader worker counts.
+    data_episodes: int
+    data_steps: int
+    data_batch_size: int
+    data_batches: int
+    data_workers: tuple[int, ...]
+
+
+FULL = Sizes(sim_tasks=("grinding", "eraser", "peg", "peg_cuboid"), sim_duration=2.0,
+             controller_duration=1.0, ddim_steps=(1, 10, 16, 100), chunks_per_rep=10,
+             warmup_chunks=3, train_presets=None, train_steps=2, train_batch_size=None,
+             closed_loop_preset="cpu", closed_loop_duration=2.0, data_episodes=6,
+             data_steps=300, data_batch_size=64, data_batches=10, data_workers=(0, 2))
+QUICK = Sizes(sim_tasks=("peg",), sim_duration=0.1, controller_duration=0.02,
+              ddim_steps=(1, 10), chunks_per_rep=2, warmup_chunks=1, train_presets=("tiny",),
+              train_steps=1, train_batch_size=4, closed_loop_preset="cpu",
+              closed_loop_duration=0.2, data_episodes=2, data_steps=60, data_batch_size=8,
+              data_batches=3, data_workers=(0,))
+
+
+def _progress(iterable, desc: str, total: int | None = None):
+    from tqdm import tqdm
+
+    return tqdm(iterable, desc=desc, total=total, leave=False, file=sys.stderr, disable=None)
+
+
+def _stats(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()),
+            "n": int(len(v))}
+
+
+# ------------------------------------------------------------------------------------------------
+# The machine.
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _memory_gib() -> float | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                return round(int(line.split()[1]) / 2**20, 1)
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def _git_commit() -> str | None:
+    try:
+        root = Path(__file__).resolve().parent.parent
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=root, capture_output=True, text=True, timeout=10).stdout.strip()
+        return (commit + ("+dirty" if dirty else "")) or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def machine_info() -> dict:
+    """CPU model, cores, memory, library versions, GPU (if any), load average."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    import torch
+
+    def package(name):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return None
+
+    gpu = None
+    if torch.cuda.is_available():
+        gpu = ", ".join(torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count()))
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    return {
+        "cpu_model": _cpu_model(),
+        "cpu_cores_logical": os.cpu_count(),
+        "cpu_cores_usable": usable,
+        "memory_gib": _memory_gib(),
+        "gpu": gpu,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "drake": package("drake"),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "numpy": np.__version__,
+        "git_commit": _git_commit(),
+        "load_average_start": [round(x, 2) for x in os.getloadavg()],
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+# ------------------------------------------------------------------------------------------------
+# Rollouts (sim and closed-loop).
+
+
+def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool):
+    """(wall-clock seconds, EpisodeLog) of `duration` simulated seconds of `cell`, stepped at the
+    action rate as rollout.run_episode does (observations read, task visuals updated, images
+    read when `cameras_read`), timed after Initialize and one read of every camera (the first
+    render sets up the renderer, about 1 s)."""
+    from pydrake.common import RandomGenerator
+    from pydrake.systems.analysis import Simulator
+
+    from dipcom_drake.rollout import StepRecorder
+    from dipcom_drake.tasks import TASKS
+
+    scenario = cell.scenario
+    task = TASKS[scenario.task]
+    simulator = Simulator(cell.diagram)
+    context = simulator.get_mutable_context()
+    cell.diagram.SetRandomContext(context, RandomGenerator(seed))
+    simulator.Initialize()
+    station_context = cell.station.GetMyContextFromRoot(context)
+    for name in cell.info.camera_names:
+        cell.station.GetOutputPort(f"{name}.rgb_image").Eval(station_context)
+    recorder = StepRecorder(cell, record_images=cameras_read)
+    period = 1.0 / scenario.controller.action_rate
+    steps = max(1, int(round(duration / period)))
+    start = time.perf_counter()
+    for k in range(steps):
+        t = max(k * period, scenario.plant.time_step)
+        if t > context.get_time():
+            simulator.AdvanceTo(t)
+        if task.between_steps is not None:
+            task.between_steps(cell, context)
+        recorder.record(simulator, k * period)
+    simulator.AdvanceTo(steps * period)
+    wall = time.perf_counter() - start
+    return wall, recorder.log(simulator.get_context(), style=0, seed=seed, wall_time=wall)
+
+
+def bench_sim(sizes: Sizes, reps: int, tasks=None) -> dict:
+    from dipcom_drake.cell import build_cell
+    from dipcom_drake.rollout import expert_action_source
+    from dipcom_drake.scenario import load_scenario
+
+    tasks = tuple(tasks or sizes.sim_tasks)
+    rows = []
+    jobs = [(task, cameras) for task in tasks for cameras in (False, True)]
+    for task, cameras in _progress(jobs, "sim"):
+        scenario = load_scenario(task)
+        start = time.perf_counter()
+        cell = build_cell(scenario, cameras=cameras,
+                          action_source=expert_action_source(scenario, 0, 0))
+        build_s = time.perf_counter() - start
+        rtf = []
+        for rep in range(reps):
+            wall, _ = _timed_rollout(cell, sizes.sim_duration, seed=rep, cameras_read=cameras)
+            rtf.append(sizes.sim_duration / wall)
+        rows.append({"task": task, "cameras": len(scenario.cameras) if cameras else 0,
+                     "arms": len(scenario.active_arms), "sim_s": sizes.sim_duration,
+                     "build_s": build_s, "real_time_factor": _stats(rtf)})
+    return {"rows": rows}
+
+
+def _closed_loop_policy(scenario, preset: str, folder: str):
+    """A freshly initialized DIPCOM for the scenario, statistics of a tiny synthetic dataset."""
+    import torch
+
+    from dipcom_drake.data import DatasetSpec
+    from dipcom_drake.data.stats import load_or_compute_stats
+    from dipcom_drake.data.synthetic import make_synthetic_dataset
+    from dipcom_drake.policies import make_config, make_policy
+    from dipcom_drake.policies.config import PolicySpec
+
+    cam = scenario.cameras[0]
+    data_spec = DatasetSpec(task=scenario.task, arms=tuple(scenario.active_arms),
+                            cameras=tuple(scenario.camera_names),
+                            image_shape=(cam.height, cam.width))
+    path = make_synthetic_dataset(os.path.join(folder, f"{scenario.task}.h5"), data_spec,
+                                  n_episodes=2, T=24, seed=0)
+    horizons = make_config("dipcom", preset).horizons
+    spec = PolicySpec.make(task=scenario.task, arms=scenario.active_arms,
+                           cameras=scenario.camera_names, image_shape=(3, cam.height, cam.width),
+                           To=horizons.To, Tp=horizons.Tp)
+    torch.manual_seed(0)
+    return make_policy("dipcom", spec, preset, stats=load_or_compute_stats(path)).eval()
+
+
+def bench_closed_loop(sizes: Sizes, reps: int, task: str = "peg") -> dict:
+    """Rows: torch's intra-op threads as set, and 1 (on a loaded machine the simulator and a
+    second torch thread compete for the cores, and each parallel region waits for the thread
+    that lost)."""
+    import torch
+
+    from dipcom_drake.cell import build_cell
+    from dipcom_drake.policies.bench import synthetic_batch
+    from dipcom_drake.policy_runner import PolicyRunOptions, learned_action_source
+    from dipcom_drake.rollout import latency_summary
+    from dipcom_drake.scenario import load_scenario
+
+    scenario = load_scenario(task)
+    with tempfile.TemporaryDirectory() as folder:
+        policy = _closed_loop_policy(scenario, sizes.closed_loop_preset, folder)
+    obs = {k: v for k, v in synthetic_batch(policy.spec, 1).items()
+           if k.startswith("observation.")}
+    with torch.no_grad():
+        policy.predict_action_chunk(obs)  # warm-up (first call allocates)
+    threads_as_set = torch.get_num_threads()
+    # (num_threads=None: the source leaves torch's threads alone; this loop sets them.)
+    source = learned_action_source(policy, scenario, PolicyRunOptions(num_threads=None))
+    cell = build_cell(scenario, cameras=True, action_source=source)
+    horizons = policy.horizons
+    rows = []
+    variants = sorted({threads_as_set, 1}, reverse=True)
+    jobs = [(threads, rep) for threads in variants for rep in range(reps)]
+    results = {threads: ([], []) for threads in variants}
+    try:
+        for threads, rep in _progress(jobs, "closed-loop"):
+            torch.set_num_threads(threads)
+            policy.reset()
+            wall, log = _timed_rollout(cell, sizes.closed_loop_duration, seed=rep,
+                                       cameras_read=False)
+            results[threads][0].append(sizes.closed_loop_duration / wall)
+            latency = latency_summary(log)
+            if latency is not None:
+                results[threads][1].append(latency)
+    finally:
+        torch.set_num_threads(threads_as_set)
+    for threads, (rtf, latencies) in results.items():
+        rows.append({
+            "task": task, "policy": "dipcom", "preset": sizes.closed_loop_preset,
+            "cameras": len(scenario.cameras), "arms": len(scenario.active_arms),
+            "To": horizons.To, "Tp": horizons.Tp, "Ta": horizons.Ta,
+            "ddim_steps": policy.config.num_inference_steps, "sim_s": sizes.closed_loop_duration,
+            "torch_threads": threads, "real_time_factor": _stats(rtf),
+            "chunk_latency_ms": {
+                "median": float(np.median([x["median_ms"] for x in latencies])),
+                "p95": float(max(x["p95_ms"] for x in latencies)),
+                "chunks": int(sum(x["chunks"] for x in latencies))} if latencies else None,
+        })
+    return {"rows": rows}
+
+
+# ------------------------------------------------------------------------------------------------
+# Controller.
+
+
+def _controller_diagram(which: str):
+    """A diagram of the peg task's two arms' controller(s) and/or safety layer, fixed inputs."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from dipcom_drake.cell import initial_action
+    from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform, solve_ik
+    from dipcom_drake.scenario import load_scenario
+    from dipcom_drake.systems.impedance_controller import CartesianImpedanceController
+    from dipcom_drake.systems.safety import SafetyLayer, safety_config_for
+
+    scenario = load_scenario("peg")
+    arms = scenario.active_arms
+    a0 = initial_action(scenario)
+    target = a0.copy()
+    for i in range(len(arms)):
+        target[16 * i:16 * i + 3] += [0.01, -0.005, 0.005]  # a pose error, as while moving
+    models = {a: make_arm_control_model(scenario, a) for a in arms}
+    q0 = {}
+    for a in arms:
+        arm = scenario.arm(a)
+        q0[a] = solve_ik(models[a], rpy_deg_transform(arm.initial_tcp_rpy_deg,
+                                                      arm.initial_tcp_position), arm.seed_q)
+    builder = DiagramBuilder()
+
+    def constant(value):
+        return builder.AddSystem(ConstantVectorSource(np.asarray(value, float))).get_output_port()
+
+    states = {a: constant(np.concatenate([q0[a], 0.01 * np.ones(6)])) for a in arms}
+    targets = {f"{a}.{name}": constant(target[16 * i + o:16 * i + o + n])
+               for i, a in enumerate(arms)
+               for name, o, n in (("target_pose", 0, 9), ("stiffness", 10, 6))}
+    if which in ("safety", "both"):
+        layer = builder.AddSystem(SafetyLayer(arms, models, safety_config_for(scenario), a0))
+        builder.Connect(constant(target), layer.action_input)
+        for i, a in enumerate(arms):
+            builder.Connect(states[a], layer.inputs[f"{a}.state_estimated"])
+            builder.Connect(constant(a0[16 * i:16 * i + 9]), layer.inputs[f"{a}.pose_measured"])
+            builder.Connect(constant([0.0, 0.0, 5.0, 0.0, 0.0, 0.0]),
+                            layer.inputs[f"{a}.wrench_measured"])
+        targets = layer.ports
+    if which in ("controller", "both"):
+        for i, a in enumerate(arms):
+            controller = builder.AddSystem(CartesianImpedanceController(
+                models[a], scenario.controller, q0[a], a0[16 * i:16 * i + 9],
+                a0[16 * i + 10:16 * i + 16]))
+            builder.Connect(targets[f"{a}.target_pose"], controller.target_input)
+            builder.Connect(targets[f"{a}.stiffness"], controller.stiffness_input)
+            builder.Connect(states[a], controller.state_input)
+    return builder.Build(), scenario.controller.period, len(arms)
+
+
+def bench_controller(sizes: Sizes, reps: int) -> dict:
+    from pydrake.systems.analysis import Simulator
+
+    rows = []
+    labels = {"controller": "impedance controllers", "safety": "safety layer",
+              "both": "safety layer + impedance controllers"}
+    for which in _progress(("controller", "safety", "both"), "controller"):
+        diagram, period, n_arms = _controller_diagram(which)
+        steps = int(round(sizes.controller_duration / period))
+        per_step = []
+        for _ in range(reps):
+            simulator = Simulator(diagram)
+            simulator.Initialize()
+            simulator.AdvanceTo(10 * period)  # warm-up (the first inertia refresh, caches)
+            start = time.perf_counter()
+            simulator.AdvanceTo((10 + steps) * period)
+            per_step.append((time.perf_counter() - start) / steps * 1e6)
+        rows.append({"systems": labels[which], "arms": n_arms, "rate_hz": 1.0 / period,
+                     "steps": steps, "us_per_step": _stats(per_step),
+                     "fraction_of_real_time": float(np.median(per_step)) * 1e-6 / period})
+    return {"rows": rows}
+
+
+# ------------------------------------------------------------------------------------------------
+# Policies.
+
+
+def _latency_spec():
+    from dipcom_drake.policies.bench import synthetic_spec
+
+    return synthetic_spec(To=2, Tp=48, n_arms=1, n_cameras=1, image_hw=(96, 96))
+
+
+def bench_policy(sizes: Sizes, reps: int, device: str = "cpu") -> dict:
+    from dipcom_drake.policies.bench import benchmark_policy
+
+    jobs = [("dipcom", s) for s in sizes.ddim_steps] + [("compact", None)]
+    rows = []
+    for name, steps in _progress(jobs, "policy"):
+        r = benchmark_policy(name, "cpu", num_inference_steps=steps, spec=_latency_spec(),
+                             reps=sizes.chunks_per_rep * reps, warmup=sizes.warmup_chunks,
+                             train_steps=0, device=device)
+        rows.append({"policy": name, "preset": "cpu", "ddim_steps": r.num_inference_steps,
+                     "parameters": r.parameters, "chunks": sizes.chunks_per_rep * reps,
+                     "latency_median_ms": r.latency_median_ms, "latency_p95_ms": r.latency_p95_ms,
+                     "threads": r.num_threads, "device": r.device})
+    return {"rows": rows, "spec": {"cameras": 1, "image": [96, 96], "To": 2, "Tp": 48,
+                                   "arms": 1}}
+
+
+def bench_train(sizes: Sizes, reps: int, device: str = "cpu") -> dict:
+    import torch
+
+    from dipcom_drake.policies import PRESETS, make_config, make_policy
+    from dipcom_drake.policies.bench import (
+        measure_train_throughput, synthetic_batch, synthetic_spec, unit_stats,
+    )
+
+    jobs = [(name, preset) for name in ("dipcom", "compact")
+            for preset in (sizes.train_presets or tuple(PRESETS[name]))]
+    rows = []
+    for name, preset in _progress(jobs, "train"):
+        cfg = make_config(name, preset)
+        spec = synthetic_spec(To=cfg.horizons.To, Tp=cfg.horizons.Tp)
+        torch.manual_seed(0)
+        policy = make_policy(name, spec, preset, unit_stats(spec)).to(device)
+        batch_size = sizes.train_batch_size or cfg.batch_size
+        batch = synthetic_batch(spec, batch_size, device=device)
+        rates = [measure_train_throughput(policy, batch, steps=sizes.train_steps,
+                                          warmup=1 if rep == 0 else 0) for rep in range(reps)]
+        rows.append({"policy": name, "preset": preset, "batch_size": batch_size,
+                     "parameters": sum(p.numel() for p in policy.parameters() if p.requires_grad),
+                     "steps_per_rep": sizes.train_steps, "samples_per_s": _stats(rates),
+                     "device": device, "threads": torch.get_num_threads()})
+    return {"rows": rows}
+
+
+def bench_data(sizes: Sizes, reps: int) -> dict:
+    from dipcom_drake.data.bench import benchmark_sampler
+    from dipcom_drake.data.schema import DatasetSpec
+    from dipcom_drake.data.synthetic import make_synthetic_dataset
+
+    spec = DatasetSpec(task="bench", arms=("r1",), cameras=("cam0",), image_shape=(96, 96))
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        path = make_synthetic_dataset(os.path.join(folder, "bench.h5"), spec,
+                                      sizes.data_episodes, sizes.data_steps, seed=0)
+        for workers in _progress(sizes.data_workers, "data"):
+            rates = [benchmark_sampler(path, To=2, Tp=48, batch_size=sizes.data_batch_size,
+                                       num_workers=workers, n_batches=sizes.data_batches,
+                                       seed=rep)["windows_per_s"] for rep in range(reps)]
+            rows.append({"dataset": f"synthetic {sizes.data_episodes} x {sizes.data_steps} steps,"
+                                    " 1 arm, 1 camera 96x96",
+                         "num_workers": workers, "batch_size": sizes.data_batch_size,
+                         "batches": sizes.data_batches, "To": 2, "Tp": 48,
+                         "windows_per_s": _stats(rates)})
+    return {"rows": rows}
+
+
+# ------------------------------------------------------------------------------------------------
+# Report.
+
+
+def _fmt(x, digits=3) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}" if abs(x) < 1e4 else f"{x:.0f}"
+    return str(x)
+
+
+def _latency(s: dict | None) -> str:
+    return "-" if s is None else f"{_fmt(s['median'])} / {_fmt(s['p95'])}"
+
+
+def _range(s: dict, digits=3) -> str:
+    return f"{_fmt(s['median'], digits)} ({_fmt(s['min'], digits)}-{_fmt(s['max'], digits)})"
+
+
+def markdown(report: dict) -> str:
+    m = report["machine"]
+    lines = ["# dipcom_drake benchmark", "",
+             f"`{report['command']}`" + (" (quick: smoke-test sizes)" if report["quick"] else ""),
+             "", "| machine | |", "|---|---|"]
+    for key in ("cpu_model", "cpu_cores_logical", "cpu_cores_usable", "memory_gib", "gpu",
+                "python", "drake", "torch", "torch_threads", "numpy", "git_commit",
+                "load_average_start", "load_average_end", "date_utc"):
+        lines.append(f"| {key} | {_fmt(m.get(key))} |")
+    lines += ["", f"Medians of {report['reps']} repetitions (min-max in parentheses).", ""]
+    s = report["sections"]
+
+    def table(title, header, rows):
+        lines.extend([f"## {title}", "", "| " + " | ".join(header) + " |",
+                      "|" + "---|" * len(header)])
+        lines.extend("| " + " | ".join(r) + " |" for r in rows)
+        lines.append("")
+
+    for name, section in s.items():
+        if "error" in section:
+            lines += [f"## {name}", "", f"FAILED: `{section['error']}`", ""]
+    if "rows" in s.get("sim", {}):
+        table("Simulation, scripted demonstrator: real-time factor",
+              ["task", "arms", "cameras rendered", "episode [s]", "real-time factor",
+               "build [s]"],
+              [[r["task"], str(r["arms"]), str(r["cameras"]), _fmt(r["sim_s"]),
+                _range(r["real_time_factor"]), _fmt(r["build_s"], 2)] for r in s["sim"]["rows"]])
+    if "rows" in s.get("controller", {}):
+        table("Controller cost per 1 kHz period (peg task, both arms)",
+              ["systems", "arms", "us per period", "fraction of real time"],
+              [[r["systems"], str(r["arms"]), _range(r["us_per_step"]),
+                _fmt(r["fraction_of_real_time"], 2)] for r in s["controller"]["rows"]])
+    if "rows" in s.get("policy", {}):
+        table("Policy chunk latency (cpu preset, 1 camera 96x96, To 2, Tp 48, batch 1)",
+              ["policy", "DDIM steps", "parameters", "median [ms]", "p95 [ms]", "chunks",
+               "device"],
+              [[r["policy"], _fmt(r["ddim_steps"]), _fmt(r["parameters"]),
+                _fmt(r["latency_median_ms"]), _fmt(r["latency_p95_ms"]), str(r["chunks"]),
+                r["device"]] for r in s["policy"]["rows"]])
+    if "rows" in s.get("train", {}):
+        table("Training throughput (1 camera 96x96, forward + backward + AdamW)",
+              ["policy", "preset", "batch", "parameters", "samples/s", "device"],
+              [[r["policy"], r["preset"], str(r["batch_size"]), _fmt(r["parameters"]),
+                _range(r["samples_per_s"]), r["device"]] for r in s["train"]["rows"]])
+    if "rows" in s.get("closed-loop", {}):
+        table("Closed loop: DIPCOM drives the cell (chunk latency measured in the loop)",
+              ["task", "arms", "cameras", "preset", "To/Tp/Ta", "DDIM steps", "episode [s]",
+               "torch threads", "real-time factor", "chunk latency median / p95 [ms]"],
+              [[r["task"], str(r["arms"]), str(r["cameras"]), r["preset"],
+                f"{r['To']}/{r['Tp']}/{r['Ta']}", str(r["ddim_steps"]), _fmt(r["sim_s"]),
+                str(r["torch_threads"]), _range(r["real_time_factor"]),
+                _latency(r["chunk_latency_ms"])] for r in s["closed-loop"]["rows"]])
+    if "rows" in s.get("data", {}):
+        table("Dataset sampler (shuffled DataLoader over WindowDataset)",
+              ["dataset", "workers", "batch", "windows/s"],
+              [[r["dataset"], str(r["num_workers"]), str(r["batch_size"]),
+                _range(r["windows_per_s"])] for r in s["data"]["rows"]])
+    return "\n".join(lines)
+
+
+def output_paths(out: str) -> tuple[Path, Path]:
+    """(json path, markdown path) of --out."""
+    path = Path(out)
+    if path.suffix == ".json":
+        return path, path.with_suffix(".md")
+    return path / "benchmark.json", path / "benchmark.md"
+
+
+# ------------------------------------------------------------------------------------------------
+# Command line.
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if not 1 <= value <= 1000:
+        raise argparse.ArgumentTypeError(f"must be between 1 and 1000, got {value}")
+    return value
+
+
+def _duration(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not 0 < value <= 600:
+        raise argparse.ArgumentTypeError(f"must be in (0, 600] seconds, got {value}")
+    return value
+
+
+def _tasks(text: str) -> tuple[str, ...]:
+    from dipcom_drake.scenario import TASK_NAMES
+
+    tasks = tuple(t.strip() for t in text.split(",") if t.strip())
+    unknown = [t for t in tasks if t not in TASK_NAMES]
+    if not tasks or unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown task(s) {unknown or text!r}; tasks: {','.join(TASK_NAMES)}")
+    return tasks
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m dipcom_drake.benchmark", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("sections", nargs="+", metavar="SECTION",
+                        help=f"what to measure: all or any of {', '.join(SECTIONS)}")
+    parser.add_argument("--out", required=True,
+                        help="output folder (benchmark.json and benchmark.md in it), or a .json "
+                             "file (the .md beside it)")
+    parser.add_argument("--quick", action="store_true",
+                        help="every section at its smallest size: a smoke test, well under a "
+                             "minute")
+    parser.add_argument("--reps", type=_positive_int, default=None,
+                        help="repetitions of every measurement (episodes, timing runs; latency: "
+                             "10 chunks per repetition); default 3, 1 with --quick")
+    parser.add_argument("--tasks", type=_tasks, default=None,
+                        help="sim section: comma-separated tasks; default all four (peg with "
+                             "--quick)")
+    parser.add_argument("--duration", type=_duration, default=None,
+                        help="episode length [s] of the sim and closed-loop sections; default "
+                             "2 (0.1 and 0.2 with --quick)")
+    parser.add_argument("--threads", type=_positive_int, default=None,
+                        help="torch intra-op threads (torch.set_num_threads) of the torch "
+                             "sections; default torch's (the closed-loop section also runs 1)")
+    parser.add_argument("--device", default="cpu",
+                        help="torch device of the policy and train sections: cpu or cuda[:N]")
+    return parser
+
+
+def _check_args(parser, args) -> list[str]:
+    sections = []
+    for s in args.sections:
+        if s == "all":
+            sections.extend(SECTIONS)
+        elif s in SECTIONS:
+            sections.append(s)
+        else:
+            parser.error(f"unknown section {s!r}; choose all or any of {', '.join(SECTIONS)}")
+    sections = [s for s in SECTIONS if s in sections]  # canonical order, no repeats
+    device = args.device
+    if device != "cpu":
+        if not (device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit())):
+            parser.error(f"--device must be cpu, cuda or cuda:N, got {device!r}")
+        import torch
+
+        if not torch.cuda.is_available():
+            parser.error(f"--device {device}: no CUDA device is available on this machine")
+        if ":" in device and int(device[5:]) >= torch.cuda.device_count():
+            parser.error(f"--device {device}: only {torch.cuda.device_count()} CUDA device(s)")
+    json_path, _ = output_paths(args.out)
+    out = Path(args.out)
+    if out.suffix != ".json" and out.exists() and not out.is_dir():
+        parser.error(f"--out {args.out}: exists and is not a folder (give a folder or a .json)")
+    if out.suffix == ".json" and out.is_dir():
+        parser.error(f"--out {args.out}: is a folder, not a .json file")
+    parent = json_path.parent
+    existing = next((p for p in [parent, *parent.parents] if p.exists()), None)
+    if existing is not None and (not existing.is_dir() or not os.access(existing, os.W_OK)):
+        parser.error(f"--out {args.out}: cannot write under {existing}")
+    return sections
+
+
+def run(sections, sizes: Sizes, reps: int, tasks=None, device: str = "cpu") -> dict:
+    """Runs the sections; a section that fails records its error (the others still run)."""
+    functions = {
+        "sim": lambda: bench_sim(sizes, reps, tasks),
+        "controller": lambda: bench_controller(sizes, reps),
+        "policy": lambda: bench_policy(sizes, reps, device),
+        "train": lambda: bench_train(sizes, reps, device),
+        "closed-loop": lambda: bench_closed_loop(sizes, reps),
+        "data": lambda: bench_data(sizes, reps),
+    }
+    results = {}
+    for name in sections:
+        start = time.perf_counter()
+        try:
+            results[name] = functions[name]()
+        except Exception as e:  # noqa: BLE001 - reported in the results, and by the exit code
+            traceback.print_exc()
+            results[name] = {"error": f"{type(e).__name__}: {e}"}
+        results[name]["seconds"] = time.perf_counter() - start
+        print(f"benchmark: {name} done in {results[name]['seconds']:.1f} s", file=sys.stderr)
+    return results
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    sections = _check_args(parser, args)
+    sizes = QUICK if args.quick else FULL
+    if args.duration is not None:
+        sizes = Sizes(**{**asdict(sizes), "sim_duration": args.duration,
+                         "closed_loop_duration": args.duration})
+    reps = args.reps or (1 if args.quick else 3)
+    command = "python -m dipcom_drake.benchmark " + " ".join(
+        argv if argv is not None else sys.argv[1:])
+    import torch
+
+    threads_before = torch.get_num_threads()
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    try:
+        machine = machine_info()
+        start = time.perf_counter()
+        results = run(sections, sizes, reps, tasks=args.tasks, device=args.device)
+    finally:
+        torch.set_num_threads(threads_before)
+    machine["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    report = {"command": command, "quick": args.quick, "reps": reps, "sizes": asdict(sizes),
+              "machine": machine, "seconds": time.perf_counter() - start, "sections": results}
+    json_path, md_path = output_paths(args.out)
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(report, indent=2) + "\n")
+    md_path.write_text(markdown(report) + "\n")
+    print(f"benchmark: wrote {json_path} and {md_path} ({report['seconds']:.0f} s)",
+          file=sys.stderr)
+    failed = [name for name, r in results.items() if "error" in r]
+    if failed:
+        print(f"benchmark: FAILED sections: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,532 @@
+"""The safety layer: bounds on what reaches the impedance controllers.
+
+``SafetyLayer`` sits between the action interpolator (or anything producing the 16-D action
+of every active arm) and the Cartesian impedance controllers:
+
+```
+ ActionInterpolator ─► SafetyLayer ─► CartesianImpedanceController (per active arm) ─► station
+                          ▲   ▲   ▲
+   station: <arm>.state_estimated, <arm>.pose_measured, <arm>.wrench_measured
+```
+
+``safety_config_for(scenario)`` gives the task's :class:`SafetyConfig` (workspace boxes from
+the scenario's geometry, stiffness bounds from its controller); ``add_safety_layer`` adds the
+layer to a builder and connects its measured inputs to the station.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from dipcom_drake.kinematics import make_arm_control_model, rotation_exp, rotation_log
+from dipcom_drake.systems.action_interpolator import ACTION_DIM_PER_ARM
+
+# Indices of the event counters on the `events` outputs. Each counts CONTROL PERIODS in which
+# the layer did that (summed over arms on `events`, per arm on `<arm>.events`).
+EVENT_NAMES = (
+    "non_finite_action",       # action not finite: the arm's last safe action was used instead
+    "invalid_rotation",        # 6-D rotation degenerate (zero or parallel columns): last safe used
+    "invalid_measurement",     # measured state, pose or wrench not finite, or joints or tcp far
+                               # outside what the arm can reach: last safe output held
+    "stiffness_clamped",       # a stiffness entry outside the bounds was clamped
+    "gripper_clamped",         # gripper width outside its range was clamped
+    "contact_force_limit",     # measured force over the limit: back-off (stiffness down, target
+                               # toward the measured pose)
+    "joint_limit_margin",      # a joint within the margin of a limit: target pulled back
+    "workspace_clamped",       # target position outside the workspace box was clamped
+    "position_rate_limited",   # target position step limited
+    "rotation_rate_limited",   # target rotation step limited
+)
+(_NON_FINITE_ACTION, _INVALID_ROTATION, _INVALID_MEASUREMENT, _STIFFNESS_CLAMPED,
+ _GRIPPER_CLAMPED, _CONTACT_FORCE_LIMIT, _JOINT_LIMIT_MARGIN, _WORKSPACE_CLAMPED,
+ _POSITION_RATE_LIMITED, _ROTATION_RATE_LIMITED) = range(len(EVENT_NAMES))
+
+# Every target position is first clamped to this cube [m] (finite arithmetic for garbage input).
+GLOBAL_POSITION_BOUND = 1e3
+# A measured joint position beyond its limit by more than this [rad] is a broken reading.
+JOINT_READING_TOLERANCE = 0.1
+# Gripper opening range of the parallel gripper [m] (scenario.ArmConfig.initial_gripper_width).
+GRIPPER_WIDTH_RANGE = (0.0, 0.085)
+
+
+@dataclass
+class WorkspaceBox:
+    # Lower corner [x, y, z] of the allowed target tcp positions, world frame [m].
+    lower: list[float] = field(default_factory=lambda: [-math.inf] * 3)
+    # Upper corner [x, y, z] [m].
+    upper: list[float] = field(default_factory=lambda: [math.inf] * 3)
+
+    def __post_init__(self):
+        if len(self.lower) != 3 or len(self.upper) != 3:
+            raise ValueError(f"WorkspaceBox needs 3 lower and 3 upper values, got "
+                             f"{self.lower} / {self.upper}")
+        for lo, hi in zip(self.lower, self.upper):
+            if math.isnan(lo) or math.isnan(hi) or lo > hi:
+                raise ValueError(f"WorkspaceBox lower {self.lower} must be <= upper {self.upper}")
+
+    def contains(self, p) -> bool:
+        p = np.asarray(p, dtype=float)
+        return bool(np.all(p >= np.asarray(self.lower)) and np.all(p <= np.asarray(self.upper)))
+
+
+@dataclass
+class SafetyConfig:
+    # Allowed target tcp positions per arm {arm name: WorkspaceBox}; an arm without a box is
+    # unbounded in position (every other bound still holds).
+    workspace: dict[str, WorkspaceBox] = field(default_factory=dict)
+    # Largest target tcp speed [m/s]: the target position moves at most this far per period.
+    # (Twice the scripted demonstrators' largest move: the grinding expert puts its target back
+    # onto the pestle, up to 8 cm, within one 30 Hz action step before lifting.)
+    max_target_speed: float = 4.0
+    # Largest target angular speed [rad/s]: the target rotation turns at most this per period.
+    max_target_angular_speed: float = 3.0
+    # Stiffness bounds, translational [N/m] and rotational [N m/rad] (the controller's bounds;
+    # safety_config_for copies them from scenario.controller).
+    min_translational_stiffness: float = 50.0
+    max_translational_stiffness: float = 2000.0
+    min_rotational_stiffness: float = 10.0
+    max_rotational_stiffness: float = 400.0
+    # Joint-limit margin [rad]: a joint closer than this to a limit is not moved further toward
+    # it; the target is pulled back to the margin (a damped least-squares joint-space step).
+    joint_limit_margin: float = 0.15
+    # Measured wrist force norm [N] above which the layer backs off; inf disables the limit. (The
+    # controller saturates its commanded force at 60 N; the demonstrators' contact transients
+    # reach about 60 N.)
+    max_contact_force: float = 100.0
+    # Stiffness during a back-off [N/m], [N m/rad]: each entry is min(commanded, this).
+    backoff_translational_stiffness: float = 50.0
+    backoff_rotational_stiffness: float = 10.0
+    # A back-off lasts this long after the last reading over the limit [s].
+    backoff_duration: float = 0.3
+    # Update period [s]: the controller's period (safety_config_for copies it).
+    period: float = 1e-3
+
+    def __post_init__(self):
+        def positive(name):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and not math.isnan(value)):
+                raise ValueError(f"SafetyConfig.{name} must be > 0, got {value!r}")
+
+        for name in ("max_target_speed", "max_target_angular_speed", "period",
+                     "min_translational_stiffness", "min_rotational_stiffness",
+                     "max_contact_force", "backoff_translational_stiffness",
+                     "backoff_rotational_stiffness"):
+            positive(name)
+        for name in ("max_target_speed", "max_target_angular_speed", "period"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"SafetyConfig.{name} must be finite")
+        if not (self.min_translational_stiffness <= self.max_translational_stiffness
+                and self.min_rotational_stiffness <= self.max_rotational_stiffness):
+            raise ValueError("SafetyConfig: min stiffness must be <= max stiffness")
+        if not (0.0 <= self.joint_limit_margin < math.pi):
+            raise ValueError(f"SafetyConfig.joint_limit_margin must be in [0, pi), got "
+                             f"{self.joint_limit_margin}")
+        if not (0.0 <= self.backoff_duration < math.inf):
+            raise ValueError(f"SafetyConfig.backoff_duration must be >= 0 and finite, got "
+                             f"{self.backoff_duration}")
+        self.workspace = {name: box if isinstance(box, WorkspaceBox) else WorkspaceBox(**box)
+                          for name, box in self.workspace.items()}
+
+    @property
+    def stiffness_lower(self) -> np.ndarray:
+        return np.array([self.min_translational_stiffness] * 3 + [self.min_rotational_stiffness] * 3)
+
+    @property
+    def stiffness_upper(self) -> np.ndarray:
+        return np.array([self.max_translational_stiffness] * 3 + [self.max_rotational_stiffness] * 3)
+
+    @property
+    def backoff_stiffness(self) -> np.ndarray:
+        k = np.array([self.backoff_translational_stiffness] * 3
+                     + [self.backoff_rotational_stiffness] * 3)
+        return np.clip(k, self.stiffness_lower, self.stiffness_upper)
+
+    def box(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
+        b = self.workspace.get(arm, WorkspaceBox())
+        return np.asarray(b.lower, dtype=float), np.asarray(b.upper, dtype=float)
+
+
+# ------------------------------------------------------------------------------------------------
+# Per-task workspace boxes.
+#
+# Offsets [m] of each active arm's box from the task's anchor (the fixed part the tool works on:
+# the mortar, the notepad; for the peg tasks, the arm's own start position), (anchor, lower,
+# upper). The box bounds the TARGET, which a soft press puts below the contact surface by F/K
+# (grinding at 300 N/m and 20 N: 7 cm), so its floor is below the surfaces. The boxes cover every
+# target of the scripted demonstrators (grinding down to z = 0.05, eraser to 0.006, peg r1 to
+# 0.23) with at least 4 cm to spare (tests/test_safety.py checks the start poses and these
+# numbers; the contact-force limit, not the box, bounds how hard a tool presses).
+_TASK_BOXES = {
+    # Pestle tcp above the mortar (the pestle reaches 0.085 m below the tcp).
+    "grinding": {"r1": ("mortar", (-0.12, -0.12, 0.0), (0.12, 0.12, 0.40))},
+    # Eraser strokes over the notepad; the tcp is about 1.5 cm above the paper.
+    "eraser": {"r1": ("notepad", (-0.15, -0.15, -0.04), (0.15, 0.15, 0.35))},
+    # Bimanual insertion: R1 brings the peg over R2's mating part and pushes it in; R2 moves
+    # the part toward R1. Boxes around each arm's start tcp.
+    "peg": {"r1": ("start", (-0.15, -0.15, -0.17), (0.15, 0.15, 0.15)),
+            "r2": ("start", (-0.15, -0.15, -0.10), (0.15, 0.15, 0.15))},
+}
+_TASK_BOXES["peg_cuboid"] = _TASK_BOXES["peg"]
+
+
+def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
+    """Boxes of the active arms' target tcp positions for the scenario's task."""
+    boxes = {}
+    for arm, (anchor, lower, upper) in _TASK_BOXES.get(scenario.task, {}).items():
+        if arm not in scenario.active_arms:
+            continue
+        if anchor == "start":
+            origin = np.asarray(scenario.arm(arm).initial_tcp_position, dtype=float)
+        else:
+            origin = np.asarray(scenario.objects[anchor].position, dtype=float)
+        lo = origin + np.asarray(lower)
+        hi = origin + np.asarray(upper)
+        boxes[arm] = WorkspaceBox(lower=[float(v) for v in lo], upper=[float(v) for v in hi])
+    return boxes
+
+
+def safety_config_for(scenario, **overrides) -> SafetyConfig:
+    """The SafetyConfig of a scenario: its task's workspace boxes and its controller's stiffness
+    bounds and period; ``overrides`` replace fields (e.g. ``max_contact_force=40.0``)."""
+    c = scenario.controller
+    fields = dict(workspace=workspace_boxes_for(scenario), period=c.period,
+                  min_translational_stiffness=c.min_translational_stiffness,
+                  max_translational_stiffness=c.max_translational_stiffness,
+                  min_rotational_stiffness=c.min_rotational_stiffness,
+                  max_rotational_stiffness=c.max_rotational_stiffness,
+                  backoff_translational_stiffness=c.min_translational_stiffness,
+                  backoff_rotational_stiffness=c.min_rotational_stiffness)
+    names = {f.name for f in dataclasses.fields(SafetyConfig)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise ValueError(f"unknown SafetyConfig fields {unknown}; fields are {sorted(names)}")
+    fields.update(overrides)
+    return SafetyConfig(**fields)
+
+
+# ------------------------------------------------------------------------------------------------
+# Small robust helpers (inputs may be garbage).
+
+
+def robust_r6_to_matrix(r6) -> np.ndarray | None:
+    """Gram-Schmidt of a 6-D rotation that survives huge values; None if degenerate."""
+    x1, y1, z1, x2, y2, z2 = np.asarray(r6[0:6], dtype=float).tolist()
+    s1 = max(abs(x1), abs(y1), abs(z1))
+    s2 = max(abs(x2), abs(y2), abs(z2))
+    if not (0.0 < s1 < math.inf and 0.0 < s2 < math.inf):
+        return None
+    x1, y1, z1 = x1 / s1, y1 / s1, z1 / s1
+    x2, y2, z2 = x2 / s2, y2 / s2, z2 / s2
+    n1 = math.sqrt(x1 * x1 + y1 * y1 + z1 * z1)
+    x1, y1, z1 = x1 / n1, y1 / n1, z1 / n1
+    d = x1 * x2 + y1 * y2 + z1 * z2
+    x2, y2, z2 = x2 - d * x1, y2 - d * y1, z2 - d * z1
+    n2 = math.sqrt(x2 * x2 + y2 * y2 + z2 * z2)
+    if n2 < 1e-6:
+        return None
+    x2, y2, z2 = x2 / n2, y2 / n2, z2 / n2
+    return np.array([[x1, x2, y1 * z2 - z1 * y2],
+                     [y1, y2, z1 * x2 - x1 * z2],
+                     [z1, z2, x1 * y2 - y1 * x2]])
+
+
+def _r6(R: np.ndarray) -> np.ndarray:
+    return np.concatenate((R[:, 0], R[:, 1]))
+
+
+def _valid_r6(r6) -> bool:
+    """Whether a finite 6-D rotation is close to orthonormal (a sensor's reading)."""
+    x1, y1, z1, x2, y2, z2 = np.asarray(r6, dtype=float).tolist()
+    return (abs(x1 * x1 + y1 * y1 + z1 * z1 - 1.0) < 1e-3
+            and abs(x2 * x2 + y2 * y2 + z2 * z2 - 1.0) < 1e-3
+            and abs(x1 * x2 + y1 * y2 + z1 * z2) < 1e-3)
+
+
+def _all_finite(x) -> bool:
+    return bool(np.isfinite(x).all())
+
+
+class SafetyLayer(LeafSystem):
+    """Keeps the targets of every active arm inside safe bounds, at the control rate.
+
+    ```
+                                ┌─────────────┐
+            action (16 n) ─────►│             ├─► <arm>.target_pose   (9)  ┐
+    <arm>.state_estimated (12) ►│             ├─► <arm>.gripper_width (1)  ├ per active arm
+    <arm>.pose_measured    (9) ►│ SafetyLayer ├─► <arm>.stiffness     (6)  ┘
+    <arm>.wrench_measured  (6) ►│             ├─► action (16 n)  the safe action
+                                │             ├─► events (10)    counters, summed over arms
+                                └─────────────┘─► <arm>.events (10)
+    ```
+
+    The outputs are a direct-feedthrough function of the inputs and of the state (the last safe
+    action, the event counters and the back-off timers), so the layer adds no delay; a periodic
+    discrete update every ``config.period`` stores what was output (and the counters). Per arm,
+    in this order:
+
+    1. A non-finite action (or a degenerate 6-D rotation) is replaced by the arm's last safe
+       action. The rotation is re-orthonormalized.
+    2. Stiffness is clamped to the bounds; the gripper width to [0, 0.085] m.
+    3. Contact-force limit: while the measured force norm exceeds ``max_contact_force`` (and for
+       ``backoff_duration`` after), stiffness is at most the back-off stiffness and the target is
+       the measured tcp pose (the elastic force goes to zero).
+    4. The target position is clamped to the arm's workspace box.
+    5. Joint-limit margin: if a measured joint is within ``joint_limit_margin`` of a limit, the
+       target's joint-space step (damped least squares from the measured pose) may not move it
+       further toward the limit and is pulled back to the margin (then clamped to the box again).
+    6. Rate limit: the target moves at most ``max_target_speed * period`` and turns at most
+       ``max_target_angular_speed * period`` from the last safe target.
+
+    An invalid measurement (state, pose or wrench not finite, a joint beyond its limit by more
+    than 0.1 rad, a tcp beyond 1 km, a measured rotation that is not orthonormal) holds the
+    arm's last safe action. Every
+    output is finite, in bounds and a valid rotation, whatever the inputs. The initial action
+    is clamped into the bounds (so the first output already is).
+    """
+
+    def __init__(self, arm_names, control_models: dict, config: SafetyConfig,
+                 initial_action: np.ndarray):
+        super().__init__()
+        self._arms = list(arm_names)
+        self._n = len(self._arms)
+        self._config = config
+        self._period = float(config.period)
+        self._k_lo, self._k_hi = config.stiffness_lower, config.stiffness_upper
+        self._k_backoff = config.backoff_stiffness
+        self._boxes = [config.box(a) for a in self._arms]
+        self._models = [control_models[a] for a in self._arms]
+        self._q_lo = [np.asarray(m.q_lower, float) + config.joint_limit_margin for m in self._models]
+        self._q_hi = [np.asarray(m.q_upper, float) - config.joint_limit_margin for m in self._models]
+        # Measured joint positions beyond the limits by more than this are broken readings.
+        self._q_valid_lo = [np.asarray(m.q_lower, float) - JOINT_READING_TOLERANCE
+                            for m in self._models]
+        self._q_valid_hi = [np.asarray(m.q_upper, float) + JOINT_READING_TOLERANCE
+                            for m in self._models]
+        self._max_step = config.max_target_speed * self._period
+        self._max_turn = config.max_target_angular_speed * self._period
+        self._cos_max_turn = math.cos(min(self._max_turn, math.pi)) + 1e-12
+        self._f_max = float(config.max_contact_force)
+        n_events = len(EVENT_NAMES)
+        size = ACTION_DIM_PER_ARM * self._n
+
+        a0 = np.asarray(initial_action, dtype=float)
+        if a0.shape != (size,):
+            raise ValueError(f"initial_action must have {size} values, got shape {a0.shape}")
+        a0 = np.concatenate([self._clamp_initial(a0[self._slice(i)], i) for i in range(self._n)])
+        # One discrete state vector: last safe action (16 n), event counts (n x events),
+        # remaining back-off time per arm [s].
+        self._o_counts = size
+        self._o_backoff = size + self._n * n_events
+        x0 = np.zeros(self._o_backoff + self._n)
+        x0[:size] = a0
+        self.DeclareDiscreteState(x0)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self.Update)
+        self.DeclareInitializationDiscreteUpdateEvent(self.Update)
+
+        self.action_input = self.DeclareVectorInputPort("action", size)
+        self.inputs = {}
+        for arm in self._arms:
+            for name, n in (("state_estimated", 12), ("pose_measured", 9), ("wrench_measured", 6)):
+                key = f"{arm}.{name}"
+                self.inputs[key] = self.DeclareVectorInputPort(key, n)
+
+        self._cache = self.DeclareCacheEntry(
+            "safe", ValueProducer(allocate=lambda: AbstractValue.Make((np.zeros(1),) * 3),
+                                  calc=self.CalcSafe),
+            prerequisites_of_calc={self.all_sources_ticket()})
+        self.ports = {}
+        for i, arm in enumerate(self._arms):
+            o = ACTION_DIM_PER_ARM * i
+            for name, offset, n in (("target_pose", 0, 9), ("gripper_width", 9, 1),
+                                    ("stiffness", 10, 6)):
+                self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
+                    f"{arm}.{name}", n, self._slice_calc(o + offset, n),
+                    prerequisites_of_calc={self._cache.ticket()})
+        self.action_output = self.DeclareVectorOutputPort(
+            "action", size, self._slice_calc(0, size), prerequisites_of_calc={self._cache.ticket()})
+        self.events_output = self.DeclareVectorOutputPort(
+            "events", n_events, self.CalcEvents, prerequisites_of_calc={self.xd_ticket()})
+        self.arm_events_outputs = {
+            arm: self.DeclareVectorOutputPort(f"{arm}.events", n_events, self._arm_events_calc(i),
+                                              prerequisites_of_calc={self.xd_ticket()})
+            for i, arm in enumerate(self._arms)}
+
+    # -- ports ----------------------------------------------------------------------------------
+    @staticmethod
+    def _slice(i: int) -> slice:
+        return slice(ACTION_DIM_PER_ARM * i, ACTION_DIM_PER_ARM * (i + 1))
+
+    def _slice_calc(self, offset: int, n: int):
+        def calc(context, output: BasicVector):
+            output.SetFromVector(self._cache.Eval(context)[0][offset:offset + n])
+        return calc
+
+    def _counts(self, context) -> np.ndarray:
+        x = context.get_discrete_state_vector().value()
+        return x[self._o_counts:self._o_backoff].reshape(self._n, len(EVENT_NAMES))
+
+    def CalcEvents(self, context, output: BasicVector):
+        output.SetFromVector(self._counts(context).sum(axis=0))
+
+    def _arm_events_calc(self, i: int):
+        def calc(context, output: BasicVector):
+            output.SetFromVector(self._counts(context)[i])
+        return calc
+
+    # -- the law -----------------------------------------------------------------------------------
+    def Update(self, context, discrete_state):
+        safe, flags, backoff = self._cache.Eval(context)
+        x = context.get_discrete_state_vector().value().copy()
+        size = self._o_counts
+        x[:size] = safe
+        x[self._o_counts:self._o_backoff] += flags.ravel()
+        x[self._o_backoff:] = backoff
+        discrete_state.get_mutable_vector().SetFromVector(x)
+
+    def CalcSafe(self, context, value):
+        x = context.get_discrete_state_vector().value()
+        action = self.action_input.Eval(context)
+        safe = np.empty(self._o_counts)
+        flags = np.zeros((self._n, len(EVENT_NAMES)))
+        backoff = np.array(x[self._o_backoff:])
+        for i, arm in enumerate(self._arms):
+            sl = self._slice(i)
+            state = self.inputs[f"{arm}.state_estimated"].Eval(context)
+            pose = self.inputs[f"{arm}.pose_measured"].Eval(context)
+            wrench = self.inputs[f"{arm}.wrench_measured"].Eval(context)
+            safe[sl], backoff[i] = self.safe_arm_action(
+                i, action[sl], x[sl], state, pose, wrench, backoff[i], flags[i])
+        value.set_value((safe, flags, backoff))
+
+    def _clamp_initial(self, a: np.ndarray, i: int) -> np.ndarray:
+        out = np.array(a, dtype=float)
+        R = robust_r6_to_matrix(out[3:9]) if np.all(np.isfinite(out)) else None
+        if R is None:
+            raise ValueError(f"initial action of {self._arms[i]} is not finite or its rotation "
+                             "is degenerate")
+        lo, hi = self._boxes[i]
+        out[:3] = np.clip(out[:3], lo, hi)
+        out[3:9] = _r6(R)
+        out[9] = np.clip(out[9], *GRIPPER_WIDTH_RANGE)
+        out[10:16] = np.clip(out[10:16], self._k_lo, self._k_hi)
+        return out
+
+    def safe_arm_action(self, i: int, a, last, state, pose, wrench, backoff: float, flags):
+        """One arm's safe action from its commanded action `a`, its last safe action `last` and
+        its measurements; returns (safe action, remaining back-off time) and sets `flags`."""
+        last = np.asarray(last)
+        q = np.asarray(state[:6], dtype=float)
+        if not (_all_finite(state) and _all_finite(pose) and _all_finite(wrench)) \
+                or (q < self._q_valid_lo[i]).any() or (q > self._q_valid_hi[i]).any() \
+                or (np.abs(pose[:3]) > GLOBAL_POSITION_BOUND).any() \
+                or not _valid_r6(pose[3:9]):
+            flags[_INVALID_MEASUREMENT] = 1
+            return np.array(last), backoff
+        # 1. Validity.
+        R_last = robust_r6_to_matrix(last[3:9])  # always valid: outputs are orthonormal
+        if not _all_finite(a):
+            flags[_NON_FINITE_ACTION] = 1
+            a = last
+        R_d = robust_r6_to_matrix(a[3:9])
+        if R_d is None:
+            flags[_INVALID_ROTATION] = 1
+            a, R_d = last, R_last
+        # (Positions beyond GLOBAL_POSITION_BOUND are garbage; bounding them keeps the arithmetic
+        # below finite for an arm without a workspace box.)
+        p_d = np.minimum(np.maximum(a[:3], -GLOBAL_POSITION_BOUND), GLOBAL_POSITION_BOUND)
+        # 2. Stiffness and gripper bounds.
+        k = np.minimum(np.maximum(a[10:16], self._k_lo), self._k_hi)
+        if (k != a[10:16]).any():
+            flags[_STIFFNESS_CLAMPED] = 1
+        width = min(max(float(a[9]), GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
+        if width != a[9]:
+            flags[_GRIPPER_CLAMPED] = 1
+        # 3. Contact-force limit with a hold time.
+        p_meas = np.array(pose[:3], dtype=float)
+        over = math.hypot(*wrench[:3].tolist()) > self._f_max
+        if over:
+            flags[_CONTACT_FORCE_LIMIT] = 1
+            backoff = self._config.backoff_duration
+        elif backoff > 0:
+            backoff = max(0.0, backoff - self._period)
+        R_meas = None  # (computed when needed)
+        if over or backoff > 0:
+            k = np.minimum(k, self._k_backoff)
+            R_meas = robust_r6_to_matrix(pose[3:9])
+            p_d, R_d = p_meas, R_meas
+        # 4. Workspace box (also before the joint-limit step, which is linearized).
+        lo, hi = self._boxes[i]
+        clipped = np.minimum(np.maximum(p_d, lo), hi)
+        if (clipped != p_d).any():
+            flags[_WORKSPACE_CLAMPED] = 1
+        p_d = clipped
+        # 5. Joint-limit margin.
+        if (q < self._q_lo[i]).any() or (q > self._q_hi[i]).any():
+            if R_meas is None:
+                R_meas = robust_r6_to_matrix(pose[3:9])
+            p_d, R_d, changed = self._joint_limit_target(i, q, p_meas, R_meas, p_d, R_d)
+            if changed:
+                flags[_JOINT_LIMIT_MARGIN] = 1
+                p_d = np.minimum(np.maximum(p_d, lo), hi)
+        # 6. Rate limits against the last safe target.
+        step = p_d - last[:3]
+        dist = math.sqrt(step @ step)
+        if dist > self._max_step:
+            p_d = last[:3] + step * (self._max_step / dist)
+            flags[_POSITION_RATE_LIMITED] = 1
+        # (cos of the turn from the trace of R_d R_last^T; the log only when it is limited.)
+        if 0.5 * (float((R_d * R_last).sum()) - 1.0) < self._cos_max_turn:
+            w = rotation_log(R_d @ R_last.T)
+            angle = math.sqrt(w @ w)
+            if angle > self._max_turn:
+                R_d = rotation_exp(w * (self._max_turn / angle)) @ R_last
+                flags[_ROTATION_RATE_LIMITED] = 1
+        out = np.empty(ACTION_DIM_PER_ARM)
+        # (The rate-limited step stays in the convex box; the clamp only removes rounding.)
+        out[:3] = np.minimum(np.maximum(p_d, lo), hi)
+        out[3:6] = R_d[:, 0]
+        out[6:9] = R_d[:, 1]
+        out[9] = width
+        out[10:16] = k
+        return out, backoff
+
+    def _joint_limit_target(self, i, q, p_meas, R_meas, p_d, R_d):
+        """Target whose joint-space step from q keeps joints out of the limit margins."""
+        J = self._models[i].tcp_jacobian(q)  # [angular; linear]
+        e = np.concatenate((rotation_log(R_d @ R_meas.T), p_d - p_meas))
+        dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), e)
+        lo, hi = self._q_lo[i], self._q_hi[i]
+        dq_safe = dq.copy()
+        below, above = q < lo, q > hi
+        dq_safe[below] = np.maximum(dq[below], lo[below] - q[below])
+        dq_safe[above] = np.minimum(dq[above], hi[above] - q[above])
+        if np.array_equal(dq_safe, dq):
+            return p_d, R_d, False
+        e_safe = J @ dq_safe
+        return p_meas + e_safe[3:], rotation_exp(e_safe[:3]) @ R_meas, True
+
+
+def add_safety_layer(builder, station, action_port, scenario, config: SafetyConfig,
+                     initial_action: np.ndarray, name: str = "safety_layer") -> SafetyLayer:
+    """Adds a SafetyLayer fed by ``action_port`` (16 n) with its measured inputs connected to the
+    station's ``<arm>.state_estimated / pose_measured / wrench_measured``; returns it. Its
+    ``ports`` dict has the same keys as ActionInterpolator.ports."""
+    arms = scenario.active_arms
+    models = {a: make_arm_control_model(scenario, a) for a in arms}
+    layer = builder.AddNamedSystem(name, SafetyLayer(arms, models, config, initial_action))
+    builder.Connect(action_port, layer.action_input)
+    for key, port in layer.inputs.items():
+        builder.Connect(station.GetOutputPort(key), port)
+    return layer
+
+
+def safety_event_counts(layer: SafetyLayer, root_context) -> dict[str, int]:
+    """{event name: count summed over arms} of a SafetyLayer in a diagram's context."""
+    counts = layer.events_output.Eval(layer.GetMyContextFromRoot(root_context))
+    return {name: int(c) for name, c in zip(EVENT_NAMES, counts)}
