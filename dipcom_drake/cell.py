@@ -29,6 +29,7 @@ from dipcom_drake.station import StationInfo, make_station, squeeze_width
 from dipcom_drake.systems.action_interpolator import ActionInterpolator
 from dipcom_drake.systems.impedance_controller import CartesianImpedanceController
 from dipcom_drake.systems.joint_hold import JointHoldController
+from dipcom_drake.systems.safety import SafetyConfig, add_safety_layer
 from dipcom_drake.systems.sensors import pose_to_vector9
 
 
@@ -56,7 +57,8 @@ def initial_action(scenario: Scenario) -> np.ndarray:
 
 
 def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool = True,
-               action_source=None, task_systems: bool = True) -> Cell:
+               action_source=None, task_systems: bool = True,
+               safety: SafetyConfig | None = None) -> Cell:
     builder = DiagramBuilder()
     station, info = make_station(scenario, meshcat=meshcat, cameras=cameras)
     builder.AddNamedSystem("station", station)
@@ -79,6 +81,11 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
         ActionInterpolator(active, 1.0 / scenario.controller.action_rate, a0))
     builder.Connect(action_port, interpolator.action_input)
     cell.systems["action_interpolator"] = interpolator
+    targets = interpolator.ports
+    if safety is not None:
+        layer = add_safety_layer(builder, station, interpolator.action_output, scenario, safety, a0)
+        cell.systems["safety_layer"] = layer
+        targets = layer.ports
 
     for arm in scenario.arms:
         n = arm.name
@@ -91,11 +98,11 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
                 CartesianImpedanceController(model, scenario.controller, info.initial_q[n],
                                              a0[16 * i:16 * i + 9],
                                              a0[16 * i + 10:16 * i + 16]))
-            builder.Connect(interpolator.ports[f"{n}.target_pose"], controller.target_input)
-            builder.Connect(interpolator.ports[f"{n}.stiffness"], controller.stiffness_input)
+            builder.Connect(targets[f"{n}.target_pose"], controller.target_input)
+            builder.Connect(targets[f"{n}.stiffness"], controller.stiffness_input)
             builder.Connect(state, controller.state_input)
             builder.Connect(controller.actuation_output, station.GetInputPort(f"{n}.actuation"))
-            builder.Connect(interpolator.ports[f"{n}.gripper_width"],
+            builder.Connect(targets[f"{n}.gripper_width"],
                             station.GetInputPort(f"{n}.gripper_width_command"))
             cell.systems[f"{n}.controller"] = controller
         else:

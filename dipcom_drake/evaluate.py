@@ -214,6 +214,7 @@ def run_rollout(job: RolloutJob) -> dict:
     from dipcom_drake.rollout import expert_action_source, run_episode
 
     scenario = rollout_scenario(job.task, job.policy, job.seed, job.video_camera)
+    safety = None
     if job.policy.kind == "scripted":
         source = expert_action_source(scenario, job.style, job.seed)
     elif job.policy.kind == "hold":
@@ -224,6 +225,10 @@ def run_rollout(job: RolloutJob) -> dict:
 
         policy, _ = load_policy_for(scenario, job.policy.path, device=job.device)
         source = learned_action_source(policy, scenario, PolicyRunOptions(noise_seed=job.seed))
+        # Learned policies drive the arms through the safety layer.
+        from dipcom_drake.systems.safety import safety_config_for
+
+        safety = safety_config_for(scenario)
     meshcat = None
     if job.html_path is not None:
         from pydrake.geometry import StartMeshcat
@@ -232,7 +237,8 @@ def run_rollout(job: RolloutJob) -> dict:
         start_recording(meshcat)
     log = run_episode(scenario, source, duration=job.duration, cameras=bool(scenario.cameras),
                       record_images=job.video_path is not None, meshcat=meshcat,
-                      style=job.style, seed=job.seed, policy_name=job.policy.label)
+                      style=job.style, seed=job.seed, policy_name=job.policy.label,
+                      safety=safety)
     if job.video_path is not None:
         write_video(log.obs[f"{job.video_camera}.rgb"], Path(job.video_path),
                     scenario.controller.action_rate)

@@ -69,8 +69,14 @@ def load_policy_for(scenario: Scenario, policy: str, device: str | None = None):
     return loaded, path
 
 
-def learned_action_source(policy, scenario: Scenario, options: PolicyRunOptions | None = None):
-    """An action source running a learned policy (a loaded Policy or a checkpoint/shipped name)."""
+def learned_action_source(policy, scenario: Scenario, options: PolicyRunOptions | None = None,
+                          faults=None, fault_seed: int = 0):
+    """An action source running a learned policy (a loaded Policy or a checkpoint/shipped name).
+
+    `faults` (a dipcom_drake.faults.FaultConfig) injects camera, timing and chunk faults, seeded
+    by `fault_seed` (wrench faults are scenario overrides: faults.apply_sensor_faults)."""
+    from dipcom_drake.faults import apply_policy_faults, connect_policy
+
     options = options or PolicyRunOptions()
     if options.num_threads is not None:
         import torch
@@ -78,6 +84,7 @@ def learned_action_source(policy, scenario: Scenario, options: PolicyRunOptions 
         torch.set_num_threads(options.num_threads)
     if isinstance(policy, (str, Path)):
         policy, _ = load_policy_for(scenario, str(policy))
+    policy, options = apply_policy_faults(policy, options, faults, fault_seed)
     period = 1.0 / scenario.controller.action_rate
     horizons = policy.horizons
     replan = options.replan_steps or horizons.Ta
@@ -88,13 +95,12 @@ def learned_action_source(policy, scenario: Scenario, options: PolicyRunOptions 
                                    horizons.To, delay=options.delay,
                                    noise_seed=options.noise_seed,
                                    offset=scenario.plant.time_step))
-        for name, port in system.inputs.items():
-            builder.Connect(cell.station.GetOutputPort(name), port)
         ensemble = builder.AddNamedSystem(
             "temporal_ensemble",
             TemporalEnsemble(policy.spec.action_dim, period, initial_action(scenario),
                              k=options.ensemble_k))
-        builder.Connect(system.chunk_output, ensemble.chunk_input)
+        cell.systems.update(connect_policy(builder, cell.station, system, ensemble, faults,
+                                           scenario, fault_seed, offset=scenario.plant.time_step))
         cell.systems["driver"] = system
         cell.systems["temporal_ensemble"] = ensemble
         cell.task_ports["policy_latency"] = system.latency_output

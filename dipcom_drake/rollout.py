@@ -20,6 +20,7 @@ from dipcom_drake.cell import Cell, build_cell
 from dipcom_drake.scenario import Scenario, scenario_to_yaml
 from dipcom_drake.systems.expert_system import ScriptedExpertSystem
 from dipcom_drake.systems.impedance_controller import EVENT_NAMES
+from dipcom_drake.systems.safety import SafetyConfig, safety_event_counts
 from dipcom_drake.tasks import TASKS
 
 
@@ -135,6 +136,10 @@ class StepRecorder:
             values = controller.events_output.Eval(controller.GetMyContextFromRoot(context))
             for name, c in zip(EVENT_NAMES, values):
                 counts[name] += int(c)
+        layer = self._cell.systems.get("safety_layer")
+        if layer is not None:
+            for name, c in safety_event_counts(layer, context).items():
+                counts[f"safety.{name}"] = c
         return counts
 
     def record(self, simulator: Simulator, episode_time: float) -> None:
@@ -161,14 +166,14 @@ class StepRecorder:
             policy_name: str = "scripted") -> EpisodeLog:
         scenario = self._cell.scenario
         end = self.events(context)
-        start = self._events_at_start or {name: 0 for name in EVENT_NAMES}
+        start = self._events_at_start or {}
         n_act = 16 * len(scenario.active_arms)
         log = EpisodeLog(
             scenario=scenario, times=np.asarray(self.times, dtype=float),
             obs={k: np.stack(v) if v else np.zeros((0,)) for k, v in self.obs.items()},
             actions=np.stack(self.actions) if self.actions else np.zeros((0, n_act)),
             signals={k: np.stack(v) for k, v in self.signals.items() if v},
-            events={name: end[name] - start[name] for name in EVENT_NAMES},
+            events={name: end[name] - start.get(name, 0) for name in end},
             wall_time=wall_time, style=style, seed=seed, policy=policy_name)
         # Kept for metrics and callers that read the final state (tests, visuals).
         log.cell = self._cell
@@ -180,11 +185,12 @@ class StepRecorder:
 def run_episode(scenario: Scenario, action_source=None, duration: float | None = None,
                 cameras: bool = True, record_images: bool = True, meshcat=None,
                 progress=None, style: int = 0, seed: int | None = None,
-                policy_name: str = "scripted") -> EpisodeLog:
+                policy_name: str = "scripted", safety: SafetyConfig | None = None) -> EpisodeLog:
     """Simulates one episode; returns its log with the task metrics filled in."""
     task = TASKS[scenario.task]
     seed = scenario.random_seed if seed is None else seed
-    cell = build_cell(scenario, meshcat=meshcat, cameras=cameras, action_source=action_source)
+    cell = build_cell(scenario, meshcat=meshcat, cameras=cameras, action_source=action_source,
+                      safety=safety)
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
     cell.diagram.SetRandomContext(context, RandomGenerator(seed))

@@ -67,6 +67,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="save a Meshcat recording of the run as a self-contained HTML file")
     p.add_argument("--graphviz", type=Path, default=None,
                    help="write the diagram picture (.svg, .png or .dot) and exit")
+    p.add_argument("--faults", default=None,
+                   help="inject faults (learned policies), e.g. noise=2,bias=5,drop=0.1,delay=0.033: "
+                        "see dipcom_drake.faults")
+    p.add_argument("--no-safety", action="store_true",
+                   help="drive learned policies without the safety layer (not recommended)")
     p.add_argument("--override", default=None,
                    help="YAML merged over the scenario, e.g. 'controller: {period: 0.002}'")
     return p.parse_args(argv)
@@ -81,7 +86,7 @@ def resolve_default_policy(policy: str, task: str) -> str:
     return "dipcom" if (SHIPPED_POLICIES_DIR / f"{task}_dipcom").is_dir() else "scripted"
 
 
-def make_action_source(policy: str, scenario, style: int, seed: int):
+def make_action_source(policy: str, scenario, style: int, seed: int, faults=None):
     from dipcom_drake.rollout import expert_action_source
 
     if policy == "hold":
@@ -90,7 +95,7 @@ def make_action_source(policy: str, scenario, style: int, seed: int):
         return expert_action_source(scenario, style, seed)
     from dipcom_drake.policy_runner import learned_action_source
 
-    return learned_action_source(policy, scenario)
+    return learned_action_source(policy, scenario, faults=faults, fault_seed=seed)
 
 
 def main(argv=None) -> int:
@@ -111,6 +116,22 @@ def main(argv=None) -> int:
         return 2
     if args.policy != "hold":
         scenario = task.randomize(scenario, seed)
+    learned = args.policy not in ("hold", "scripted")
+    faults = None
+    if args.faults:
+        from dipcom_drake.faults import apply_sensor_faults, parse_faults
+
+        try:
+            faults = parse_faults(args.faults)
+        except ValueError as e:
+            print(f"error: --faults: {e}", file=sys.stderr)
+            return 2
+        scenario = apply_sensor_faults(scenario, faults)
+    safety = None
+    if learned and not args.no_safety:
+        from dipcom_drake.systems.safety import safety_config_for
+
+        safety = safety_config_for(scenario)
     scenario.random_seed = seed
 
     if args.graphviz is not None:
@@ -139,11 +160,11 @@ def main(argv=None) -> int:
     duration = args.duration if args.duration is not None else scenario.task_config.episode_duration
     bar = tqdm(total=int(round(duration * scenario.controller.action_rate)), unit="step",
                desc=f"{scenario.task} {args.policy}", file=sys.stderr, leave=False) if tqdm else None
-    log = run_episode(scenario, make_action_source(args.policy, scenario, args.style, seed),
+    log = run_episode(scenario, make_action_source(args.policy, scenario, args.style, seed, faults),
                       duration=duration, cameras=not args.no_cameras,
                       record_images=args.video is not None, meshcat=meshcat,
                       progress=(lambda k, n: bar.update(1)) if bar else None,
-                      style=args.style, seed=seed, policy_name=args.policy)
+                      style=args.style, seed=seed, policy_name=args.policy, safety=safety)
     if bar:
         bar.close()
     result = summary(log)
