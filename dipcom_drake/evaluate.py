@@ -198,6 +198,7 @@ class RolloutJob:
     video_path: str | None = None
     html_path: str | None = None  # save a Meshcat recording here
     device: str | None = None
+    faults: str | None = None  # fault spec (dipcom_drake.faults.parse_faults), None: clean
 
 
 def chunk_latencies(latency: np.ndarray) -> np.ndarray:
@@ -214,6 +215,12 @@ def run_rollout(job: RolloutJob) -> dict:
     from dipcom_drake.rollout import expert_action_source, run_episode
 
     scenario = rollout_scenario(job.task, job.policy, job.seed, job.video_camera)
+    faults = None
+    if job.faults:
+        from dipcom_drake.faults import apply_sensor_faults, parse_faults
+
+        faults = parse_faults(job.faults)
+        scenario = apply_sensor_faults(scenario, faults)
     safety = None
     if job.policy.kind == "scripted":
         source = expert_action_source(scenario, job.style, job.seed)
@@ -224,7 +231,8 @@ def run_rollout(job: RolloutJob) -> dict:
                                                 load_policy_for)
 
         policy, _ = load_policy_for(scenario, job.policy.path, device=job.device)
-        source = learned_action_source(policy, scenario, PolicyRunOptions(noise_seed=job.seed))
+        source = learned_action_source(policy, scenario, PolicyRunOptions(noise_seed=job.seed),
+                                       faults=faults, fault_seed=job.seed)
         # Learned policies drive the arms through the safety layer.
         from dipcom_drake.systems.safety import safety_config_for
 
@@ -570,6 +578,7 @@ class EvalOptions:
     video_camera: str | None  # camera of the videos (None: the scenario's first camera)
     device: str | None  # torch device of learned policies
     progress: bool = True  # tqdm bar
+    faults: str | None = None  # fault spec applied to every rollout (None: clean)
 
 
 def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
@@ -587,7 +596,7 @@ def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
                 video_camera=video_camera if record_video else None,
                 video_path=str(out / "videos" / f"{ref.label}.mp4") if record_video else None,
                 html_path=str(out / "rollout.html") if ref is html_owner and i == 0 else None,
-                device=options.device))
+                device=options.device, faults=options.faults))
     return jobs
 
 
@@ -723,6 +732,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="camera of the videos (default: the scenario's first camera)")
     p.add_argument("--html", action=argparse.BooleanOptionalAction, default=True,
                    help="write a Meshcat recording (HTML) of one rollout (default: yes)")
+    p.add_argument("--faults", default=None,
+                   help="run every rollout under these faults, e.g. noise=2,bias=5,drop=0.1,"
+                        "delay=0.033 (see dipcom_drake.faults); compare with a clean run of "
+                        "the same seeds. Sensor faults apply to every policy, policy faults "
+                        "(delay, jitter, drop, nan, garbage) to learned ones")
     p.add_argument("--device", default=None,
                    help="torch device for learned policies, e.g. cuda (default: cpu)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -750,6 +764,13 @@ def main(argv=None) -> int:
             raise EvaluationError("no policies given")
         if len(set(names)) != len(names):
             raise EvaluationError(f"a policy is listed twice: {names}")
+        if args.faults:
+            from dipcom_drake.faults import parse_faults
+
+            try:
+                parse_faults(args.faults)
+            except ValueError as e:
+                raise EvaluationError(f"--faults: {e}") from e
         # Everything is resolved and checked before the first simulation.
         refs = {task: resolve_policies(names, task, args.device) for task in tasks}
         for task in tasks:
@@ -764,7 +785,7 @@ def main(argv=None) -> int:
     options = EvalOptions(rollouts=args.rollouts, seed=args.seed, duration=args.duration,
                           workers=args.workers, video=args.video, html=args.html,
                           video_camera=args.video_camera, device=args.device,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, faults=args.faults)
     machine = dict(machine_info(), policy_device=args.device or "cpu")
     all_results = {}
     for task in tasks:
