@@ -128,18 +128,12 @@ class EraserExpert(ScriptedExpert):
         self.lane = s["lane"]
         self.overshoot = r.uniform(0.015, 0.03)  # strokes run this far past the marks [m]
         self.grasp = np.asarray(scenario.objects["eraser"].grasp_position, float)
-        self.phase, self.phase_start = "approach", 0.0
         self.strokes = 0
         self.stroke_y = None
         self.finished = False
         self.touch_time = None
 
-    @property
-    def phase_id(self) -> int:  # type: ignore[override]
-        return self.PHASES.index(self.phase)
 
-    def _set(self, phase, t):
-        self.phase, self.phase_start = phase, t
 
     def act(self, t, obs):
         arm = self.targets["r1"]
@@ -155,13 +149,13 @@ class EraserExpert(ScriptedExpert):
         if remaining < 0.002 and self.phase not in ("lift", "done"):
             p_tcp, _ = pose_from_obs(obs, "r1")
             arm.position = p_tcp.copy()
-            self._set("lift", t)
+            self.set_phase("lift", t)
             self.finished = True
         if self.phase == "approach":
             arm.stiffness = self.high["r1"].copy()
             goal = np.array([x_right, self.stroke_y, hover])
             if arm.move_toward(tcp(goal), 0.08, self.dt) < 1e-4 and t - self.phase_start > 0.2:
-                self._set("press", t)
+                self.set_phase("press", t)
         elif self.phase == "press":
             if self.touch_time is None:
                 # Soften and slow down before touching the paper, as a careful hand does.
@@ -177,7 +171,7 @@ class EraserExpert(ScriptedExpert):
                 arm.position = tcp(np.array([x_right, self.stroke_y, top + depth]))
                 if ramp >= 1.0:
                     self.touch_time = None
-                    self._set("rub", t)
+                    self.set_phase("rub", t)
         elif self.phase == "rub":
             depth = self.force / self.low["r1"][2]
             goal = np.array([x_left, self.stroke_y, top - depth])
@@ -185,24 +179,22 @@ class EraserExpert(ScriptedExpert):
                 p_tcp, _ = pose_from_obs(obs, "r1")
                 arm.position = p_tcp.copy()  # relax onto the paper before stiffening
                 self.strokes += 1
-                self._set("lift", t)
+                self.set_phase("lift", t)
         elif self.phase == "lift":
             if t - self.phase_start > 0.1:
                 arm.stiffness = self.high["r1"].copy()
             goal = arm.position.copy()
             goal[2] = tcp(np.array([0.0, 0.0, hover]))[2]
             if arm.move_toward(goal, 0.1, self.dt) < 1e-4 and t - self.phase_start > 0.2:
-                self._set("done" if self.finished else "return", t)
+                self.set_phase("done" if self.finished else "return", t)
         elif self.phase == "return":
             goal = np.array([x_right, self.stroke_y, hover])
             if arm.move_toward(tcp(goal), 0.15, self.dt) < 1e-4:
-                self._set("press", t)
+                self.set_phase("press", t)
         return self.action()
 
 
-def make_expert(scenario, style, seed):
-    return EraserExpert(scenario, style, seed, 1.0 / scenario.controller.action_rate)
-
-
-TASK = Task(name="eraser", add_systems=add_systems, metrics=metrics, make_expert=make_expert,
-            task_observation_size=8, primary_metric="percent_erased", between_steps=visual_updater("pencil_marks", VISUAL_UPDATE_PERIOD))
+TASK = Task(name="eraser", add_systems=add_systems, metrics=metrics,
+            make_expert=EraserExpert.for_scenario, task_observation_size=8,
+            primary_metric="percent_erased",
+            between_steps=visual_updater("pencil_marks", VISUAL_UPDATE_PERIOD))

@@ -57,10 +57,11 @@ class ScriptedExpert:
     task, defined by each task).
     """
 
-    #: Integer id of the current phase, recorded with demonstrations.
-    phase_id: int = 0
+    #: Names of the phases, in order; the first is the phase at t = 0.
+    PHASES: tuple[str, ...] = ("run",)
 
     def __init__(self, scenario: Scenario, style: int, seed: int, dt: float):
+        self.phase, self.phase_start = self.PHASES[0], 0.0
         self.style = int(style)
         self.seed = int(seed)
         self.dt = float(dt)
@@ -76,6 +77,19 @@ class ScriptedExpert:
                     for n in scenario.active_arms}
         self.high = {n: np.array(scenario.arm(n).stiffness_high.diagonal())
                      for n in scenario.active_arms}
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario, style: int, seed: int) -> "ScriptedExpert":
+        """The demonstrator acting at the scenario's action rate (a Task.make_expert)."""
+        return cls(scenario, style, seed, 1.0 / scenario.controller.action_rate)
+
+    @property
+    def phase_id(self) -> int:
+        """Integer id of the current phase, recorded with demonstrations."""
+        return self.PHASES.index(self.phase)
+
+    def set_phase(self, phase: str, t: float) -> None:
+        self.phase, self.phase_start = phase, t
 
     def initial_action(self) -> np.ndarray:
         return np.concatenate([t.action() for t in self.targets.values()])

@@ -115,19 +115,12 @@ class GrindingExpert(ScriptedExpert):
         self.look_time = r.uniform(0.8, 1.4)
         self.speed = r.uniform(0.085, 0.11)  # tip speed along the path [m/s]
         self.grasp = np.asarray(scenario.objects["pestle"].grasp_position, float)
-        self.phase = "approach"
-        self.phase_start = 0.0
         self.angle = r.uniform(0, 2 * np.pi)
         self.cycles = 0
         # Initial lead of the target ahead of the pestle: friction (mu ~ 0.5) over stiffness.
         self.lead = 0.5 * self.force / self.low["r1"][0]
 
-    @property
-    def phase_id(self) -> int:  # type: ignore[override]
-        return self.PHASES.index(self.phase)
 
-    def _set(self, phase, t):
-        self.phase, self.phase_start = phase, t
 
     def act(self, t, obs):
         arm = self.targets["r1"]
@@ -137,7 +130,7 @@ class GrindingExpert(ScriptedExpert):
         if self.phase == "approach":
             arm.stiffness = self.high["r1"].copy()
             if arm.move_toward(tcp(above), 0.08, self.dt) < 1e-4 and t - self.phase_start > 0.3:
-                self._set("descend", t)
+                self.set_phase("descend", t)
         elif self.phase == "descend":
             arm.stiffness = self.high["r1"].copy()
             start = center + np.array([self.rx * np.cos(self.angle),
@@ -146,7 +139,7 @@ class GrindingExpert(ScriptedExpert):
                                                                 start[1] - center[1])) - FLOOR
             goal = start + np.array([0.0, 0.0, 0.004])
             if arm.move_toward(tcp(goal), 0.1, self.dt) < 1e-4:
-                self._set("grind", t)
+                self.set_phase("grind", t)
         elif self.phase == "grind":
             arm.stiffness = self.low["r1"].copy()
             radius = 0.5 * (self.rx + self.ry)
@@ -172,23 +165,21 @@ class GrindingExpert(ScriptedExpert):
                 # Bring the hand back onto the pestle before stiffening, so the switch to the
                 # high mode does not press harder.
                 arm.position = p_tcp.copy()
-                self._set("lift", t)
+                self.set_phase("lift", t)
         elif self.phase == "lift":
             if t - self.phase_start > 0.1:
                 arm.stiffness = self.high["r1"].copy()
             look = above + np.array([0.0, 0.0, 0.02])
             if arm.move_toward(tcp(look), 0.12, self.dt) < 1e-4:
-                self._set("look", t)
+                self.set_phase("look", t)
         elif self.phase == "look":
             if t - self.phase_start > self.look_time:
                 self.cycles += 1
-                self._set("descend", t)
+                self.set_phase("descend", t)
         return self.action()
 
 
-def make_expert(scenario, style, seed):
-    return GrindingExpert(scenario, style, seed, 1.0 / scenario.controller.action_rate)
-
-
-TASK = Task(name="grinding", add_systems=add_systems, metrics=metrics, make_expert=make_expert,
-            task_observation_size=4, primary_metric="percent_fine", between_steps=visual_updater("powder_bed", VISUAL_UPDATE_PERIOD))
+TASK = Task(name="grinding", add_systems=add_systems, metrics=metrics,
+            make_expert=GrindingExpert.for_scenario, task_observation_size=4,
+            primary_metric="percent_fine",
+            between_steps=visual_updater("powder_bed", VISUAL_UPDATE_PERIOD))

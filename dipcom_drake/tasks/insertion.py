@@ -129,8 +129,6 @@ class InsertionExpert(ScriptedExpert):
         super().__init__(scenario, style, seed, dt)
         self.peg_grasp = np.asarray(scenario.objects["peg"].grasp_position, float)
         self.peg_width = scenario.objects["peg"].grasp_width
-        self.phase = "approach"
-        self.phase_start = 0.0
         self.speed = float(self.rng.uniform(0.05, 0.08))
         self.push_depth = float(self.rng.uniform(0.006, 0.010))  # beyond the hole floor [m]
         self.meet_height = float(self.rng.uniform(0.22, 0.26))
@@ -142,12 +140,7 @@ class InsertionExpert(ScriptedExpert):
         self.best_depth = -1.0
         self.stall_time = 0.0
 
-    @property
-    def phase_id(self) -> int:  # type: ignore[override]
-        return self.PHASES.index(self.phase)
 
-    def _set_phase(self, name, t):
-        self.phase, self.phase_start = name, t
 
     def act(self, t, obs):
         dt = self.dt
@@ -182,12 +175,12 @@ class InsertionExpert(ScriptedExpert):
             remaining = r1.move_toward(goal, self.speed, dt)
             if remaining < 1e-4 and np.linalg.norm(r1.position - goal_tcp(above(0.03))) < 1e-3 \
                     and t - self.phase_start > 0.5:
-                self._set_phase("align", t)
+                self.set_phase("align", t)
         elif self.phase == "align":
             # Track the part as seen (it may have moved), go down to just above the opening.
             remaining = r1.move_toward(goal_tcp(above(0.004)), 0.5 * self.speed, dt)
             if remaining < 1e-4 and t - self.phase_start > 0.3:
-                self._set_phase("insert", t)
+                self.set_phase("insert", t)
                 self.best_depth, self.stall_time = depth, t
         elif self.phase in ("insert", "search"):
             r1.stiffness = self.low["r1"].copy()
@@ -207,24 +200,20 @@ class InsertionExpert(ScriptedExpert):
                 self.best_depth, self.stall_time = depth, t
             if depth >= 0.97 * HOLE_DEPTH or (depth >= 0.92 * HOLE_DEPTH
                                               and t - self.stall_time > 0.5):
-                self._set_phase("release", t)
+                self.set_phase("release", t)
             elif self.phase == "insert" and t - self.stall_time > 1.0 and depth < 0.5 * HOLE_DEPTH:
-                self._set_phase("search", t)
+                self.set_phase("search", t)
         elif self.phase == "release":
             r1.width = min(0.085, self.peg_width + 0.03)
             if t - self.phase_start > 0.6:
-                self._set_phase("retract", t)
+                self.set_phase("retract", t)
         elif self.phase == "retract":
             r1.stiffness = self.high["r1"].copy()
             goal = r1.position.copy()
             goal[2] = max(goal[2], p_hole[2] + 0.14)
             if r1.move_toward(goal, self.speed, dt) < 1e-4:
-                self._set_phase("done", t)
+                self.set_phase("done", t)
         return self.action()
-
-
-def make_expert(scenario, style, seed):
-    return InsertionExpert(scenario, style, seed, 1.0 / scenario.controller.action_rate)
 
 
 def metrics(log) -> dict:
@@ -235,7 +224,9 @@ def metrics(log) -> dict:
                              lateral=log.signals["lateral_error"][:, 0])
 
 
-TASK_ROUND = Task(name="peg", add_systems=add_systems, metrics=metrics, make_expert=make_expert,
-                  task_observation_size=18, primary_metric="success")
+TASK_ROUND = Task(name="peg", add_systems=add_systems, metrics=metrics,
+                  make_expert=InsertionExpert.for_scenario, task_observation_size=18,
+                  primary_metric="success")
 TASK_CUBOID = Task(name="peg_cuboid", add_systems=add_systems, metrics=metrics,
-                   make_expert=make_expert, task_observation_size=18, primary_metric="success")
+                   make_expert=InsertionExpert.for_scenario, task_observation_size=18,
+                   primary_metric="success")

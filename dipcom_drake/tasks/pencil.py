@@ -86,15 +86,14 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from pydrake.geometry import (
-    Box, GeometryInstance, IllustrationProperties, PerceptionProperties, Rgba,
-)
+from pydrake.geometry import GeometryInstance
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from dipcom_drake.tasks.contact import (
     GridSamples, PlanarGrid, contact_patches, geometry_body_map, sample_patches_on_grid,
 )
+from dipcom_drake.tasks.visuals import colored_box
 
 PAPER_RGB = (0.96, 0.96, 0.92)
 TORN_RGB = (0.55, 0.42, 0.30)
@@ -436,17 +435,9 @@ def _rect_instance(rect, layout: PencilLayout, params: PencilParams) -> Geometry
     else:
         g = level / max(1, int(params.visual_levels))
         rgb = tuple(c * (1.0 - params.image_darkness * g) for c in PAPER_RGB)
-    instance = GeometryInstance(grid.X_WG @ RigidTransform([x, y, z]),
-                                Box((j1 - j0) * h, (i1 - i0) * h, params.visual_thickness),
-                                _rect_name(rect))
-    color = Rgba(*rgb, 1.0)
-    perception = PerceptionProperties()
-    perception.AddProperty("phong", "diffuse", color)
-    instance.set_perception_properties(perception)
-    illustration = IllustrationProperties()
-    illustration.AddProperty("phong", "diffuse", color)
-    instance.set_illustration_properties(illustration)
-    return instance
+    return colored_box(grid.X_WG @ RigidTransform([x, y, z]),
+                       ((j1 - j0) * h, (i1 - i0) * h, params.visual_thickness),
+                       _rect_name(rect), rgb)
 
 
 def register_marks_visuals(scene_graph, layout: PencilLayout, state: np.ndarray,

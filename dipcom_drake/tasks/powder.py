@@ -102,15 +102,14 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.geometry import (
-    Box, GeometryInstance, IllustrationProperties, PerceptionProperties, Rgba,
-)
+from pydrake.geometry import GeometryInstance
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from dipcom_drake.tasks.contact import (
     GridSamples, PlanarGrid, contact_patches, geometry_body_map, sample_patches_on_grid,
 )
+from dipcom_drake.tasks.visuals import colored_box
 
 # Colours of the powder: coarse granules (dark brown) and fine powder (light tan), RGB.
 COARSE_RGB = (0.30, 0.17, 0.07)
@@ -379,16 +378,8 @@ def _tile_instance(layout: PowderLayout, params: PowderParams, tile: int,
     levels = max(2, int(params.visual_levels))
     rgb = powder_color(level / (levels - 1))
     sx, sy = layout.tile_size[tile]
-    instance = GeometryInstance(layout.X_WT[tile], Box(sx, sy, params.visual_thickness),
-                                _tile_name(tile, level))
-    color = Rgba(*rgb, 1.0)
-    perception = PerceptionProperties()
-    perception.AddProperty("phong", "diffuse", color)
-    instance.set_perception_properties(perception)
-    illustration = IllustrationProperties()
-    illustration.AddProperty("phong", "diffuse", color)
-    instance.set_illustration_properties(illustration)
-    return instance
+    return colored_box(layout.X_WT[tile], (sx, sy, params.visual_thickness),
+                       _tile_name(tile, level), rgb)
 
 
 def register_powder_visuals(scene_graph, layout: PowderLayout, state: np.ndarray,
