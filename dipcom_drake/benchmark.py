@@ -186,11 +186,9 @@ def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool):
     from pydrake.common import RandomGenerator
     from pydrake.systems.analysis import Simulator
 
-    from dipcom_drake.rollout import StepRecorder
-    from dipcom_drake.tasks import TASKS
+    from dipcom_drake.rollout import StepRecorder, record_steps
 
     scenario = cell.scenario
-    task = TASKS[scenario.task]
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
     cell.diagram.SetRandomContext(context, RandomGenerator(seed))
@@ -202,13 +200,7 @@ def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool):
     period = 1.0 / scenario.controller.action_rate
     steps = max(1, int(round(duration / period)))
     start = time.perf_counter()
-    for k in range(steps):
-        t = max(k * period, scenario.plant.time_step)
-        if t > context.get_time():
-            simulator.AdvanceTo(t)
-        if task.between_steps is not None:
-            task.between_steps(cell, context)
-        recorder.record(simulator, k * period)
+    record_steps(simulator, cell, recorder, steps)
     simulator.AdvanceTo(steps * period)
     wall = time.perf_counter() - start
     return wall, recorder.log(simulator.get_context(), style=0, seed=seed, wall_time=wall)

@@ -182,12 +182,31 @@ class StepRecorder:
         return log
 
 
+def record_steps(simulator: Simulator, cell: Cell, recorder: StepRecorder, steps: int,
+                 progress=None) -> None:
+    """Advances `steps` action periods from t = 0, recording each (the loop of every episode)."""
+    scenario = cell.scenario
+    task = TASKS[scenario.task]
+    context = simulator.get_mutable_context()
+    period = 1.0 / scenario.controller.action_rate
+    for k in range(steps):
+        # The first sample is taken one plant step in: at t = 0 the plant's sampled reaction
+        # forces (hence the F/T reading) are not computed yet.
+        t = max(k * period, scenario.plant.time_step)
+        if t > context.get_time():
+            simulator.AdvanceTo(t)
+        if task.between_steps is not None:
+            task.between_steps(cell, context)
+        recorder.record(simulator, k * period)
+        if progress is not None:
+            progress(k, steps)
+
+
 def run_episode(scenario: Scenario, action_source=None, duration: float | None = None,
                 cameras: bool = True, record_images: bool = True, meshcat=None,
                 progress=None, style: int = 0, seed: int | None = None,
                 policy_name: str = "scripted", safety: SafetyConfig | None = None) -> EpisodeLog:
     """Simulates one episode; returns its log with the task metrics filled in."""
-    task = TASKS[scenario.task]
     seed = scenario.random_seed if seed is None else seed
     cell = build_cell(scenario, meshcat=meshcat, cameras=cameras, action_source=action_source,
                       safety=safety)
@@ -201,17 +220,7 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
     duration = scenario.task_config.episode_duration if duration is None else duration
     steps = int(round(duration / period))
     start = time.perf_counter()
-    for k in range(steps):
-        # The first sample is taken one plant step in: at t = 0 the plant's sampled reaction
-        # forces (hence the F/T reading) are not computed yet.
-        t = max(k * period, scenario.plant.time_step)
-        if t > context.get_time():
-            simulator.AdvanceTo(t)
-        if task.between_steps is not None:
-            task.between_steps(cell, context)
-        recorder.record(simulator, k * period)
-        if progress is not None:
-            progress(k, steps)
+    record_steps(simulator, cell, recorder, steps, progress)
     return recorder.log(simulator.get_context(), style=style, seed=seed,
                         wall_time=time.perf_counter() - start, policy_name=policy_name)
 
