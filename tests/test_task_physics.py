@@ -183,7 +183,7 @@ def test_comminution_law_matches_hand_computation():
         state = powder.powder_update(state, samples, layout, params, dt)
     # Hand computation: m_c / m_c0 = exp(-k (p - p0)^a v^b T).
     T = steps * dt
-    expected_fine = 1.0 - np.exp(-0.045 * (4.5e5 - 2.5e5) ** 0.5 * 0.08 * T)
+    expected_fine = 1.0 - np.exp(-params.grind_rate * (4.5e5 - 2.5e5) ** 0.5 * 0.08 * T)
     assert powder.fine_fraction(state) == pytest.approx(expected_fine, rel=1e-6)
     assert np.sum(state) == pytest.approx(params.powder_mass, rel=1e-12)
 

@@ -29,6 +29,13 @@ from dipcom_drake.tasks.pencil import (
 PAPER_SIZE = PART_DIMENSIONS["notepad_size"][:2]
 PAPER_TOP = PART_DIMENSIONS["notepad_top_height"]
 VISUAL_UPDATE_PERIOD = 0.2
+# Touch-down of the demonstrator: creep from CREEP_START above the paper at CREEP_SPEED until the
+# wrist force exceeds TOUCH_FORCE (or the target is CREEP_LIMIT below the paper), then ramp the
+# press over PRESS_RAMP. Faster touch-downs of the stiff rubber give 40-50 N impact spikes.
+CREEP_START, CREEP_SPEED, CREEP_LIMIT = 0.005, 0.005, 0.004  # [m], [m/s], [m]
+TOUCH_FORCE = 2.0  # [N]
+PRESS_RAMP = 0.6  # [s]
+STROKE_END_TOLERANCE, STROKE_END_TIMEOUT = 0.003, 1.5  # [m], [s]
 
 
 class MarksObserver(LeafSystem):
@@ -132,8 +139,8 @@ class EraserExpert(ScriptedExpert):
         self.stroke_y = None
         self.finished = False
         self.touch_time = None
-
-
+        self.touch_z = None
+        self.reach_time = None
 
     def act(self, t, obs):
         arm = self.targets["r1"]
@@ -157,26 +164,39 @@ class EraserExpert(ScriptedExpert):
             if arm.move_toward(tcp(goal), 0.08, self.dt) < 1e-4 and t - self.phase_start > 0.2:
                 self.set_phase("press", t)
         elif self.phase == "press":
+            arm.stiffness = self.low["r1"].copy()  # soft before touching, as a careful hand
             if self.touch_time is None:
-                # Soften and slow down before touching the paper, as a careful hand does.
-                arm.stiffness = self.low["r1"].copy()
-                goal = np.array([x_right, self.stroke_y, top + 0.002])
-                if arm.move_toward(tcp(goal), 0.02, self.dt) < 1e-4:
-                    self.touch_time = t
+                # Fast to a few mm above the paper, then creep until the wrist feels the touch
+                # (a 4 mm/s touch-down keeps the impact spike of the stiff rubber below ~10 N).
+                above = tcp(np.array([x_right, self.stroke_y, top + CREEP_START]))
+                if arm.position[2] > above[2] + 1e-6:
+                    arm.move_toward(above, 0.03, self.dt)
+                else:
+                    force = np.linalg.norm(obs["r1.wrench_measured"][:3])
+                    bottom = tcp(np.array([x_right, self.stroke_y, top - CREEP_LIMIT]))
+                    arm.move_toward(bottom, CREEP_SPEED, self.dt)
+                    if force > TOUCH_FORCE or arm.position[2] <= bottom[2] + 1e-6:
+                        self.touch_time, self.touch_z = t, arm.position[2]
             else:
-                # Soften, then sink the target below the paper over 0.4 s.
-                arm.stiffness = self.low["r1"].copy()
-                ramp = min(1.0, (t - self.touch_time) / 0.4)
-                depth = 0.002 - ramp * (0.002 + self.force / self.low["r1"][2])
-                arm.position = tcp(np.array([x_right, self.stroke_y, top + depth]))
+                # Sink the target below the touch height over PRESS_RAMP seconds.
+                ramp = min(1.0, (t - self.touch_time) / PRESS_RAMP)
+                goal_z = tcp(np.array([0.0, 0.0, top - self.force / self.low["r1"][2]]))[2]
+                arm.position[2] = self.touch_z + ramp * min(0.0, goal_z - self.touch_z)
                 if ramp >= 1.0:
                     self.touch_time = None
                     self.set_phase("rub", t)
         elif self.phase == "rub":
             depth = self.force / self.low["r1"][2]
             goal = np.array([x_left, self.stroke_y, top - depth])
-            if arm.move_toward(tcp(goal), self.speed, self.dt) < 1e-4:
-                p_tcp, _ = pose_from_obs(obs, "r1")
+            p_tcp, _ = pose_from_obs(obs, "r1")
+            if self.reach_time is None and arm.move_toward(tcp(goal), self.speed, self.dt) < 1e-4:
+                self.reach_time = t
+            # The soft arm trails its target by friction / K (~1 cm): the stroke ends when the
+            # eraser itself has reached the end of the marks (a person watches the eraser).
+            if self.reach_time is not None and (
+                    p_tcp[0] <= arm.position[0] + STROKE_END_TOLERANCE
+                    or t - self.reach_time > STROKE_END_TIMEOUT):
+                self.reach_time = None
                 arm.position = p_tcp.copy()  # relax onto the paper before stiffening
                 self.strokes += 1
                 self.set_phase("lift", t)

@@ -22,7 +22,7 @@ strength AND slides over them::
     p   local hydroelastic pressure between pestle and mortar [Pa]
     v   local sliding speed of the pestle on the mortar [m/s]
     <>  mean over the cell's area (points of the cell outside the contact add 0)
-    k   grind_rate                 = 0.045   [Pa^-a (m/s)^-b s^-1]
+    k   grind_rate                 = 0.11    [Pa^-a (m/s)^-b s^-1]
     p0  grind_pressure_threshold   = 2.5e5   [Pa]
     a   grind_pressure_exponent    = 0.5
     b   grind_speed_exponent       = 1.0
@@ -49,24 +49,27 @@ Measured on the models of :mod:`dipcom_drake.assets` (capsule pestle r 12 mm, hy
 modulus 2e7 Pa, hint 5 mm, in the rigid 40 mm hemispherical bowl; peak pressure 0.5-0.7 MPa
 at 15 N, contact area 44 mm^2): the pestle pushed down with force F and driven on a circle of
 radius 12 mm at 0.1 m/s for 3 s (an xy PD, free in z). The bed's grinding rate r = -d ln(1 -
-f)/dt, f the fine fraction:
+f)/dt, f the fine fraction, first measured at k = 0.045 (r is proportional to k)::
 
-    F [N]          1        2       10      15      20
-    r [1/s]     0.00015  0.0011   0.0165  0.0271  0.0372
-    r / r(15)    0.006    0.039    0.61    1.0     1.37
+    F [N]                 1        2       10      15      20
+    r [1/s] (k = 0.045)  0.00015  0.0011   0.0165  0.0271  0.0372
+    r / r(15)             0.006    0.039    0.61    1.0     1.37
 
-With the bed well stirred f = 1 - exp(-r T) after T seconds of grinding. The paper's
-demonstrations (80 s episodes, the pestle lifted every few seconds to look; say 5 s of circles,
-2 s lifted: 57 s of grinding) reached 77 % fine; k = 0.045 gives for T = 57 s:
-
-    F = 15 N: 79 %  (T = 50 s: 74 %)     F = 10 N: 61 %     F = 20 N: 88 %
-    F = 2 N (the pestle's weight, "moving without pressing"): 6 %     F = 1 N: 0.9 %
-    pressing 15 N without moving: 0 %
+With the bed well stirred f = 1 - exp(-r T) after T seconds of grinding. k was first chosen
+(0.045) so that this idealised motion for the paper's demonstrations (80 s episodes, about 57 s
+of circles) gave their 77 % fine. The arm cannot drive the pestle like that: at the paper's
+low stiffness (300 N/m) the bowl centres the pressed pestle (its slope pushes back with about
+F / 28 mm = 550 N/m), friction (7.5 N) and the controller's damping take the rest, and the
+scripted demonstrators' pestle runs on 6-7 mm circles at 0.045 m/s (measured, style 0, seed
+1000). With k = 0.045 they reached 45 % (SD 4, 2 rollouts); k = 0.11 (x 2.44) makes the
+demonstrators, the stand-ins for the paper's humans, grind as those did. The ratios in the
+table are unchanged: pressing half as hard grinds at about 40 % of the rate, the pestle's
+weight alone (2 N) at 4 %, pressing without moving not at all.
 
 p0 and a trade the two ends: a lower p0 or a smaller a flattens the 10-20 N spread but grinds
-under a resting pestle (p0 = 1.5e5: 9 % at 2 N). The threshold scales with the contact
-stiffness (peak pressure ~ sqrt(E F)): a pestle of another modulus E needs p0 ~ 2.5e5 *
-sqrt(E / 2e7) and k measured again.
+under a resting pestle (p0 = 1.5e5: 9 % at 2 N with the idealised motion). The threshold scales
+with the contact stiffness (peak pressure ~ sqrt(E F)): a pestle of another modulus E needs
+p0 ~ 2.5e5 * sqrt(E / 2e7) and k measured again.
 
 What the cameras see
 --------------------
@@ -131,7 +134,7 @@ class PowderParams:
     # Fine fraction at t = 0 (0 to 1).
     initial_fine_fraction: float = 0.0
     # k of the comminution law [Pa^-a (m/s)^-b s^-1].
-    grind_rate: float = 0.045
+    grind_rate: float = 0.11
     # p0: pressure below which granules do not break [Pa].
     grind_pressure_threshold: float = 2.5e5
     # a: exponent of the pressure excess.
