@@ -49,6 +49,7 @@ import shlex
 import signal
 import sys
 import time
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -102,11 +103,22 @@ class PolicyRef:
     path: str | None = None  # checkpoint directory of a learned policy
     cameras: tuple[str, ...] = ()  # cameras the policy reads
     image_shape: tuple[int, int] | None = None  # (H, W) the policy's cameras render at
+    faults: str | None = None  # fault spec of this row (dipcom_drake.faults), None: clean
+
+    @property
+    def base_label(self) -> str:
+        """The policy's label without its fault condition."""
+        return self.label.split("@", 1)[0]
 
     @property
     def display(self) -> str:
         name = DISPLAY_NAMES.get(self.family, self.family)
-        return name if self.label == self.family else f"{self.label} ({name})"
+        base = name if self.base_label == self.family else f"{self.base_label} ({name})"
+        return base if not self.faults else f"{base} under faults {self.faults}"
+
+    def under_faults(self, spec: str, index: int) -> "PolicyRef":
+        """The same policy evaluated under fault condition `index` (1, 2, ...)."""
+        return dataclasses.replace(self, label=f"{self.label}@faults{index}", faults=spec)
 
 
 def resolve_policy(name: str, task: str, device: str | None = None) -> PolicyRef:
@@ -477,6 +489,7 @@ def task_markdown(results: dict) -> str:
              f"SD is the sample standard deviation over rollouts. {PAPER_NOTES.get(task, '')}. "
              "Our demonstrations are the scripted demonstrator (styles cycling 0, 1, 2), not "
              "people.", "",
+             *fault_section(policies, results.get("primary_metric")),
              "## Per policy", "", details_table(policies), "",
              "Normal force: the contact force of the tool on the task surface (the task's "
              "`r1.contact_normal_force`), mean over the steps in contact (> 0.5 N), averaged over "
@@ -495,6 +508,16 @@ def task_markdown(results: dict) -> str:
               "## Machine and command", "", machine_line(results["machine"]), "",
               "```", results["command"], "```", ""]
     return "\n".join(lines)
+
+
+def fault_section(policies: list[dict], primary: str | None) -> list[str]:
+    table = fault_table(policies, primary) if primary else None
+    if table is None:
+        return []
+    return ["## Under faults", "", table, "",
+            "Same seeds clean and faulted. Fault specs: see `dipcom_drake.faults` (noise / bias: "
+            "wrench noise SD and bias [N]; drop: fraction of dropped camera frames; delay: "
+            "inference delay [s]).", ""]
 
 
 def combined_markdown(all_results: dict[str, dict], command: str, machine: dict) -> str:
@@ -578,7 +601,9 @@ class EvalOptions:
     video_camera: str | None  # camera of the videos (None: the scenario's first camera)
     device: str | None  # torch device of learned policies
     progress: bool = True  # tqdm bar
-    faults: str | None = None  # fault spec applied to every rollout (None: clean)
+    # Fault conditions (dipcom_drake.faults specs): every policy also runs under each.
+    faults: tuple[str, ...] = ()
+    clean: bool = True  # with faults: run the clean condition too (the baseline)
 
 
 def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
@@ -596,8 +621,46 @@ def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
                 video_camera=video_camera if record_video else None,
                 video_path=str(out / "videos" / f"{ref.label}.mp4") if record_video else None,
                 html_path=str(out / "rollout.html") if ref is html_owner and i == 0 else None,
-                device=options.device, faults=options.faults))
+                device=options.device, faults=ref.faults))
     return jobs
+
+
+def with_fault_conditions(refs: list[PolicyRef], options: EvalOptions) -> list[PolicyRef]:
+    """Every policy clean (unless options.clean is off) and under each fault condition; the
+    video and HTML go to the clean rows (or the first condition without them)."""
+    rows = list(refs) if options.clean or not options.faults else []
+    for k, spec in enumerate(options.faults, start=1):
+        rows += [ref.under_faults(spec, k) for ref in refs]
+    return rows
+
+
+def fault_table(policies: list[dict], primary: str) -> str | None:
+    """Each policy's primary metric and success rate clean and under each fault condition."""
+    by_base: dict[str, list[dict]] = {}
+    for p in policies:
+        by_base.setdefault(p["label"].split("@", 1)[0], []).append(p)
+    rows = []
+    for base, entries in by_base.items():
+        clean = next((p for p in entries if not p.get("faults")), None)
+        for p in entries:
+            if not p.get("faults"):
+                continue
+            s = p["summary"]
+            m = s["metrics"].get(primary, {}).get("mean")
+            rate = s["success_rate_percent"]
+            c_m = c_rate = None
+            if clean is not None:
+                c_m = clean["summary"]["metrics"].get(primary, {}).get("mean")
+                c_rate = clean["summary"]["success_rate_percent"]
+            d_rate = "–" if rate is None or c_rate is None else f"{rate - c_rate:+.1f}"
+            d_m = "–" if m is None or c_m is None else f"{m - c_m:+.3g}"
+            rows.append([clean["display"] if clean else base, f"`{p['faults']}`",
+                         "–" if c_m is None else f"{c_m:.3g}", "–" if m is None else f"{m:.3g}",
+                         d_m, _pct(c_rate, 1), _pct(rate, 1), d_rate])
+    if not rows:
+        return None
+    return _md_table(["Policy", "faults", f"{primary} clean", f"{primary} faulted", "change",
+                      "success clean", "success faulted", "change [points]"], rows)
 
 
 def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
@@ -612,6 +675,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
     video_camera = options.video_camera or (scenario.camera_names[0] if scenario.cameras else None)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.yaml").write_text(scenario_to_yaml(scenario))
+    refs = with_fault_conditions(refs, options)
     jobs = make_jobs(task, refs, options, out, duration, video_camera)
 
     bar = None
@@ -667,6 +731,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
         own = [r for r in records if r["policy"] == ref.label]
         policies[ref.label] = {
             "label": ref.label, "display": ref.display, "family": ref.family, "kind": ref.kind,
+            "faults": ref.faults,
             "source": ref.path or ref.name, "paper": PAPER_RESULTS.get(task, {}).get(ref.family),
             "summary": aggregate(own),
             "rollouts": [{k: v for k, v in r.items() if k != "forces"} for r in own],
@@ -732,11 +797,14 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="camera of the videos (default: the scenario's first camera)")
     p.add_argument("--html", action=argparse.BooleanOptionalAction, default=True,
                    help="write a Meshcat recording (HTML) of one rollout (default: yes)")
-    p.add_argument("--faults", default=None,
-                   help="run every rollout under these faults, e.g. noise=2,bias=5,drop=0.1,"
-                        "delay=0.033 (see dipcom_drake.faults); compare with a clean run of "
+    p.add_argument("--faults", action="append", default=[],
+                   help="also run every policy under these faults (repeat for more "
+                        "conditions), e.g. noise=2,bias=5,drop=0.1,delay=0.267 (see "
+                        "dipcom_drake.faults); results.md puts each next to the clean run of "
                         "the same seeds. Sensor faults apply to every policy, policy faults "
                         "(delay, jitter, drop, nan, garbage) to learned ones")
+    p.add_argument("--no-clean", action="store_true",
+                   help="with --faults: skip the clean condition")
     p.add_argument("--device", default=None,
                    help="torch device for learned policies, e.g. cuda (default: cpu)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -764,13 +832,16 @@ def main(argv=None) -> int:
             raise EvaluationError("no policies given")
         if len(set(names)) != len(names):
             raise EvaluationError(f"a policy is listed twice: {names}")
+        if args.no_clean and not args.faults:
+            raise EvaluationError("--no-clean needs at least one --faults condition")
         if args.faults:
             from dipcom_drake.faults import parse_faults
 
-            try:
-                parse_faults(args.faults)
-            except ValueError as e:
-                raise EvaluationError(f"--faults: {e}") from e
+            for spec in args.faults:
+                try:
+                    parse_faults(spec)
+                except ValueError as e:
+                    raise EvaluationError(f"--faults {spec!r}: {e}") from e
         # Everything is resolved and checked before the first simulation.
         refs = {task: resolve_policies(names, task, args.device) for task in tasks}
         for task in tasks:
@@ -785,7 +856,8 @@ def main(argv=None) -> int:
     options = EvalOptions(rollouts=args.rollouts, seed=args.seed, duration=args.duration,
                           workers=args.workers, video=args.video, html=args.html,
                           video_camera=args.video_camera, device=args.device,
-                          progress=not args.no_progress, faults=args.faults)
+                          progress=not args.no_progress, faults=tuple(args.faults),
+                          clean=not args.no_clean)
     machine = dict(machine_info(), policy_device=args.device or "cpu")
     all_results = {}
     for task in tasks:

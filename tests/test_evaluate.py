@@ -90,12 +90,34 @@ def test_evaluate_two_rollouts_writes_every_file(tiny_checkpoint, tmp_path):
     assert results["command"] in md and "Drake 1.51.1" in md
 
 
+def test_faults_run_next_to_the_clean_condition_on_the_same_seeds(tiny_checkpoint, tmp_path):
+    out = tmp_path / "eval"
+    code = evaluate.main(["--task", "peg", "--policies", str(tiny_checkpoint), "--rollouts", "1",
+                          "--duration", "0.5", "--faults", "noise=2,bias=5,drop=0.1,delay=0.1",
+                          "--no-video", "--no-html", "--out", str(out), "--no-progress"])
+    assert code == 0
+    results = json.loads((out / "results.json").read_text())
+    assert list(results["policies"]) == ["peg_tiny", "peg_tiny@faults1"]
+    clean, faulted = results["policies"]["peg_tiny"], results["policies"]["peg_tiny@faults1"]
+    assert clean["faults"] is None and faulted["faults"] == "noise=2,bias=5,drop=0.1,delay=0.1"
+    assert [r["seed"] for r in clean["rollouts"]] == [r["seed"] for r in faulted["rollouts"]]
+    # The faulted wrench really differs: the bias shifts the recorded force of the policy's
+    # input, so the two rollouts do not coincide.
+    assert clean["rollouts"][0]["metrics"] != faulted["rollouts"][0]["metrics"] or \
+        clean["summary"]["force"] != faulted["summary"]["force"]
+    md = (out / "results.md").read_text()
+    assert "## Under faults" in md
+    assert "| peg_tiny (DIPCOM) | `noise=2,bias=5,drop=0.1,delay=0.1` |" in md
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--task", "peg", "--policies", "nonsense"], "unknown policy 'nonsense'"),
     (["--task", "peg", "--policies", "/no/such/checkpoint"], "no such checkpoint directory"),
     (["--task", "peg", "--policies", "dipcom"], "no shipped checkpoint"),
     (["--task", "pegs"], "unknown task 'pegs'"),
     (["--task", "peg", "--all-tasks"], "exactly one of"),
+    (["--task", "peg", "--policies", "scripted", "--faults", "nois=2"], "--faults 'nois=2'"),
+    (["--task", "peg", "--policies", "scripted", "--no-clean"], "--no-clean needs"),
 ])
 def test_bad_input_fails_fast_with_a_clear_message(argv, message, tmp_path, capsys):
     from dipcom_drake.policy_runner import SHIPPED_POLICIES_DIR
