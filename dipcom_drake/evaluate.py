@@ -49,7 +49,6 @@ import shlex
 import signal
 import sys
 import time
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -213,18 +212,9 @@ class RolloutJob:
     faults: str | None = None  # fault spec (dipcom_drake.faults.parse_faults), None: clean
 
 
-def chunk_latencies(latency: np.ndarray) -> np.ndarray:
-    """The latency of every chunk [s] from the per-step 'last chunk latency' signal."""
-    latency = np.asarray(latency, float).ravel()
-    if latency.size == 0:
-        return latency
-    changed = np.concatenate([[latency[0] > 0], np.diff(latency) != 0])
-    return latency[changed & (latency > 0)]
-
-
 def run_rollout(job: RolloutJob) -> dict:
     """Simulates one rollout; returns a picklable record (metrics, forces, events, timing)."""
-    from dipcom_drake.rollout import expert_action_source, run_episode
+    from dipcom_drake.rollout import chunk_latencies, expert_action_source, run_episode
 
     scenario = rollout_scenario(job.task, job.policy, job.seed, job.video_camera)
     faults = None

@@ -225,16 +225,23 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
                         wall_time=time.perf_counter() - start, policy_name=policy_name)
 
 
+def chunk_latencies(latency: np.ndarray) -> np.ndarray:
+    """The latency of every chunk [s] from the per-step "last chunk latency" signal (each new
+    chunk changes it)."""
+    latency = np.asarray(latency, float).ravel()
+    if latency.size == 0:
+        return latency
+    changed = np.concatenate([[latency[0] > 0], np.diff(latency) != 0])
+    return latency[changed & (latency > 0)]
+
+
 def latency_summary(log: EpisodeLog) -> dict | None:
     """Median / p95 / max policy chunk latency [ms] of a learned-policy episode."""
     if "policy_latency" not in log.signals:
         return None
-    values = log.signals["policy_latency"][:, 0]
-    # The signal holds the last chunk's latency; each new chunk changes it.
-    changes = values[np.flatnonzero(np.diff(values, prepend=0.0) != 0)]
-    if not len(changes):
+    ms = 1000.0 * chunk_latencies(log.signals["policy_latency"])
+    if not len(ms):
         return None
-    ms = 1000.0 * changes
     return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
             "max_ms": float(ms.max()), "chunks": int(len(ms))}
 

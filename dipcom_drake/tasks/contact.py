@@ -49,6 +49,7 @@ from typing import Iterable, Sequence
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import BodyIndex
+from pydrake.systems.framework import LeafSystem
 
 # Area given to a point-contact sample [m^2] when nothing else is known (a 1 cm^2 disc).
 DEFAULT_POINT_CONTACT_AREA = 1e-4
@@ -474,3 +475,63 @@ def advance_with_visual_updates(simulator, end_time: float, update_visuals,
         simulator.AdvanceTo(t)
         for f in callables:
             f(context)
+
+
+class ContactGridSystem(LeafSystem):
+    """Base of the task-state systems that a tool changes where it touches a surface (the powder
+    bed, the pencil marks): a discrete state vector updated periodically from the tool-surface
+    contact footprint sampled on a :class:`PlanarGrid`.
+
+    Declares the three inputs (the plant's contact results, body poses and body spatial
+    velocities), the state and its periodic update. A subclass calls ``_DeclareContactGrid``
+    from its constructor and implements ``step_state(state, samples, dt) -> new state``.
+    """
+
+    def _DeclareContactGrid(self, plant, tool_geometry_ids, surface_geometry_ids,
+                            grid: PlanarGrid, supersample: int, z_range, initial_state,
+                            update_period: float) -> None:
+        self._plant = plant
+        self._ids_tool = list(tool_geometry_ids)
+        self._ids_surface = list(surface_geometry_ids)
+        self._body_of = geometry_body_map(plant, self._ids_tool + self._ids_surface)
+        self._grid, self._supersample, self._z_range = grid, int(supersample), z_range
+        self._update_period = float(update_period)
+        self.contact_results_input = self.DeclareAbstractInputPort(
+            "contact_results", plant.get_contact_results_output_port().Allocate())
+        self.body_poses_input = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate())
+        self.body_spatial_velocities_input = self.DeclareAbstractInputPort(
+            "body_spatial_velocities",
+            plant.get_body_spatial_velocities_output_port().Allocate())
+        self._state_index = self.DeclareDiscreteState(np.asarray(initial_state, float))
+        self.DeclarePeriodicDiscreteUpdateEvent(self._update_period, 0.0, self._Update)
+
+    @property
+    def state_ticket(self) -> set:
+        """Prerequisites of outputs computed from the state alone."""
+        return {self.discrete_state_ticket(self._state_index)}
+
+    def get_state_vector(self, context) -> np.ndarray:
+        """The state vector (a copy)."""
+        return np.array(context.get_discrete_state(self._state_index).get_value())
+
+    def set_state_vector(self, context, state: np.ndarray) -> None:
+        context.get_mutable_discrete_state(self._state_index).SetFromVector(state)
+
+    def CalcContactSamples(self, context) -> GridSamples:
+        """The tool-surface contact footprint on the grid, from the inputs."""
+        patches = contact_patches(
+            self.contact_results_input.Eval(context), self._body_of, self._ids_tool,
+            self._ids_surface, self._plant, self.body_spatial_velocities_input.Eval(context),
+            body_poses=self.body_poses_input.Eval(context))
+        return sample_patches_on_grid(patches, self._grid, self._supersample,
+                                      z_range=self._z_range)
+
+    def step_state(self, state: np.ndarray, samples: GridSamples,
+                   dt: float) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _Update(self, context, discrete_state):
+        state = context.get_discrete_state(self._state_index).get_value()
+        new = self.step_state(state, self.CalcContactSamples(context), self._update_period)
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(new)

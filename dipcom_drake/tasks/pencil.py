@@ -88,11 +88,8 @@ import cv2
 import numpy as np
 from pydrake.geometry import GeometryInstance
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
 
-from dipcom_drake.tasks.contact import (
-    GridSamples, PlanarGrid, contact_patches, geometry_body_map, sample_patches_on_grid,
-)
+from dipcom_drake.tasks.contact import ContactGridSystem, GridSamples, PlanarGrid
 from dipcom_drake.tasks.visuals import colored_box
 
 PAPER_RGB = (0.96, 0.96, 0.92)
@@ -477,7 +474,7 @@ def update_marks_visuals(scene_graph, sg_context, source_id, layout: PencilLayou
 # ---------------------------------------------------------------------------------------
 # The system.
 # ---------------------------------------------------------------------------------------
-class PencilMarks(LeafSystem):
+class PencilMarks(ContactGridSystem):
     """The pencil marks on the notepad, erased by the eraser.
 
     ```
@@ -507,29 +504,18 @@ class PencilMarks(LeafSystem):
             params = PencilParams.from_params(params)
         self.params = params
         self.layout = make_pencil_layout(X_WP, paper_size, params, text)
-        self._plant = plant
-        self._ids_eraser = list(eraser_geometry_ids)
-        self._ids_notepad = list(notepad_geometry_ids)
-        self._body_of = geometry_body_map(plant, self._ids_eraser + self._ids_notepad)
-        band = params.marks_zone_height
-        self._z_range = (-band, band)
         self._scene_graph = scene_graph
         initial = initial_marks_state(self.layout)
         self.visual_source_id = None
         if scene_graph is not None:
             self.visual_source_id = register_marks_visuals(scene_graph, self.layout, initial,
                                                            params)
-        self.contact_results_input = self.DeclareAbstractInputPort(
-            "contact_results", plant.get_contact_results_output_port().Allocate())
-        self.body_poses_input = self.DeclareAbstractInputPort(
-            "body_poses", plant.get_body_poses_output_port().Allocate())
-        self.body_spatial_velocities_input = self.DeclareAbstractInputPort(
-            "body_spatial_velocities",
-            plant.get_body_spatial_velocities_output_port().Allocate())
-        self._state_index = self.DeclareDiscreteState(initial)
-        self.DeclarePeriodicDiscreteUpdateEvent(params.marks_update_period, 0.0, self._Update)
+        band = params.marks_zone_height
+        self._DeclareContactGrid(plant, eraser_geometry_ids, notepad_geometry_ids,
+                                 self.layout.grid, params.marks_supersample, (-band, band),
+                                 initial, params.marks_update_period)
         n = self.layout.num_cells
-        ticket = {self.discrete_state_ticket(self._state_index)}
+        ticket = self.state_ticket
         self.percent_erased_output = self.DeclareVectorOutputPort(
             "percent_erased", 1, self.CalcPercentErased, prerequisites_of_calc=ticket)
         self.paper_damaged_output = self.DeclareVectorOutputPort(
@@ -541,27 +527,9 @@ class PencilMarks(LeafSystem):
         self.damage_output = self.DeclareVectorOutputPort(
             "damage", n, self.CalcDamage, prerequisites_of_calc=ticket)
 
-    def get_state_vector(self, context) -> np.ndarray:
-        """[G (N), D (N)] (a copy)."""
-        return np.array(context.get_discrete_state(self._state_index).get_value())
-
-    def set_state_vector(self, context, state: np.ndarray) -> None:
-        context.get_mutable_discrete_state(self._state_index).SetFromVector(state)
-
-    def CalcContactSamples(self, context) -> GridSamples:
-        """The eraser-paper contact footprint on the grid, from the inputs."""
-        patches = contact_patches(
-            self.contact_results_input.Eval(context), self._body_of, self._ids_eraser,
-            self._ids_notepad, self._plant, self.body_spatial_velocities_input.Eval(context),
-            body_poses=self.body_poses_input.Eval(context))
-        return sample_patches_on_grid(patches, self.layout.grid,
-                                      int(self.params.marks_supersample), z_range=self._z_range)
-
-    def _Update(self, context, discrete_state):
-        state = context.get_discrete_state(self._state_index).get_value()
-        new = marks_update(state, self.CalcContactSamples(context), self.layout, self.params,
-                           self.params.marks_update_period)
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(new)
+    def step_state(self, state, samples, dt):
+        """:func:`marks_update`; the state is [G (N), D (N)]."""
+        return marks_update(state, samples, self.layout, self.params, dt)
 
     def CalcPercentErased(self, context, output):
         output.SetAtIndex(0, percent_erased(self.get_state_vector(context),

@@ -107,11 +107,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.geometry import GeometryInstance
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import LeafSystem
 
-from dipcom_drake.tasks.contact import (
-    GridSamples, PlanarGrid, contact_patches, geometry_body_map, sample_patches_on_grid,
-)
+from dipcom_drake.tasks.contact import ContactGridSystem, GridSamples, PlanarGrid
 from dipcom_drake.tasks.visuals import colored_box
 
 # Colours of the powder: coarse granules (dark brown) and fine powder (light tan), RGB.
@@ -425,7 +422,7 @@ def update_powder_visuals(scene_graph, sg_context, source_id, layout: PowderLayo
 # ---------------------------------------------------------------------------------------
 # The system.
 # ---------------------------------------------------------------------------------------
-class PowderBed(LeafSystem):
+class PowderBed(ContactGridSystem):
     """The powder in the mortar, ground by the pestle.
 
     ```
@@ -453,56 +450,26 @@ class PowderBed(LeafSystem):
             params = PowderParams.from_params(params)
         self.params = params
         self.layout = make_powder_layout(X_WM, floor_height, params)
-        self._plant = plant
-        self._ids_pestle = list(pestle_geometry_ids)
-        self._ids_mortar = list(mortar_geometry_ids)
-        self._body_of = geometry_body_map(plant, self._ids_pestle + self._ids_mortar)
-        self._z_range = (floor_height - 0.005, floor_height + params.powder_zone_height)
         self._scene_graph = scene_graph
         initial = initial_powder_state(self.layout, params)
         self.visual_source_id = None
         if scene_graph is not None:
             self.visual_source_id = register_powder_visuals(scene_graph, self.layout, initial,
                                                             params)
-        self.contact_results_input = self.DeclareAbstractInputPort(
-            "contact_results", plant.get_contact_results_output_port().Allocate())
-        self.body_poses_input = self.DeclareAbstractInputPort(
-            "body_poses", plant.get_body_poses_output_port().Allocate())
-        self.body_spatial_velocities_input = self.DeclareAbstractInputPort(
-            "body_spatial_velocities",
-            plant.get_body_spatial_velocities_output_port().Allocate())
-        self._state_index = self.DeclareDiscreteState(initial)
-        self.DeclarePeriodicDiscreteUpdateEvent(params.powder_update_period, 0.0, self._Update)
+        self._DeclareContactGrid(
+            plant, pestle_geometry_ids, mortar_geometry_ids, self.layout.grid,
+            params.powder_supersample,
+            (floor_height - 0.005, floor_height + params.powder_zone_height), initial,
+            params.powder_update_period)
         self.fine_fraction_output = self.DeclareVectorOutputPort(
-            "fine_fraction", 1, self.CalcFineFraction,
-            prerequisites_of_calc={self.discrete_state_ticket(self._state_index)})
+            "fine_fraction", 1, self.CalcFineFraction, prerequisites_of_calc=self.state_ticket)
         self.cell_fine_fraction_output = self.DeclareVectorOutputPort(
             "cell_fine_fraction", self.layout.num_cells, self.CalcCellFineFraction,
-            prerequisites_of_calc={self.discrete_state_ticket(self._state_index)})
+            prerequisites_of_calc=self.state_ticket)
 
-    def get_state_vector(self, context) -> np.ndarray:
-        """[m_coarse (N), m_fine (N)] [kg] (a copy)."""
-        return np.array(context.get_discrete_state(self._state_index).get_value())
-
-    def set_state_vector(self, context, state: np.ndarray) -> None:
-        context.get_mutable_discrete_state(self._state_index).SetFromVector(state)
-
-    def CalcContactSamples(self, context) -> GridSamples:
-        """The pestle-mortar contact footprint on the bed grid, from the inputs."""
-        patches = contact_patches(
-            self.contact_results_input.Eval(context), self._body_of, self._ids_pestle,
-            self._ids_mortar, self._plant, self.body_spatial_velocities_input.Eval(context),
-            body_poses=self.body_poses_input.Eval(context))
-        return sample_patches_on_grid(patches, self.layout.grid,
-                                      int(self.params.powder_supersample),
-                                      z_range=self._z_range)
-
-    def _Update(self, context, discrete_state):
-        state = context.get_discrete_state(self._state_index).get_value()
-        samples = self.CalcContactSamples(context)
-        new = powder_update(state, samples, self.layout, self.params,
-                            self.params.powder_update_period)
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(new)
+    def step_state(self, state, samples, dt):
+        """:func:`powder_update`; the state is [m_coarse (N), m_fine (N)] [kg]."""
+        return powder_update(state, samples, self.layout, self.params, dt)
 
     def CalcFineFraction(self, context, output):
         output.SetAtIndex(0, fine_fraction(self.get_state_vector(context)))
