@@ -276,7 +276,8 @@ def bench_closed_loop(sizes: Sizes, reps: int, task: str = "peg") -> dict:
     threads_as_set = torch.get_num_threads()
     # (num_threads=None: the source leaves torch's threads alone; this loop sets them.)
     source = learned_action_source(policy, scenario, PolicyRunOptions(num_threads=None))
-    cell = build_cell(scenario, cameras=True, action_source=source)
+    # As simulate and evaluate run a learned policy: cameras render only the frames it reads.
+    cell = build_cell(scenario, cameras=True, action_source=source, frame_hold=False)
     horizons = policy.horizons
     rows = []
     variants = sorted({threads_as_set, 1}, reverse=True)

@@ -58,9 +58,10 @@ def initial_action(scenario: Scenario) -> np.ndarray:
 
 def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool = True,
                action_source=None, task_systems: bool = True,
-               safety: SafetyConfig | None = None) -> Cell:
+               safety: SafetyConfig | None = None, frame_hold: bool = True) -> Cell:
     builder = DiagramBuilder()
-    station, info = make_station(scenario, meshcat=meshcat, cameras=cameras)
+    station, info = make_station(scenario, meshcat=meshcat, cameras=cameras,
+                                 frame_hold=frame_hold)
     builder.AddNamedSystem("station", station)
     cell = Cell(diagram=None, station=station, info=info, scenario=scenario)
     active = scenario.active_arms

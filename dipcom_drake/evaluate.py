@@ -248,7 +248,9 @@ def run_rollout(job: RolloutJob) -> dict:
     log = run_episode(scenario, source, duration=job.duration, cameras=bool(scenario.cameras),
                       record_images=job.video_path is not None, meshcat=meshcat,
                       style=job.style, seed=job.seed, policy_name=job.policy.label,
-                      safety=safety)
+                      safety=safety,
+                      # A learned policy reads a few frames per chunk: render only those.
+                      frame_hold=not (job.policy.kind == "learned" and job.video_path is None))
     if job.video_path is not None:
         write_video(log.obs[f"{job.video_camera}.rgb"], Path(job.video_path),
                     scenario.controller.action_rate)

@@ -205,11 +205,15 @@ def record_steps(simulator: Simulator, cell: Cell, recorder: StepRecorder, steps
 def run_episode(scenario: Scenario, action_source=None, duration: float | None = None,
                 cameras: bool = True, record_images: bool = True, meshcat=None,
                 progress=None, style: int = 0, seed: int | None = None,
-                policy_name: str = "scripted", safety: SafetyConfig | None = None) -> EpisodeLog:
-    """Simulates one episode; returns its log with the task metrics filled in."""
+                policy_name: str = "scripted", safety: SafetyConfig | None = None,
+                frame_hold: bool = True) -> EpisodeLog:
+    """Simulates one episode; returns its log with the task metrics filled in.
+
+    ``frame_hold=False`` renders camera images only when read (see ``make_station``): for a
+    learned policy without recorded images, which reads only the frames it queries on."""
     seed = scenario.random_seed if seed is None else seed
     cell = build_cell(scenario, meshcat=meshcat, cameras=cameras, action_source=action_source,
-                      safety=safety)
+                      safety=safety, frame_hold=frame_hold)
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
     cell.diagram.SetRandomContext(context, RandomGenerator(seed))

@@ -164,7 +164,9 @@ def main(argv=None) -> int:
                       duration=duration, cameras=not args.no_cameras,
                       record_images=args.video is not None, meshcat=meshcat,
                       progress=(lambda k, n: bar.update(1)) if bar else None,
-                      style=args.style, seed=seed, policy_name=args.policy, safety=safety)
+                      style=args.style, seed=seed, policy_name=args.policy, safety=safety,
+                      # A learned policy reads a few frames per chunk: render only those.
+                      frame_hold=not (learned and args.video is None))
     if bar:
         bar.close()
     result = summary(log)

@@ -240,11 +240,14 @@ def squeeze_width(scenario: Scenario, arm_name: str) -> float:
 
 
 def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
-                 cameras: bool = True) -> tuple[Diagram, StationInfo]:
+                 cameras: bool = True, frame_hold: bool = True) -> tuple[Diagram, StationInfo]:
     """Builds the station diagram for `scenario`; returns (diagram, info).
 
     `cameras=False` leaves the cameras out (faster runs that need no images); the image ports
-    are then absent.
+    are then absent. With `frame_hold` (the default) every camera is sampled at its frame rate
+    by a ZeroOrderHold, whoever reads it (what datasets record); `frame_hold=False` exports the
+    sensor's image directly, rendered only when and at the time it is read: a policy that
+    reads images at 2 of every 8 action steps then renders a quarter of the frames.
     """
     builder = DiagramBuilder()
     plant, scene_graph, info = add_plant_and_models(builder, scenario)
@@ -309,6 +312,10 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
                 RgbdSensor(parent_id, _camera_pose(cam), _color_camera(cam),
                            _depth_camera(cam)))
             builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+            info.camera_names.append(cam.name)
+            if not frame_hold:
+                builder.ExportOutput(sensor.color_image_output_port(), f"{cam.name}.rgb_image")
+                continue
             # Sample the camera at its frame rate (a camera renders only when its image is read;
             # the hold makes that once per frame, whatever reads it and how often).
             hold = builder.AddNamedSystem(
@@ -317,7 +324,6 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
                                                                              cam.height))))
             builder.Connect(sensor.color_image_output_port(), hold.get_input_port())
             builder.ExportOutput(hold.get_output_port(), f"{cam.name}.rgb_image")
-            info.camera_names.append(cam.name)
 
     # Simulation-only ports: disturbances and ground truth for task systems and tests.
     builder.ExportInput(plant.get_applied_spatial_force_input_port(), "applied_spatial_force")

@@ -172,6 +172,50 @@ def test_policy_system_queries_at_its_period_with_the_right_history():
     assert policy.calls[0]["observation.state"].shape == (1, 2, 10)
 
 
+def test_policy_system_reads_camera_frames_only_for_its_queries():
+    """With Ta = 4, To = 2 the queries at steps 0, 4, 8 read the frames of steps (0, 0), (3, 4),
+    (7, 8): an on-demand camera renders exactly those, and each frame is of its own step."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.sensors import ImageRgba8U
+
+    policy = _RecordingPolicy(to=2)
+    builder = DiagramBuilder()
+    system = builder.AddSystem(PolicySystem(policy, ["r1"], ["cam"], PERIOD, replan_steps=4,
+                                            To=2))
+
+    class Camera(LeafSystem):
+        """Renders on demand; pixel (0, 0, 0) = the step it was rendered at."""
+
+        def __init__(self):
+            super().__init__()
+            self.renders = []
+            self.DeclareAbstractOutputPort("rgb", lambda: AbstractValue.Make(ImageRgba8U(4, 4)),
+                                           self.Render)
+
+        def Render(self, context, output):
+            step = int(round(context.get_time() / PERIOD))
+            self.renders.append(step)
+            image = ImageRgba8U(4, 4)
+            image.mutable_data[:, :, 0] = step
+            output.set_value(image)
+
+    camera = builder.AddSystem(Camera())
+    builder.Connect(camera.get_output_port(), system.inputs["cam.rgb_image"])
+    for key, size in (("r1.pose_measured", 9), ("r1.wrench_measured", 6),
+                      ("r1.gripper_width_measured", 1)):
+        src = builder.AddSystem(ConstantVectorSource(np.zeros(size)))
+        builder.Connect(src.get_output_port(), system.inputs[key])
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    simulator.AdvanceTo(8 * PERIOD + 1e-6)
+    assert sorted(set(camera.renders)) == [0, 3, 4, 7, 8]
+    assert [system.needs_images(n) for n in range(9)] == [True, False, False, True, True,
+                                                           False, False, True, True]
+    steps = [np.round(255 * call["observation.images.cam"][0, :, 0, 0, 0]).astype(int).tolist()
+             for call in policy.calls]
+    assert steps == [[0, 0], [3, 4], [7, 8]]
+
+
 def test_policy_system_delay_releases_later():
     policy = _RecordingPolicy(to=1)
     builder = DiagramBuilder()
@@ -239,8 +283,10 @@ def test_tiny_trained_policy_runs_one_second_closed_loop(task, tmp_path):
 
     scenario = load_scenario(task)
     policy = _tiny_trained_policy(scenario, tmp_path, "dipcom" if task != "eraser" else "compact")
+    # Both camera paths: frame holds at the camera rate, and on-demand rendering (evaluate's).
     log = run_episode(scenario, learned_action_source(policy, scenario), duration=1.0,
-                      cameras=True, record_images=False, policy_name="tiny")
+                      cameras=True, record_images=False, policy_name="tiny",
+                      frame_hold=task in ("eraser", "peg_cuboid"))
     assert len(log.times) == 30
     assert np.all(np.isfinite(log.actions))
     latency = log.signals["policy_latency"][:, 0]

@@ -82,8 +82,15 @@ class PolicySystem(LeafSystem):
         self.chunk_output = self.DeclareStateOutputPort("chunk", self._chunk_index)
         self.latency_output = self.DeclareStateOutputPort("latency", self._latency_index)
 
-    def read_frame(self, context) -> dict:
-        """One observation step in the data contract's per-step layout."""
+    def needs_images(self, step: int) -> bool:
+        """Whether the frame of action step `step` will be in the history of a query: the query
+        at step n reads the frames of steps n - To + 1 .. n, so other steps skip the cameras
+        (with on-demand cameras they are then never rendered)."""
+        return (-step) % self._Ta <= self._To - 1
+
+    def read_frame(self, context, images: bool = True) -> dict:
+        """One observation step in the data contract's per-step layout (without images when
+        `images` is False)."""
         state, wrench = [], []
         for arm in self._arms:
             state.append(self.inputs[f"{arm}.pose_measured"].Eval(context))
@@ -91,7 +98,7 @@ class PolicySystem(LeafSystem):
             wrench.append(self.inputs[f"{arm}.wrench_measured"].Eval(context))
         frame = {"observation.state": np.concatenate(state).astype(np.float32),
                  "observation.wrench": np.concatenate(wrench).astype(np.float32)}
-        for cam in self._cameras:
+        for cam in self._cameras if images else ():
             image = self.inputs[f"{cam}.rgb_image"].Eval(context)
             rgb = np.asarray(image.data)[:, :, :3]
             frame[f"observation.images.{cam}"] = (
@@ -104,7 +111,7 @@ class PolicySystem(LeafSystem):
     def Update(self, context, state):
         step = int(round((context.get_time() - self._offset) / self._period))
         history: _History = context.get_abstract_state(self._history_index).get_value()
-        frame = self.read_frame(context)
+        frame = self.read_frame(context, images=self.needs_images(step) or not history.frames)
         frames = list(history.frames) + [frame]
         if len(frames) < self._To:
             frames = [frames[0]] * (self._To - len(frames)) + frames
