@@ -538,3 +538,20 @@ def test_bench_smoke():
                          reps=3, warmup=1, train_steps=2, train_batch_size=4)
     assert r.latency_median_ms > 0 and r.latency_p95_ms >= r.latency_median_ms
     assert r.train_samples_per_s > 0 and r.num_inference_steps == 5
+
+
+def test_the_controllers_and_the_policies_6d_rotation_agree():
+    """kinematics.r6_to_matrix / matrix_to_r6 (numpy fast paths of the controller side) and
+    policies.rotation (numpy / torch, the policies' side) are one convention: Zhou et al.'s
+    first two columns, Gram-Schmidt back."""
+    from dipcom_drake.kinematics import matrix_to_r6, r6_to_matrix
+    from dipcom_drake.policies.rotation import matrix_to_rotation_6d, rotation_6d_to_matrix
+    from pydrake.math import RollPitchYaw
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        R = RollPitchYaw(rng.uniform(-np.pi, np.pi, 3)).ToRotationMatrix().matrix()
+        np.testing.assert_allclose(matrix_to_r6(R), matrix_to_rotation_6d(R), atol=1e-12)
+        noisy = matrix_to_r6(R) + rng.normal(0.0, 0.05, 6)  # not orthonormal, as predicted
+        np.testing.assert_allclose(r6_to_matrix(noisy), rotation_6d_to_matrix(noisy), atol=1e-9)
+        np.testing.assert_allclose(r6_to_matrix(matrix_to_r6(R)), R, atol=1e-12)
