@@ -248,7 +248,7 @@ def write_curve(out: Path, rows: list[dict]) -> None:
 def load_data(args, cfg):
     from dipcom_drake.data.reader import DatasetReader
     from dipcom_drake.data.sampler import WindowDataset
-    from dipcom_drake.data.stats import dataset_hash, load_or_compute_stats
+    from dipcom_drake.data.stats import compute_stats, dataset_hash, load_or_compute_stats
 
     with DatasetReader(args.dataset) as reader:
         ids = reader.select()
@@ -260,7 +260,9 @@ def load_data(args, cfg):
     h = cfg.horizons
     train_ds = WindowDataset(args.dataset, To=h.To, Tp=h.Tp, episodes=train_ids)
     val_ds = WindowDataset(args.dataset, To=h.To, Tp=h.Tp, episodes=val_ids) if val_ids else None
-    stats = load_or_compute_stats(args.dataset)
+    # The normalizer sees the training episodes only (with no split: the cached whole-file stats).
+    stats = compute_stats(args.dataset, episodes=train_ids) if val_ids \
+        else load_or_compute_stats(args.dataset)
     spec = PolicySpec.from_dataset_spec(train_ds.spec, To=h.To, Tp=h.Tp)
     return train_ds, val_ds, stats, spec, dataset_hash(args.dataset), train_ids, val_ids
 

@@ -532,6 +532,11 @@ def test_stats_values_and_caching(tmp_path, monkeypatch):
         np.testing.assert_array_equal(computed[key]["min"], x.min(0))
         np.testing.assert_array_equal(computed[key]["max"], x.max(0))
     assert computed["action"]["mean"].shape == (16,)
+    # A training split's statistics: its episodes only (the validation episode left out).
+    train_only = stats.compute_stats(path, episodes=[0])
+    np.testing.assert_array_equal(train_only["action"]["max"], lowdim[0]["action"].max(0))
+    np.testing.assert_allclose(train_only["action"]["mean"], lowdim[0]["action"].mean(0),
+                               rtol=1e-12, atol=1e-12)
 
     loaded = stats.load_or_compute_stats(path)
     cache = stats.stats_path(path)

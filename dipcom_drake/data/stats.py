@@ -43,14 +43,15 @@ def dataset_hash(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
-def compute_stats(source: DatasetReader | str | os.PathLike, include_failed: bool = False
-                  ) -> dict[str, dict[str, np.ndarray]]:
-    """{key: {"min", "max", "mean", "std"}} over all steps of the (non-failed) episodes."""
+def compute_stats(source: DatasetReader | str | os.PathLike, include_failed: bool = False,
+                  episodes=None) -> dict[str, dict[str, np.ndarray]]:
+    """{key: {"min", "max", "mean", "std"}} over all steps of the (non-failed) episodes, or of
+    `episodes` (indices) only: a training split's statistics leave its validation out."""
     if not isinstance(source, DatasetReader):
         with DatasetReader(source) as reader:
-            return compute_stats(reader, include_failed)
+            return compute_stats(reader, include_failed, episodes)
     reader = source
-    ids = reader.select(include_failed=include_failed)
+    ids = reader.select(include_failed=include_failed) if episodes is None else list(episodes)
     if not ids:
         raise DatasetError(reader.path, "no episodes to compute statistics over")
     sums: dict[str, Any] = {}
