@@ -26,27 +26,95 @@ pytestmark = pytest.mark.skipif(
 WINDOW = (1024, 768)
 
 
-def _screenshot(url: str, path, tmp_path, timeout: float = 60.0) -> np.ndarray | None:
-    """RGB screenshot (H, W, 3) of `url` in a fresh headless Chromium profile; None when
-    Chromium does not finish in `timeout` seconds (it waits for the page's network traffic,
-    which a loaded machine can slow down)."""
+class _DevTools:
+    """Chromium driven over the DevTools protocol on a pipe (--remote-debugging-pipe: JSON
+    messages ending in NUL on file descriptors 3 and 4), standard library only. Unlike
+    --screenshot, which waits for the page's network to go idle (never, with live Meshcat's
+    websocket), this screenshots after a fixed wall-clock wait."""
+
+    def __init__(self, profile):
+        to_browser_r, self._to_browser = os.pipe()
+        self._from_browser, from_browser_w = os.pipe()
+        command = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
+                   "--disable-background-networking", "--enable-unsafe-swiftshader",
+                   f"--user-data-dir={profile}", f"--window-size={WINDOW[0]},{WINDOW[1]}",
+                   "--hide-scrollbars", "--remote-debugging-pipe", "about:blank"]
+
+        def child_fds():  # the browser reads fd 3 and writes fd 4
+            os.dup2(to_browser_r, 3)
+            os.dup2(from_browser_w, 4)
+
+        self._process = subprocess.Popen(command, stdout=subprocess.DEVNULL,
+                                         stderr=subprocess.DEVNULL, pass_fds=(3, 4),
+                                         preexec_fn=child_fds, start_new_session=True)
+        os.close(to_browser_r)
+        os.close(from_browser_w)
+        self._buffer, self._next_id = b"", 0
+
+    def call(self, method: str, timeout: float, session: str | None = None, **params) -> dict:
+        import json
+        import select
+
+        self._next_id += 1
+        message = {"id": self._next_id, "method": method, "params": params}
+        if session is not None:
+            message["sessionId"] = session
+        os.write(self._to_browser, json.dumps(message).encode() + b"\0")
+        deadline = time.monotonic() + timeout
+        while True:
+            while b"\0" in self._buffer:
+                raw, self._buffer = self._buffer.split(b"\0", 1)
+                reply = json.loads(raw)
+                if reply.get("id") == self._next_id:
+                    if "error" in reply:
+                        raise RuntimeError(f"{method}: {reply['error']}")
+                    return reply["result"]
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([self._from_browser], [], [], left)[0]:
+                raise TimeoutError(f"DevTools {method} gave no answer in {timeout} s")
+            chunk = os.read(self._from_browser, 1 << 20)
+            if not chunk:
+                raise RuntimeError("Chromium closed the DevTools pipe")
+            self._buffer += chunk
+
+    def close(self) -> None:
+        try:
+            self.call("Browser.close", timeout=5)
+        except (RuntimeError, TimeoutError, OSError):
+            pass
+        try:
+            self._process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(self._process.pid, signal.SIGKILL)
+            self._process.wait()
+        for fd in (self._to_browser, self._from_browser):
+            os.close(fd)
+
+
+def _screenshot(url: str, path, tmp_path, wait: float = 8.0,
+                timeout: float = 60.0) -> np.ndarray | None:
+    """RGB screenshot (H, W, 3) of `url` taken `wait` seconds after it starts loading, in a
+    fresh headless Chromium profile; None when the browser does not answer in `timeout` s."""
+    import base64
+
     profile = tmp_path / f"profile_{path.stem}_{time.monotonic_ns()}"
-    command = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
-               "--disable-background-networking", "--enable-unsafe-swiftshader",
-               f"--user-data-dir={profile}", f"--window-size={WINDOW[0]},{WINDOW[1]}",
-               "--hide-scrollbars", "--virtual-time-budget=8000", f"--screenshot={path}", url]
-    # Its own process group, so a timeout ends the browser's helper processes too.
-    browser = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                               text=True, start_new_session=True)
+    browser = _DevTools(profile)
     try:
-        _, stderr = browser.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(browser.pid, signal.SIGKILL)
-        browser.communicate()
+        target = browser.call("Target.createTarget", timeout, url="about:blank")["targetId"]
+        session = browser.call("Target.attachToTarget", timeout, targetId=target,
+                               flatten=True)["sessionId"]
+        browser.call("Emulation.setDeviceMetricsOverride", timeout, session, width=WINDOW[0],
+                     height=WINDOW[1], deviceScaleFactor=1, mobile=False)
+        browser.call("Page.navigate", timeout, session, url=url)
+        time.sleep(wait)  # the page loads its scene over the websocket and renders
+        shot = browser.call("Page.captureScreenshot", timeout, session, format="png")
+    except TimeoutError:
         return None
-    assert path.is_file(), f"no screenshot of {url}: {stderr[-2000:]}"
+    finally:
+        browser.close()
+    path.write_bytes(base64.b64decode(shot["data"]))
     image = cv2.imread(str(path))
-    assert image is not None and image.shape[:2] == (WINDOW[1], WINDOW[0])
+    assert image is not None and image.shape[:2] == (WINDOW[1], WINDOW[0]), image.shape
     return image[:, :, ::-1].astype(int)
 
 
@@ -134,10 +202,7 @@ def test_live_meshcat_and_saved_recording_show_the_cell(empty_scene, tmp_path):
             text = "".join(output)
         assert url is not None and process.poll() is None, f"simulate did not start: {text[-2000:]}"
         live = _screenshot_showing_cell(url, "live", empty_scene, tmp_path)
-        # Chromium waits for the live page's websocket traffic to go idle; on a loaded machine
-        # every attempt can time out (seen once in CI). That is the browser's limit, not a page
-        # that fails to show the cell, so it is reported as a skip after the saved check below.
-        assert live is None or _shows_cell(live), \
+        assert live is not None and _shows_cell(live), \
             f"live Meshcat at {url} does not show the cell: {live}"
     finally:
         process.terminate()
@@ -158,6 +223,4 @@ def test_live_meshcat_and_saved_recording_show_the_cell(empty_scene, tmp_path):
     measures = _screenshot_showing_cell(html.as_uri(), "saved", empty_scene, tmp_path)
     assert measures is not None and _shows_cell(measures), \
         f"the saved recording does not show the cell: {measures}"
-    if live is None:
-        pytest.skip("headless Chromium timed out on every screenshot of the live Meshcat page "
-                    "(the saved recording was checked)")
+
