@@ -28,6 +28,11 @@ RIM = PART_DIMENSIONS["mortar_rim_height"]
 VISUAL_UPDATE_PERIOD = 0.2
 # Largest lead of the hand ahead of the pestle [m]; more drives the pestle up the bowl wall.
 MAX_LEAD = 0.035
+# Descent into the mortar: the last SLOW_ZONE [m] above the grinding start at SLOW_SPEED [m/s].
+SLOW_ZONE, SLOW_SPEED = 0.012, 0.025
+# Settling into the powder: lower at SETTLE_SPEED [m/s] from 4 mm above until the wrist feels
+# more than TOUCH_FORCE [N] (the pestle's weight is 2 N), then press in over PRESS_RAMP [s].
+SETTLE_SPEED, TOUCH_FORCE, PRESS_RAMP = 0.01, 4.0, 0.6
 # An episode "succeeds" when it reaches the target for the demonstrators [% fine].
 SUCCESS_PERCENT_FINE = 70.0
 
@@ -88,7 +93,7 @@ class GrindingExpert(ScriptedExpert):
 
     Styles, like three demonstrators:
       0: clockwise circles, radius 12 mm, ~16 N, 9 s of grinding per cycle;
-      1: counter-clockwise circles, radius 10 mm, ~15 N, 8 s;
+      1: counter-clockwise circles, radius 10 mm, ~16 N, 9 s;
       2: clockwise ellipses 15 x 9 mm, ~17 N, 10 s.
     Stiffness: high while moving freely and lifted, low while pressing in the powder (the
     paper's Table I modes). The press depth is the desired force over the low z stiffness: the
@@ -99,7 +104,7 @@ class GrindingExpert(ScriptedExpert):
 
     STYLES = (
         dict(direction=-1.0, rx=0.012, ry=0.012, force=16.0, grind_time=9.0),
-        dict(direction=1.0, rx=0.010, ry=0.010, force=15.0, grind_time=8.0),
+        dict(direction=1.0, rx=0.010, ry=0.010, force=16.0, grind_time=9.0),
         dict(direction=-1.0, rx=0.015, ry=0.009, force=17.0, grind_time=10.0),
     )
 
@@ -117,6 +122,7 @@ class GrindingExpert(ScriptedExpert):
         self.grasp = np.asarray(scenario.objects["pestle"].grasp_position, float)
         self.angle = r.uniform(0, 2 * np.pi)
         self.cycles = 0
+        self.touch_time, self.sink = None, 0.0  # settling into the powder (grind phase)
         # Initial lead of the target ahead of the pestle: friction (mu ~ 0.5) over stiffness.
         self.lead = 0.5 * self.force / self.low["r1"][0]
 
@@ -138,7 +144,10 @@ class GrindingExpert(ScriptedExpert):
             start[2] = center[2] + bowl_surface_height(np.hypot(start[0] - center[0],
                                                                 start[1] - center[1])) - FLOOR
             goal = start + np.array([0.0, 0.0, 0.004])
-            if arm.move_toward(tcp(goal), 0.1, self.dt) < 1e-4:
+            # Fast to SLOW_ZONE above the goal, then slowly: the pestle on the hard bowl gives
+            # 40-80 N impact spikes when it lands at the fast speed.
+            speed = 0.1 if arm.position[2] > tcp(goal)[2] + SLOW_ZONE else SLOW_SPEED
+            if arm.move_toward(tcp(goal), speed, self.dt) < 1e-4:
                 self.set_phase("grind", t)
         elif self.phase == "grind":
             arm.stiffness = self.low["r1"].copy()
@@ -156,12 +165,22 @@ class GrindingExpert(ScriptedExpert):
             p = center + scale * np.array([self.rx * np.cos(self.angle),
                                            self.ry * np.sin(self.angle), 0.0])
             r = min(np.hypot(self.rx, self.ry), radius)
-            # Ramp the press in over 0.5 s, like a hand settling into the powder.
-            ramp = min(1.0, (t - self.phase_start) / 0.5)
-            depth = ramp * self.force / self.low["r1"][2]
+            # Settle into the powder like a hand: lower the pestle slowly until the wrist feels
+            # the bowl, then ramp the press in over PRESS_RAMP (a fast press makes the arm hit
+            # the hard bowl: 60-80 N spikes).
+            if self.touch_time is None:
+                self.sink = min(self.sink + SETTLE_SPEED * self.dt, 0.012)
+                pressed = np.linalg.norm(obs["r1.wrench_measured"][:3]) > TOUCH_FORCE
+                if pressed or self.sink >= 0.012:
+                    self.touch_time = t
+                depth = self.sink - 0.004
+            else:
+                ramp = min(1.0, (t - self.touch_time) / PRESS_RAMP)
+                depth = self.sink - 0.004 + ramp * self.force / self.low["r1"][2]
             p[2] = center[2] + bowl_surface_height(r) - FLOOR - depth
             arm.position = tcp(p)
             if t - self.phase_start > self.grind_time:
+                self.touch_time, self.sink = None, 0.0
                 # Bring the hand back onto the pestle before stiffening, so the switch to the
                 # high mode does not press harder.
                 arm.position = p_tcp.copy()
