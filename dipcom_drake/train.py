@@ -75,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="torch device: cpu | cuda | cuda:N [cuda if available, else cpu]")
     ap.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentation [0]")
     ap.add_argument("--val-episodes", type=int, default=1, help="hold out the last K episode ids [1]")
+    ap.add_argument("--include-failed", action="store_true",
+                    help="also train on episodes flagged failed_task (e.g. grinding "
+                         "demonstrations below the 70%% fine mark: complete demonstrations of "
+                         "the behaviour, not broken ones) [off]")
     ap.add_argument("--val-batches", type=int, default=10, help="batches per validation [10]")
     ap.add_argument("--val-every", type=int, default=None, help="validate every N steps [= --save-every]")
     ap.add_argument("--save-every", type=int, default=None, help="checkpoint every N steps [steps / 10]")
@@ -251,18 +255,21 @@ def load_data(args, cfg):
     from dipcom_drake.data.stats import compute_stats, dataset_hash, load_or_compute_stats
 
     with DatasetReader(args.dataset) as reader:
-        ids = reader.select()
+        ids = reader.select(include_failed=args.include_failed)
     k = args.val_episodes
     if k < 0 or (k > 0 and len(ids) <= k):
         raise SystemExit(f"--val-episodes {k}: the dataset has {len(ids)} usable episode(s); "
                          f"need more than {k} (use --val-episodes 0 to train on all)")
     train_ids, val_ids = (ids[:-k], ids[-k:]) if k else (ids, [])
     h = cfg.horizons
-    train_ds = WindowDataset(args.dataset, To=h.To, Tp=h.Tp, episodes=train_ids)
-    val_ds = WindowDataset(args.dataset, To=h.To, Tp=h.Tp, episodes=val_ids) if val_ids else None
+    inc = args.include_failed
+    train_ds = WindowDataset(args.dataset, To=h.To, Tp=h.Tp, episodes=train_ids,
+                             include_failed=inc)
+    val_ds = WindowDataset(args.dataset, To=h.To, Tp=h.Tp, episodes=val_ids,
+                           include_failed=inc) if val_ids else None
     # The normalizer sees the training episodes only (with no split: the cached whole-file stats).
     stats = compute_stats(args.dataset, episodes=train_ids) if val_ids \
-        else load_or_compute_stats(args.dataset)
+        else load_or_compute_stats(args.dataset, include_failed=inc)
     spec = PolicySpec.from_dataset_spec(train_ds.spec, To=h.To, Tp=h.Tp)
     return train_ds, val_ds, stats, spec, dataset_hash(args.dataset), train_ids, val_ids
 
@@ -414,6 +421,7 @@ def main(argv: list[str] | None = None) -> int:
             "policy": args.policy, "preset": preset, "task": spec.task,
             "dataset": os.path.abspath(args.dataset), "dataset_hash": data_hash,
             "train_episodes": train_ids, "val_episodes": val_ids,
+            "include_failed": bool(args.include_failed),
             "step": step, "total_steps": total_steps, "seed": args.seed, "batch_size": cfg.batch_size,
             "world_size": world, "device": str(device), "bf16": args.bf16,
             "ema_decay": cfg.ema_decay, "train_loss": train_loss, "val_loss": val_loss,

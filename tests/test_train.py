@@ -91,6 +91,22 @@ def test_too_many_validation_episodes(dataset, tmp_path):
                     "--preset", "tiny", "--val-episodes", "3", "--no-progress"])
 
 
+def test_failed_episodes_are_left_out_unless_included(tmp_path):
+    spec = DatasetSpec(task="test_task", arms=("r1",), cameras=("wrist",), image_shape=(32, 32))
+    path = make_synthetic_dataset(tmp_path / "flagged.h5", spec, n_episodes=4, T=20, seed=0,
+                                  failed=[1])
+    common = ["--policy", "compact", "--dataset", str(path), "--preset", "tiny", "--batch", "4",
+              "--steps", "1", "--save-every", "1", "--device", "cpu", "--no-progress",
+              "--threads", "1"]
+    assert train.main(common + ["--out", str(tmp_path / "a")]) == 0
+    meta = json.loads((tmp_path / "a" / "last" / "train_meta.json").read_text())
+    assert meta["train_episodes"] == [0, 2] and meta["val_episodes"] == [3]
+    assert meta["include_failed"] is False
+    assert train.main(common + ["--out", str(tmp_path / "b"), "--include-failed"]) == 0
+    meta = json.loads((tmp_path / "b" / "last" / "train_meta.json").read_text())
+    assert meta["train_episodes"] == [0, 1, 2] and meta["include_failed"] is True
+
+
 def test_every_flag_is_documented():
     parser = train.build_parser()
     for action in parser._actions:
