@@ -651,8 +651,11 @@ def fault_table(policies: list[dict], primary: str) -> str | None:
                          d_m, _pct(c_rate, 1), _pct(rate, 1), d_rate])
     if not rows:
         return None
-    return _md_table(["Policy", "faults", f"{primary} clean", f"{primary} faulted", "change",
-                      "success clean", "success faulted", "change [points]"], rows)
+    header = ["Policy", "faults", f"{primary} clean", f"{primary} faulted", "change",
+              "success clean", "success faulted", "change [points]"]
+    if primary == "success":  # the metric columns would repeat the success rate
+        header, rows = header[:2] + header[5:], [row[:2] + row[5:] for row in rows]
+    return _md_table(header, rows)
 
 
 def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
