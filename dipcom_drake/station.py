@@ -49,7 +49,7 @@ from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 from pydrake.common import RandomDistribution
 
 from dipcom_drake.kinematics import (
-    ARM_JOINTS, GRIPPER_URDF, UR5E_URDF, base_transform, make_arm_control_model,
+    GRIPPER_URDF, UR5E_URDF, base_transform, make_arm_control_model,
     rpy_deg_transform, solve_ik,
 )
 from dipcom_drake.scenario import MODELS_DIR, CameraConfig, Scenario

@@ -6,7 +6,7 @@ import copy
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 
 class ScriptedExpertSystem(LeafSystem):
