@@ -43,6 +43,7 @@ Sliding speeds need the bodies' spatial velocities: pass the plant context, or t
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
@@ -475,6 +476,18 @@ def advance_with_visual_updates(simulator, end_time: float, update_visuals,
         simulator.AdvanceTo(t)
         for f in callables:
             f(context)
+
+
+def params_from_dict(cls, params: dict | None, strict: bool = False):
+    """A params dataclass `cls` (all float fields) with its defaults overridden by the keys of
+    ``params`` that name a field; with ``strict`` any other key is an error (task params may
+    hold keys for other parts, e.g. the expert)."""
+    params = dict(params or {})
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(params) - names)
+    if strict and unknown:
+        raise ValueError(f"{cls.__name__}: unknown keys {unknown}")
+    return cls(**{k: float(v) for k, v in params.items() if k in names})
 
 
 class ContactGridSystem(LeafSystem):

@@ -89,7 +89,9 @@ import numpy as np
 from pydrake.geometry import GeometryInstance
 from pydrake.math import RigidTransform
 
-from dipcom_drake.tasks.contact import ContactGridSystem, GridSamples, PlanarGrid
+from dipcom_drake.tasks.contact import (
+    ContactGridSystem, GridSamples, PlanarGrid, params_from_dict,
+)
 from dipcom_drake.tasks.visuals import colored_box
 
 PAPER_RGB = (0.96, 0.96, 0.92)
@@ -159,13 +161,8 @@ class PencilParams:
     @classmethod
     def from_params(cls, params: dict | None, strict: bool = False) -> "PencilParams":
         """The defaults overridden by the keys of ``params`` that name a field; with ``strict``
-        any other key is an error."""
-        params = dict(params or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(params) - names)
-        if strict and unknown:
-            raise ValueError(f"PencilParams: unknown keys {unknown}")
-        return cls(**{k: float(v) for k, v in params.items() if k in names})
+        any other key is an error (:func:`~dipcom_drake.tasks.contact.params_from_dict`)."""
+        return params_from_dict(cls, params, strict)
 
 
 @dataclass(frozen=True)

@@ -108,7 +108,9 @@ import numpy as np
 from pydrake.geometry import GeometryInstance
 from pydrake.math import RigidTransform, RotationMatrix
 
-from dipcom_drake.tasks.contact import ContactGridSystem, GridSamples, PlanarGrid
+from dipcom_drake.tasks.contact import (
+    ContactGridSystem, GridSamples, PlanarGrid, params_from_dict,
+)
 from dipcom_drake.tasks.visuals import colored_box
 
 # Colours of the powder: coarse granules (dark brown) and fine powder (light tan), RGB.
@@ -171,14 +173,8 @@ class PowderParams:
     @classmethod
     def from_params(cls, params: dict | None, strict: bool = False) -> "PowderParams":
         """The defaults overridden by the keys of ``params`` that name a field; with ``strict``
-        any other key is an error (task params may hold keys for other parts, e.g. the
-        expert)."""
-        params = dict(params or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(params) - names)
-        if strict and unknown:
-            raise ValueError(f"PowderParams: unknown keys {unknown}")
-        return cls(**{k: float(v) for k, v in params.items() if k in names})
+        any other key is an error (:func:`~dipcom_drake.tasks.contact.params_from_dict`)."""
+        return params_from_dict(cls, params, strict)
 
 
 @dataclass(frozen=True)
