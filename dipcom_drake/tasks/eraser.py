@@ -21,7 +21,9 @@ from dipcom_drake.assets import PART_DIMENSIONS
 from dipcom_drake.kinematics import rpy_deg_transform
 from dipcom_drake.systems.contact_force import ContactForceMonitor
 from dipcom_drake.tasks.base import Task, connect_contact_inputs, object_body, visual_updater
-from dipcom_drake.tasks.expert import ScriptedExpert, pose_from_obs, tcp_from_tool_tip
+from dipcom_drake.tasks.expert import (
+    ScriptedExpert, pose_from_obs, tcp_from_tool_tip, wrist_force,
+)
 from dipcom_drake.tasks.pencil import (
     PencilMarks, percent_erased_from_images, render_top_down, initial_marks_state,
 )
@@ -172,10 +174,10 @@ class EraserExpert(ScriptedExpert):
                 if arm.position[2] > above[2] + 1e-6:
                     arm.move_toward(above, 0.03, self.dt)
                 else:
-                    force = np.linalg.norm(obs["r1.wrench_measured"][:3])
                     bottom = tcp(np.array([x_right, self.stroke_y, top - CREEP_LIMIT]))
                     arm.move_toward(bottom, CREEP_SPEED, self.dt)
-                    if force > TOUCH_FORCE or arm.position[2] <= bottom[2] + 1e-6:
+                    touching = wrist_force(obs, "r1") > TOUCH_FORCE
+                    if touching or arm.position[2] <= bottom[2] + 1e-6:
                         self.touch_time, self.touch_z = t, arm.position[2]
             else:
                 # Sink the target below the touch height over PRESS_RAMP seconds.

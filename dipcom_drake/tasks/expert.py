@@ -101,6 +101,11 @@ class ScriptedExpert:
         raise NotImplementedError
 
 
+def wrist_force(obs: dict, arm: str) -> float:
+    """Magnitude of the force the arm's wrist F/T sensor reads [N] (what a hand feels)."""
+    return float(np.linalg.norm(obs[f"{arm}.wrench_measured"][:3]))
+
+
 def pose_from_obs(obs: dict, arm: str):
     x = obs[f"{arm}.pose_measured"]
     return x[:3], r6_to_matrix(x[3:9])

@@ -19,7 +19,9 @@ from dipcom_drake.assets import PART_DIMENSIONS
 from dipcom_drake.kinematics import rpy_deg_transform
 from dipcom_drake.systems.contact_force import ContactForceMonitor
 from dipcom_drake.tasks.base import Task, connect_contact_inputs, object_body, visual_updater
-from dipcom_drake.tasks.expert import ScriptedExpert, pose_from_obs, tcp_from_tool_tip
+from dipcom_drake.tasks.expert import (
+    ScriptedExpert, pose_from_obs, tcp_from_tool_tip, wrist_force,
+)
 from dipcom_drake.tasks.powder import PowderBed
 
 FLOOR = PART_DIMENSIONS["mortar_inner_floor_height"]
@@ -170,8 +172,7 @@ class GrindingExpert(ScriptedExpert):
             # the hard bowl: 60-80 N spikes).
             if self.touch_time is None:
                 self.sink = min(self.sink + SETTLE_SPEED * self.dt, 0.012)
-                pressed = np.linalg.norm(obs["r1.wrench_measured"][:3]) > TOUCH_FORCE
-                if pressed or self.sink >= 0.012:
+                if wrist_force(obs, "r1") > TOUCH_FORCE or self.sink >= 0.012:
                     self.touch_time = t
                 depth = self.sink - 0.004
             else:
