@@ -169,7 +169,7 @@ class EraserExpert(ScriptedExpert):
             arm.stiffness = self.low["r1"].copy()  # soft before touching, as a careful hand
             if self.touch_time is None:
                 # Fast to a few mm above the paper, then creep until the wrist feels the touch
-                # (a 4 mm/s touch-down keeps the impact spike of the stiff rubber below ~10 N).
+                # (a CREEP_SPEED touch-down keeps the impact spike of the stiff rubber near 10 N).
                 above = tcp(np.array([x_right, self.stroke_y, top + CREEP_START]))
                 if arm.position[2] > above[2] + 1e-6:
                     arm.move_toward(above, 0.03, self.dt)
