@@ -96,8 +96,9 @@ class StepRecorder:
 
     ``record(simulator, t)`` reads the observations at the current time, then lets the events
     pending at that time run (``AdvancePendingEvents``: the driver computes this step's action
-    from exactly these observations), then reads that action. So row k pairs observation k with
-    the action decided from it, as the dataset schema says.
+    from exactly these observations), then reads that action and the camera images (a frame
+    hold samples in those events). So row k pairs observation k, the frames of time t_k, and
+    the action decided from the observation, as the dataset schema says.
     """
 
     def __init__(self, cell: Cell, record_images: bool):
@@ -150,15 +151,19 @@ class StepRecorder:
         self.times.append(float(episode_time))
         for key, port in self._obs_ports.items():
             self.obs[key].append(np.array(port.Eval(station_context)))
-        for key, port in self._image_ports.items():
-            image = port.Eval(station_context)
-            self.obs[key].append(np.array(image.data[:, :, :3], dtype=np.uint8))
         for key, port in self._signal_ports.items():
             system_context = port.get_system().GetMyContextFromRoot(context)
             self.signals[key].append(np.atleast_1d(np.array(port.Eval(system_context),
                                                             dtype=float)))
         simulator.AdvancePendingEvents()
         context = simulator.get_context()
+        # Images after the events: a camera's frame hold samples at time t in those events, so
+        # read before them it would still hold the frame of t - 1/fps (one camera period older
+        # than the pose and wrench of this row). The scripted driver does not read images.
+        station_context = self._station.GetMyContextFromRoot(context)
+        for key, port in self._image_ports.items():
+            image = port.Eval(station_context)
+            self.obs[key].append(np.array(image.data[:, :, :3], dtype=np.uint8))
         interp_context = self._interpolator.GetMyContextFromRoot(context)
         self.actions.append(np.array(self._interpolator.action_input.Eval(interp_context)))
 

@@ -138,3 +138,21 @@ def test_workers_write_the_same_episodes_as_one_process(tmp_path):
             assert a.episode_attrs(k) == b.episode_attrs(k)
             np.testing.assert_array_equal(a.load_episode(k)["actions"],
                                           b.load_episode(k)["actions"])
+
+
+def test_recorded_frames_are_the_frames_of_their_own_step():
+    """Row k's image is the camera at t_k, as its pose and wrench are (not the frame hold's
+    previous sample, one camera period older): the last row equals a fresh render of the final
+    state, and the arm moves enough between frames that a stale frame would differ."""
+    from dipcom_drake.collect import episode_scenario
+    from dipcom_drake.rollout import run_episode
+
+    scenario = episode_scenario("peg", seed=3, image_size=(48, 64))
+    log = run_episode(scenario, duration=0.5, seed=3)
+    cam = scenario.camera_names[0]
+    frames = log.obs[f"{cam}.rgb"]
+    sensor = log.cell.station.GetSubsystemByName(f"{cam}.camera")
+    fresh = sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(log.context))
+    fresh = np.array(fresh.data[:, :, :3], dtype=np.uint8)
+    assert np.array_equal(frames[-1], fresh)
+    assert not np.array_equal(frames[-2], fresh)
