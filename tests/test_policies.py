@@ -555,3 +555,44 @@ def test_the_controllers_and_the_policies_6d_rotation_agree():
         noisy = matrix_to_r6(R) + rng.normal(0.0, 0.05, 6)  # not orthonormal, as predicted
         np.testing.assert_allclose(r6_to_matrix(noisy), rotation_6d_to_matrix(noisy), atol=1e-9)
         np.testing.assert_allclose(r6_to_matrix(matrix_to_r6(R)), R, atol=1e-12)
+
+
+def test_sensor_fault_augmentation_statistics_and_modes(spec):
+    """Bias is constant over a window and within its bound, noise has the std its uniform law
+    gives, frames repeat at the drop rate, the batch itself is untouched, and only training
+    mode augments."""
+    from dipcom_drake.policies.base import augment_observation
+
+    torch.manual_seed(0)
+    n = 4000
+    samples = fake_samples(spec, 8, seed=1)
+    batch = {k: v.repeat(n // 8, *([1] * (v.dim() - 1))) for k, v in samples.items()}
+    original = {k: v.clone() for k, v in batch.items()}
+    cfg = make_config("dipcom", "tiny", aug_force_bias=6.0)
+    out = augment_observation(batch, cfg, spec.image_keys)
+    delta = (out["observation.wrench"] - batch["observation.wrench"]).reshape(n, spec.To, -1, 2, 3)
+    assert torch.allclose(delta[:, 0], delta[:, -1])  # one bias per sample, over the window
+    assert delta[..., 1, :].abs().max() == 0  # torques untouched
+    assert 5.5 < delta[..., 0, :].abs().max() <= 6.0
+    assert abs(float(delta[:, 0, :, 0, :].std()) - 6.0 / math.sqrt(3)) < 0.15  # U[-6, 6]
+    cfg = make_config("dipcom", "tiny", aug_force_noise=3.0, aug_frame_drop=0.25)
+    out = augment_observation(batch, cfg, spec.image_keys)
+    delta = (out["observation.wrench"] - batch["observation.wrench"]).reshape(n, spec.To, -1, 2, 3)
+    # std uniform in [0, 3] -> E[std^2] = 3, so the pooled std is 3 / sqrt(3) = sqrt(3).
+    assert abs(float(delta[..., 0, :].std()) - math.sqrt(3.0)) < 0.1
+    key = spec.image_keys[0]
+    repeated = (out[key][:, 1] == out[key][:, 0]).flatten(1).all(1).float().mean()
+    assert abs(float(repeated) - 0.25) < 0.03
+    for k, v in batch.items():
+        assert torch.equal(v, original[k]), k
+    # Off by default; a policy augments in train() mode only.
+    assert augment_observation(batch, make_config("dipcom", "tiny"), spec.image_keys) is batch
+    policy = make_policy("dipcom", spec, "tiny", stats_of(samples), aug_force_bias=6.0)
+    obs = policy.eval().prepare_batch(samples)["observation.wrench"]
+    assert torch.equal(obs, policy.prepare_observation(samples)["observation.wrench"])
+    policy.train()
+    assert not torch.equal(policy.prepare_batch(samples)["observation.wrench"], obs)
+    with pytest.raises(ValueError, match="aug_frame_drop"):
+        make_config("dipcom", "tiny", aug_frame_drop=1.5)
+    with pytest.raises(ValueError, match="aug_force_bias"):
+        make_config("dipcom", "tiny", aug_force_bias=-1.0)

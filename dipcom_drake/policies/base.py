@@ -78,6 +78,44 @@ class Policy(abc.ABC):
         raise NotImplementedError(f"{cls.__name__} has no checkpoint")
 
 
+def augment_observation(batch: Mapping[str, Any], config: PolicyConfig,
+                        image_keys: tuple[str, ...]) -> dict[str, Any]:
+    """A copy of a training batch with simulated sensor faults (the torch RNG draws them).
+
+    What a deployed policy meets (``dipcom_drake.faults``), on unnormalized observations:
+    white noise on the F/T reading, std per sample uniform in [0, aug_force_noise] (forces) and
+    [0, aug_torque_noise] (torques), so clean samples stay in the mix; a constant force bias
+    per sample, uniform in [-aug_force_bias, aug_force_bias] on every axis of every arm (an
+    uncalibrated or drifting sensor); and lost camera frames: with probability aug_frame_drop
+    each frame of the window after the first is replaced by the frame before it (a dropped
+    frame delivers the previous one again). The batch's own tensors are not changed.
+    """
+    noise_f, noise_t = config.aug_force_noise, config.aug_torque_noise
+    bias, drop = config.aug_force_bias, config.aug_frame_drop
+    if not (noise_f or noise_t or bias or drop):
+        return batch
+    out = dict(batch)
+    wrench = torch.as_tensor(batch[WRENCH_KEY], dtype=torch.float32)
+    if noise_f or noise_t or bias:
+        B, To, D = wrench.shape
+        w = wrench.reshape(B, To, D // 6, 2, 3).clone()  # (arm, force / torque, xyz)
+        for j, std_max in ((0, noise_f), (1, noise_t)):
+            if std_max:
+                std = std_max * torch.rand(B, 1, 1, 1, device=w.device)
+                w[:, :, :, j] += std * torch.randn(w[:, :, :, j].shape, device=w.device)
+        if bias:
+            w[:, :, :, 0] += bias * (2.0 * torch.rand(B, 1, D // 6, 3, device=w.device) - 1.0)
+        out[WRENCH_KEY] = w.reshape(B, To, D)
+    if drop:
+        for key in image_keys:
+            images = torch.as_tensor(batch[key]).clone()  # (B, To, 3, H, W)
+            for i in range(1, images.shape[1]):
+                lost = torch.rand(images.shape[0], device=images.device) < drop
+                images[lost, i] = images[lost, i - 1]
+            out[key] = images
+    return out
+
+
 def orthonormalize_action_rotations(actions: torch.Tensor, n_arms: int) -> torch.Tensor:
     """Re-orthonormalize each arm's 6-D target rotation in (..., 16 n_arms) actions (new tensor)."""
     a = actions.unflatten(-1, (n_arms, ACTION_DIM_PER_ARM))
@@ -172,7 +210,12 @@ class TorchPolicy(nn.Module, Policy):
         return self.normalizer.normalize_batch(out)
 
     def prepare_batch(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """A training batch: observation (normalized), normalized action and the pad mask."""
+        """A training batch: observation (normalized), normalized action and the pad mask.
+
+        In training mode the observation gets the config's sensor-fault augmentation first
+        (``augment_observation``); in eval mode (validation) it does not."""
+        if self.training:
+            batch = augment_observation(batch, self.config, self.spec.image_keys)
         out = self.prepare_observation(batch)
         device = self.device
         action = torch.as_tensor(batch[ACTION_KEY], device=device, dtype=torch.float32)

@@ -170,6 +170,11 @@ class PolicyConfig:
     small_cnn_channels: tuple[int, ...] = (32, 64, 64, 128, 128)  # widths of the small_cnn layers
     # Observation tokens
     use_wrench: bool = True  # wrench tokens in the observation (False: ablation without F/T)
+    # Sensor-fault augmentation while training (0 = off; see base.augment_observation)
+    aug_force_noise: float = 0.0  # max std [N] of white noise on each force axis (per sample U[0, max])
+    aug_torque_noise: float = 0.0  # max std [N m] of white noise on each torque axis
+    aug_force_bias: float = 0.0  # per-sample force bias [N], U[-b, b] per axis (a drifting F/T)
+    aug_frame_drop: float = 0.0  # probability that a window's frame repeats the one before (a lost frame)
     # Transformer
     d_model: int = 256  # token width
     n_heads: int = 4  # attention heads
@@ -222,6 +227,12 @@ class PolicyConfig:
             )
         if self.lr <= 0 or self.warmup_steps < 0 or self.batch_size < 1 or self.train_steps < 1:
             raise ValueError("lr > 0, warmup_steps >= 0, batch_size >= 1, train_steps >= 1 required")
+        for name in ("aug_force_noise", "aug_torque_noise", "aug_force_bias"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v < float("inf")):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if not 0.0 <= self.aug_frame_drop <= 1.0:
+            raise ValueError(f"aug_frame_drop is a probability in [0, 1], got {self.aug_frame_drop}")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must be in (0, 1) or None, got {self.ema_decay}")
 
