@@ -88,6 +88,9 @@ controller:
   max_rotational_stiffness: 400.0
   stiffness_rate_limit: 8.0
   damping_ratio: 1.0
+  # Damp the deviation from the moving target, not the tcp's own motion: a soft (300 N/m) arm
+  # then drives the pressed pestle on its circles (README "Controller", tasks/powder.py).
+  damping_reference: error
   inertia_refresh_steps: 5
   max_force: 60.0
   max_torque: 10.0

@@ -170,6 +170,14 @@ class ControllerConfig:
     stiffness_rate_limit: float = 8.0
     # Damping ratio used to derive damping from stiffness and task-space inertia.
     damping_ratio: float = 1.0
+    # What the damping acts on: "twist" (-D V, the tcp's own twist: a moving target is
+    # resisted too) or "error" (D (V_d - V), the twist error against the target's own motion:
+    # the arm tracks a moving target and only deviations are damped, like the mass-spring-damper
+    # on the pose error of the paper's compliance controller).
+    damping_reference: str = "twist"
+    # "error" only: the target twist is clipped to these speeds [m/s], [rad/s].
+    max_target_speed: float = 0.5
+    max_target_angular_speed: float = 2.0
     # The task-space inertia (for damping) is refreshed every this many control steps.
     inertia_refresh_steps: int = 5
     # Saturation of the commanded wrench: force [N], torque [N m].
@@ -355,6 +363,10 @@ def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
         _require(cam.fps > 0, where, f"{key}.fps must be > 0")
     _require(c.period > 0 and c.action_rate > 0, where, "controller period and rate must be > 0")
     _require(c.max_force > 0 and c.max_torque > 0, where, "controller saturation must be > 0")
+    _require(c.damping_reference in ("twist", "error"), where,
+             f"controller.damping_reference must be 'twist' or 'error', got {c.damping_reference!r}")
+    _require(c.max_target_speed > 0 and c.max_target_angular_speed > 0, where,
+             "controller.max_target_speed and max_target_angular_speed must be > 0")
     _require(s.task_config.episode_duration > 0, where, "task_config.episode_duration must be > 0")
     ws = s.wrench_sensor
     _require(ws.force_noise_std >= 0 and ws.torque_noise_std >= 0, where,

@@ -152,3 +152,62 @@ def test_stiffness_is_clamped_and_torque_within_limits():
     tau = controller.actuation_output.Eval(context)
     limits = np.array([150, 150, 150, 28, 28, 28.0])
     assert np.all(np.abs(tau) <= limits + 1e-9)
+
+
+def _tracking_lag(damping_reference, speed=0.05, duration=1.2, stiffness=300.0):
+    """How far the tcp trails a target moving at `speed` along world x [m], and the lag the
+    "twist" law predicts, D v / K with D = 2 sqrt(K Lambda_xx)."""
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    scenario = load_scenario(TASK)
+    scenario.controller.damping_reference = damping_reference
+    action = initial_action(scenario)
+    action[10:13] = stiffness
+    action[13:16] = 150.0
+    moved = action.copy()
+    moved[0] += speed * duration
+    ramp = PiecewisePolynomial.FirstOrderHold([0.2, 0.2 + duration],
+                                              np.column_stack([action, moved]))
+
+    def source(builder, cell):
+        return builder.AddNamedSystem("test_ramp", TrajectorySource(ramp)).get_output_port()
+
+    cell = build_cell(scenario, cameras=False, action_source=source, task_systems=False)
+    simulator = Simulator(cell.diagram)
+    context = simulator.get_mutable_context()
+    simulator.Initialize()
+    t_end = 0.2 + duration
+    simulator.AdvanceTo(t_end)
+    controller = cell.systems["r1.controller"]
+    state = controller.GetMyContextFromRoot(context).get_discrete_state_vector().value()
+    from dipcom_drake.systems.impedance_controller import _SLICES
+
+    target_x = state[_SLICES["target"]][0]
+    lambda_x = state[_SLICES["lambda"]][3]  # [angular; linear] order
+    predicted = 2.0 * np.sqrt(stiffness * lambda_x) * speed / stiffness
+    return target_x - _tcp_position(cell, context)[0], predicted
+
+
+def test_error_damping_tracks_a_moving_target_twist_damping_trails_it():
+    """At 300 N/m a target moving at 5 cm/s: damping the tcp's own twist leaves the tcp D v / K
+    behind (the damping force needs a spring force to balance it); damping the twist error
+    leaves it on the target, but for the UR5e model's joint damping (0.5-1 N m s/rad, not
+    compensated: about 2 mm here against 22 mm)."""
+    lag_twist, predicted = _tracking_lag("twist")
+    lag_error, _ = _tracking_lag("error")
+    assert lag_twist == pytest.approx(predicted, rel=0.2)
+    assert predicted > 0.005
+    assert abs(lag_error) < 0.15 * lag_twist
+
+
+def test_target_twist_is_the_targets_motion_clipped():
+    controller, q0, action, scenario = _controller_alone()
+    previous = action[:9].copy()
+    moved = previous.copy()
+    moved[:3] += [1e-4, 0.0, -2e-4]  # 0.1 and -0.2 m/s over 1 ms
+    twist = controller.target_twist(previous, moved)
+    np.testing.assert_allclose(twist, [0, 0, 0, 0.1, 0.0, -0.2], atol=1e-9)
+    moved[:3] = previous[:3] + [0.01, 0.0, 0.0]  # 10 m/s: clipped to max_target_speed
+    twist = controller.target_twist(previous, moved)
+    assert np.linalg.norm(twist[3:]) == pytest.approx(scenario.controller.max_target_speed)

@@ -227,12 +227,12 @@ def test_powder_metric_on_constructed_states():
 
 
 def test_scripted_expert_reaches_the_demonstrations_level():
-    # 80 s, 5 s of circles then 2 s lifted to look: 57 s of grinding, on the 6.5 mm circles at
-    # 0.045 m/s that the 300 N/m arm drives the pestle on (powder module docstring).
-    expert = scripted_grinding(15.0, 0.045, circle_radius=0.0065)
+    # 80 s, 5 s of circles then 2 s lifted to look: 57 s of grinding on 12 mm circles at
+    # 0.1 m/s, the motion k is calibrated on (powder module docstring).
+    expert = scripted_grinding(15.0, 0.1)
     assert 70.0 <= expert <= 85.0
     assert scripted_grinding(15.0, 0.0, duration=20.0) == 0.0     # pressing without moving
-    assert scripted_grinding(2.0, 0.045, circle_radius=0.0065) < 8.0  # moving, not pressing
+    assert scripted_grinding(2.0, 0.1) < 8.0                      # moving, not pressing
 
 
 # ---------------------------------------------------------------------------------------

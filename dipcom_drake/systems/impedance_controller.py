@@ -38,7 +38,7 @@ class CartesianImpedanceController(LeafSystem):
 
         e   = [ p_d - p ;  log(R_d R^T) ]             pose error, world axes   (6)
         V   = J v                                       tcp twist, [v ; w]        (6)
-        F   = sat( K e - D V )                          commanded tcp wrench      (6)
+        F   = sat( K e - D (V - V_d) )                  commanded tcp wrench      (6)
         tau = J^T F + g(q) + (I - J^T Jbar^T) (Kn (q_rest - q) - Dn v)
         tau = clamp(tau, -tau_max, tau_max)
 
@@ -50,6 +50,11 @@ class CartesianImpedanceController(LeafSystem):
     * Stiffness is clamped to the scenario bounds (``stiffness_clamped`` counts clamped inputs)
       and rate limited (``stiffness_rate_limit`` x max stiffness per second), so a mode switch of
       the demonstrators ramps in tens of milliseconds instead of jumping.
+    * V_d, the target's twist, depends on ``damping_reference``: "twist" (the default) damps
+      the tcp's own motion, V_d = 0; "error" damps only the deviation from a moving target:
+      V_d is the change of the (interpolated) target over the last control period, clipped to
+      ``max_target_speed`` / ``max_target_angular_speed`` (0 on a step whose target was
+      rejected). At rest both are the same law.
     * F is saturated to ``max_force`` / ``max_torque`` by norm (``wrench_saturated`` counts).
     * g(q) is the gravity torque of the arm, gripper and held payload from the arm's control model.
     * Jbar = M^-1 J^T Lambda; the posture term acts only in the null space (empty for a 6-joint
@@ -76,6 +81,9 @@ class CartesianImpedanceController(LeafSystem):
         self._tau_max = np.asarray(control_model.effort_limits, dtype=float)
         self._q_rest = np.asarray(q_rest, dtype=float)
         self._refresh_steps = max(1, int(config.inertia_refresh_steps))
+        self._track_target = config.damping_reference == "error"
+        self._v_max = float(config.max_target_speed)
+        self._w_max = float(config.max_target_angular_speed)
 
         self.target_input = self.DeclareVectorInputPort("target_pose", 9)
         self.stiffness_input = self.DeclareVectorInputPort("stiffness", 6)
@@ -113,8 +121,11 @@ class CartesianImpedanceController(LeafSystem):
         k_prev = x[_SLICES["stiffness"]].copy()
 
         new_target = self.target_input.Eval(context)
+        target_twist = None
         if np.all(np.isfinite(new_target)) and new_target[3:6] @ new_target[3:6] > 1e-12 \
                 and new_target[6:9] @ new_target[6:9] > 1e-12:
+            if self._track_target and x[_SLICES["step"]][0] > 0:
+                target_twist = self.target_twist(x[_SLICES["target"]], new_target)
             x[_SLICES["target"]] = new_target
         else:
             events[0] += 1
@@ -134,7 +145,7 @@ class CartesianImpedanceController(LeafSystem):
         q, v = state[:6], state[6:]
         refresh = x[_SLICES["step"]][0] % self._refresh_steps == 0 or x[_SLICES["lambda"]][0] < 0
         tau, wrench, saturated, lambda_diag = self.compute_torque(
-            q, v, target, k, None if refresh else x[_SLICES["lambda"]])
+            q, v, target, k, None if refresh else x[_SLICES["lambda"]], target_twist)
         x[_SLICES["lambda"]] = lambda_diag
         if saturated:
             events[3] += 1
@@ -149,8 +160,21 @@ class CartesianImpedanceController(LeafSystem):
         x[_SLICES["step"]] += 1
         discrete_state.get_mutable_vector().SetFromVector(x)
 
-    def compute_torque(self, q, v, target9: np.ndarray, k: np.ndarray, lambda_diag=None):
-        """The control law above for one state.
+    def target_twist(self, previous9: np.ndarray, target9: np.ndarray) -> np.ndarray:
+        """V_d = [w_d; v_d] of a target that moved from `previous9` to `target9` in one control
+        period, world axes, clipped by norm to the maximum target speeds."""
+        w = rotation_log(r6_to_matrix(target9[3:9]) @ r6_to_matrix(previous9[3:9]).T)
+        w = w / self._period
+        v = (target9[:3] - previous9[:3]) / self._period
+        for vec, limit in ((w, self._w_max), (v, self._v_max)):
+            n = math.sqrt(vec @ vec)
+            if n > limit:
+                vec *= limit / n
+        return np.concatenate((w, v))
+
+    def compute_torque(self, q, v, target9: np.ndarray, k: np.ndarray, lambda_diag=None,
+                       target_twist=None):
+        """The control law above for one state; `target_twist` is V_d ([w; v], None = 0).
 
         `lambda_diag` is the cached diagonal of the task-space inertia; None recomputes it (and
         then applies the null-space posture term, which needs the full inertia).
@@ -159,6 +183,8 @@ class CartesianImpedanceController(LeafSystem):
         R_d = r6_to_matrix(target9[3:9])
         err = np.concatenate((rotation_log(R_d @ R.T), target9[:3] - p))
         twist = J @ v
+        if target_twist is not None:
+            twist = twist - target_twist
         k_al = np.concatenate((k[3:], k[:3]))  # stiffness in [angular; linear] order
         Lambda = None
         if lambda_diag is None:

@@ -96,7 +96,7 @@ class GrindingExpert(ScriptedExpert):
     Styles, like three demonstrators:
       0: clockwise circles, radius 12 mm, ~16 N, 9 s of grinding per cycle;
       1: counter-clockwise circles, radius 10 mm, ~16 N, 9 s;
-      2: clockwise ellipses 15 x 9 mm, ~17 N, 10 s.
+      2: clockwise ellipses 14 x 9 mm, ~15 N, 10 s.
     Stiffness: high while moving freely and lifted, low while pressing in the powder (the
     paper's Table I modes). The press depth is the desired force over the low z stiffness: the
     target goes that far below the powder, the compliance does the rest.
@@ -107,7 +107,7 @@ class GrindingExpert(ScriptedExpert):
     STYLES = (
         dict(direction=-1.0, rx=0.012, ry=0.012, force=16.0, grind_time=9.0),
         dict(direction=1.0, rx=0.010, ry=0.010, force=16.0, grind_time=9.0),
-        dict(direction=-1.0, rx=0.015, ry=0.009, force=17.0, grind_time=10.0),
+        dict(direction=-1.0, rx=0.014, ry=0.009, force=15.0, grind_time=10.0),
     )
 
     def __init__(self, scenario, style, seed, dt):
@@ -163,21 +163,24 @@ class GrindingExpert(ScriptedExpert):
             if t - self.phase_start > 0.5:
                 self.lead = float(np.clip(self.lead + 2.0 * (radius - r_seen) * self.dt,
                                           0.0, MAX_LEAD))
-            scale = (radius + self.lead) / radius
-            p = center + scale * np.array([self.rx * np.cos(self.angle),
-                                           self.ry * np.sin(self.angle), 0.0])
             r = min(np.hypot(self.rx, self.ry), radius)
             # Settle into the powder like a hand: lower the pestle slowly until the wrist feels
             # the bowl, then ramp the press in over PRESS_RAMP (a fast press makes the arm hit
-            # the hard bowl: 60-80 N spikes).
+            # the hard bowl: 60-80 N spikes). The lead ramps in with the press: it is there to
+            # beat the friction of the pressed pestle, and put in at once it throws the pestle
+            # against the bowl wall (a 27 mm jump of the target: 50-60 N).
             if self.touch_time is None:
                 self.sink = min(self.sink + SETTLE_SPEED * self.dt, 0.012)
                 if wrist_force(obs, "r1") > TOUCH_FORCE or self.sink >= 0.012:
                     self.touch_time = t
                 depth = self.sink - 0.004
+                ramp = 0.0
             else:
                 ramp = min(1.0, (t - self.touch_time) / PRESS_RAMP)
                 depth = self.sink - 0.004 + ramp * self.force / self.low["r1"][2]
+            scale = (radius + ramp * self.lead) / radius
+            p = center + scale * np.array([self.rx * np.cos(self.angle),
+                                           self.ry * np.sin(self.angle), 0.0])
             p[2] = center[2] + bowl_surface_height(r) - FLOOR - depth
             arm.position = tcp(p)
             if t - self.phase_start > self.grind_time:

@@ -22,7 +22,7 @@ strength AND slides over them::
     p   local hydroelastic pressure between pestle and mortar [Pa]
     v   local sliding speed of the pestle on the mortar [m/s]
     <>  mean over the cell's area (points of the cell outside the contact add 0)
-    k   grind_rate                 = 0.11    [Pa^-a (m/s)^-b s^-1]
+    k   grind_rate                 = 0.045   [Pa^-a (m/s)^-b s^-1]
     p0  grind_pressure_threshold   = 2.5e5   [Pa]
     a   grind_pressure_exponent    = 0.5
     b   grind_speed_exponent       = 1.0
@@ -55,16 +55,20 @@ f)/dt, f the fine fraction, first measured at k = 0.045 (r is proportional to k)
     r [1/s] (k = 0.045)  0.00015  0.0011   0.0165  0.0271  0.0372
     r / r(15)             0.006    0.039    0.61    1.0     1.37
 
-With the bed well stirred f = 1 - exp(-r T) after T seconds of grinding. k was first chosen
-(0.045) so that this idealised motion for the paper's demonstrations (80 s episodes, about 57 s
-of circles) gave their 77 % fine. The arm cannot drive the pestle like that: at the paper's
-low stiffness (300 N/m) the bowl centres the pressed pestle (its slope pushes back with about
-F / 28 mm = 550 N/m), friction (7.5 N) and the controller's damping take the rest, and the
-scripted demonstrators' pestle runs on 6-7 mm circles at 0.045 m/s (measured, style 0, seed
-1000). With k = 0.045 they reached 45 % (SD 4, 2 rollouts); k = 0.11 (x 2.44) makes the
-demonstrators, the stand-ins for the paper's humans, grind as those did. The ratios in the
-table are unchanged: pressing half as hard grinds at about 40 % of the rate, the pestle's
-weight alone (2 N) at 4 %, pressing without moving not at all.
+With the bed well stirred f = 1 - exp(-r T) after T seconds of grinding. k = 0.045 is chosen
+so that this idealised motion for the paper's demonstrations (80 s episodes, about 57 s of
+circles) gives their 77 % fine. The arm drives the pestle close to that motion only if its
+damping acts on the deviation from the moving target (``controller.damping_reference:
+error``, the grinding scenario's setting): with damping on the tcp's own twist (the other
+tasks' setting), at the paper's low stiffness (300 N/m) the bowl centres the pressed pestle
+(its slope pushes back with about F / 28 mm = 550 N/m), friction (7.5 N) and the damping take
+the rest, and the demonstrators' pestle ran on 6-7 mm circles at 0.045 m/s (measured, style 0,
+seed 1000), reaching 45 % at this k. Session 2 compensated that with k = 0.11; with the error
+damping the same demonstrators reach 76-81 % at k = 0.045 (styles 0 and 2, seed 1000: 78.4 and
+81.0 %; the 10-seed benchmark is in ``benchmarks/demonstrators/grinding/``), and 30 s of style
+0 grinds 72 % at k = 0.11 under error damping against 40 % under twist damping. The ratios in
+the table are the law's own: pressing half as hard grinds at about 40 % of the rate, the
+pestle's weight alone (2 N) at 4 %, pressing without moving not at all.
 
 p0 and a trade the two ends: a lower p0 or a smaller a flattens the 10-20 N spread but grinds
 under a resting pestle (p0 = 1.5e5: 9 % at 2 N with the idealised motion). The threshold scales
@@ -133,7 +137,7 @@ class PowderParams:
     # Fine fraction at t = 0 (0 to 1).
     initial_fine_fraction: float = 0.0
     # k of the comminution law [Pa^-a (m/s)^-b s^-1].
-    grind_rate: float = 0.11
+    grind_rate: float = 0.045
     # p0: pressure below which granules do not break [Pa].
     grind_pressure_threshold: float = 2.5e5
     # a: exponent of the pressure excess.
