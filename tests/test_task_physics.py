@@ -489,7 +489,6 @@ def test_pencil_marks_erase_under_a_sliding_box():
 def test_powder_visuals_change_the_rendered_image():
     scene = build_scene(box_xy=(0.12, 0.0), task="powder", camera=True)
     bed = scene["system"]
-    params = bed.params
     context = scene["context"]
     before = rendered(scene)
     bed_context = bed.GetMyMutableContextFromRoot(context)
