@@ -125,8 +125,11 @@ class GrindingExpert(ScriptedExpert):
         self.angle = r.uniform(0, 2 * np.pi)
         self.cycles = 0
         self.touch_time, self.sink = None, 0.0  # settling into the powder (grind phase)
-        # Initial lead of the target ahead of the pestle: friction (mu ~ 0.5) over stiffness.
-        self.lead = 0.5 * self.force / self.low["r1"][0]
+        # Initial lead of the target outside the pestle's circle, adapted while grinding: a
+        # quarter of the press force over the stiffness (with the error-damped controller the
+        # arm needs no more to drag the pestle; half of it made the pestle ride up the wall,
+        # 40 N peaks on the 14 mm ellipse).
+        self.lead = 0.25 * self.force / self.low["r1"][0]
 
 
 
