@@ -214,7 +214,8 @@ class RolloutJob:
 
 def run_rollout(job: RolloutJob) -> dict:
     """Simulates one rollout; returns a picklable record (metrics, forces, events, timing)."""
-    from dipcom_drake.rollout import chunk_latencies, expert_action_source, run_episode
+    from dipcom_drake.rollout import (chunk_latencies, expert_action_source, needs_frame_hold,
+                                      run_episode)
 
     scenario = rollout_scenario(job.task, job.policy, job.seed, job.video_camera)
     faults = None
@@ -249,8 +250,8 @@ def run_rollout(job: RolloutJob) -> dict:
                       record_images=job.video_path is not None, meshcat=meshcat,
                       style=job.style, seed=job.seed, policy_name=job.policy.label,
                       safety=safety,
-                      # A learned policy reads a few frames per chunk: render only those.
-                      frame_hold=not (job.policy.kind == "learned" and job.video_path is None))
+                      frame_hold=needs_frame_hold(job.policy.kind == "learned",
+                                                  job.video_path is not None))
     if job.video_path is not None:
         write_video(log.obs[f"{job.video_camera}.rgb"], Path(job.video_path),
                     scenario.controller.action_rate)

@@ -207,6 +207,15 @@ def record_steps(simulator: Simulator, cell: Cell, recorder: StepRecorder, steps
             progress(k, steps)
 
 
+def needs_frame_hold(learned: bool, records_video: bool) -> bool:
+    """Whether an episode's cameras need their 30 Hz frame holds (``make_station(frame_hold=)``).
+
+    A learned policy without a recorded video reads only the To frames before each query, so
+    its cameras render on demand (``frame_hold=False``); the scripted demonstrators, recording
+    and video keep the holds."""
+    return not (learned and not records_video)
+
+
 def run_episode(scenario: Scenario, action_source=None, duration: float | None = None,
                 cameras: bool = True, record_images: bool = True, meshcat=None,
                 progress=None, style: int = 0, seed: int | None = None,

@@ -143,7 +143,7 @@ def main(argv=None) -> int:
         print(f"wrote {args.graphviz}")
         return 0
 
-    from dipcom_drake.rollout import run_episode, summary
+    from dipcom_drake.rollout import needs_frame_hold, run_episode, summary
 
     meshcat = None
     if not args.no_meshcat or args.record_html is not None:
@@ -165,8 +165,7 @@ def main(argv=None) -> int:
                       record_images=args.video is not None, meshcat=meshcat,
                       progress=(lambda k, n: bar.update(1)) if bar else None,
                       style=args.style, seed=seed, policy_name=args.policy, safety=safety,
-                      # A learned policy reads a few frames per chunk: render only those.
-                      frame_hold=not (learned and args.video is None))
+                      frame_hold=needs_frame_hold(learned, args.video is not None))
     if bar:
         bar.close()
     result = summary(log)
