@@ -160,7 +160,6 @@ class StepRecorder:
         # Images after the events: a camera's frame hold samples at time t in those events, so
         # read before them it would still hold the frame of t - 1/fps (one camera period older
         # than the pose and wrench of this row). The scripted driver does not read images.
-        station_context = self._station.GetMyContextFromRoot(context)
         for key, port in self._image_ports.items():
             image = port.Eval(station_context)
             self.obs[key].append(np.array(image.data[:, :, :3], dtype=np.uint8))

@@ -95,8 +95,8 @@ def augment_observation(batch: Mapping[str, Any], config: PolicyConfig,
     if not (noise_f or noise_t or bias or drop):
         return batch
     out = dict(batch)
-    wrench = torch.as_tensor(batch[WRENCH_KEY], dtype=torch.float32)
     if noise_f or noise_t or bias:
+        wrench = torch.as_tensor(batch[WRENCH_KEY], dtype=torch.float32)
         B, To, D = wrench.shape
         w = wrench.reshape(B, To, D // 6, 2, 3).clone()  # (arm, force / torque, xyz)
         for j, std_max in ((0, noise_f), (1, noise_t)):

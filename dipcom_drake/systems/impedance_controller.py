@@ -121,11 +121,11 @@ class CartesianImpedanceController(LeafSystem):
         k_prev = x[_SLICES["stiffness"]].copy()
 
         new_target = self.target_input.Eval(context)
-        target_twist = None
+        previous_target = None  # for V_d ("error" damping); None: V_d = 0
         if np.all(np.isfinite(new_target)) and new_target[3:6] @ new_target[3:6] > 1e-12 \
                 and new_target[6:9] @ new_target[6:9] > 1e-12:
             if self._track_target and x[_SLICES["step"]][0] > 0:
-                target_twist = self.target_twist(x[_SLICES["target"]], new_target)
+                previous_target = x[_SLICES["target"]].copy()
             x[_SLICES["target"]] = new_target
         else:
             events[0] += 1
@@ -145,7 +145,7 @@ class CartesianImpedanceController(LeafSystem):
         q, v = state[:6], state[6:]
         refresh = x[_SLICES["step"]][0] % self._refresh_steps == 0 or x[_SLICES["lambda"]][0] < 0
         tau, wrench, saturated, lambda_diag = self.compute_torque(
-            q, v, target, k, None if refresh else x[_SLICES["lambda"]], target_twist)
+            q, v, target, k, None if refresh else x[_SLICES["lambda"]], previous_target)
         x[_SLICES["lambda"]] = lambda_diag
         if saturated:
             events[3] += 1
@@ -160,10 +160,13 @@ class CartesianImpedanceController(LeafSystem):
         x[_SLICES["step"]] += 1
         discrete_state.get_mutable_vector().SetFromVector(x)
 
-    def target_twist(self, previous9: np.ndarray, target9: np.ndarray) -> np.ndarray:
+    def target_twist(self, previous9: np.ndarray, target9: np.ndarray, R_d=None) -> np.ndarray:
         """V_d = [w_d; v_d] of a target that moved from `previous9` to `target9` in one control
-        period, world axes, clipped by norm to the maximum target speeds."""
-        w = rotation_log(r6_to_matrix(target9[3:9]) @ r6_to_matrix(previous9[3:9]).T)
+        period, world axes, clipped by norm to the maximum target speeds. `R_d`: the rotation
+        matrix of `target9` when the caller has it."""
+        if R_d is None:
+            R_d = r6_to_matrix(target9[3:9])
+        w = rotation_log(R_d @ r6_to_matrix(previous9[3:9]).T)
         w = w / self._period
         v = (target9[:3] - previous9[:3]) / self._period
         for vec, limit in ((w, self._w_max), (v, self._v_max)):
@@ -173,8 +176,9 @@ class CartesianImpedanceController(LeafSystem):
         return np.concatenate((w, v))
 
     def compute_torque(self, q, v, target9: np.ndarray, k: np.ndarray, lambda_diag=None,
-                       target_twist=None):
-        """The control law above for one state; `target_twist` is V_d ([w; v], None = 0).
+                       previous_target9=None):
+        """The control law above for one state; V_d comes from the step `previous_target9` ->
+        `target9` (None: V_d = 0).
 
         `lambda_diag` is the cached diagonal of the task-space inertia; None recomputes it (and
         then applies the null-space posture term, which needs the full inertia).
@@ -183,8 +187,8 @@ class CartesianImpedanceController(LeafSystem):
         R_d = r6_to_matrix(target9[3:9])
         err = np.concatenate((rotation_log(R_d @ R.T), target9[:3] - p))
         twist = J @ v
-        if target_twist is not None:
-            twist = twist - target_twist
+        if previous_target9 is not None:
+            twist = twist - self.target_twist(previous_target9, target9, R_d)
         k_al = np.concatenate((k[3:], k[:3]))  # stiffness in [angular; linear] order
         Lambda = None
         if lambda_diag is None:
