@@ -4,6 +4,8 @@
     python -m dipcom_drake.collect --task peg --episodes 6 --out /tmp/peg.h5 --workers 2 \\
         --image-size 64 64 --duration 10
     python -m dipcom_drake.collect --task peg --out outputs/peg.h5 --resume
+    python -m dipcom_drake.collect --task peg --out outputs/peg.h5 --engine ray \\
+        --ray-address HEAD:6379
 
 Episode k of a collection with base seed S runs the task's scripted demonstrator in style
 k % num_styles with seed S + k, from a start that ``TASKS[task].randomize(scenario, S + k)``
@@ -14,20 +16,25 @@ killing the process loses at most the episodes not yet written) with its style, 
 run failed the task are kept, with success = False and the flag ``failed_task``.
 
 Episodes are written in index order, so a file always holds episodes 0..m-1 and ``--resume``
-continues with episode m. Only the active arms of the scenario go into the dataset.
+continues with episode m. Only the active arms of the scenario go into the dataset. Episodes
+run on the local engine (``--workers`` processes) or as Ray tasks (``--engine ray``, see
+dipcom_drake.engine); one that finishes early waits for those before it, and a failed one is
+reported with its seed and run once more.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import multiprocessing
 import os
-import signal
 import sys
 import time
 
 from dipcom_drake.data import DatasetError, DatasetReader, DatasetWriter
+from dipcom_drake.engine import (
+    EngineError, EngineOptions, add_engine_arguments, engine_options, engine_session,
+    in_job_order, run_jobs,
+)
 from dipcom_drake.recording import (
     dataset_spec, episode_attrs, episode_from_log, episode_scenario, with_image_size,
 )
@@ -89,32 +96,8 @@ def format_summary(s: dict) -> str:
             f"{s['wall_s']:.1f} s")
 
 
-def _worker_init() -> None:
-    """Worker processes die with the parent (a killed collect leaves no orphans behind)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    try:
-        import ctypes
-
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-    except (OSError, AttributeError):  # not Linux: workers end when they find the pipe closed
-        pass
-
-
-def _results(jobs: list[EpisodeJob], workers: int):
-    """run_job over `jobs`, yielded in job order; in `workers` spawned processes when > 1."""
-    if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            yield run_job(job)
-        return
-    context = multiprocessing.get_context("spawn")  # each worker builds its own diagram
-    pool = context.Pool(min(workers, len(jobs)), initializer=_worker_init)
-    try:
-        yield from pool.imap(run_job, jobs, chunksize=1)
-        pool.close()
-    finally:
-        pool.terminate()
-        pool.join()
+def describe_job(job: EpisodeJob) -> str:
+    return f"episode {job.index} (seed {job.seed}, style {job.style})"
 
 
 # The collection --------------------------------------------------------------------------------
@@ -141,8 +124,11 @@ def _check_existing(writer: DatasetWriter, task: str, base_seed: int) -> None:
 def collect(task: str, episodes: int, out: str, workers: int = 1, seed: int = 0,
             resume: bool = False, overwrite: bool = False, duration: float | None = None,
             image_size: tuple[int, int] | None = None, images: bool = True,
-            progress: bool = True) -> list[dict]:
-    """Collects episodes 0..episodes-1 into `out`; returns the summaries of those it ran."""
+            progress: bool = True, engine: EngineOptions | None = None) -> list[dict]:
+    """Collects episodes 0..episodes-1 into `out`; returns the summaries of those it ran.
+    `engine` says where the episodes run (default: the local engine with `workers`
+    processes); they are committed in index order whatever order they finish in."""
+    engine = engine or EngineOptions(workers=workers)
     try:
         from tqdm import tqdm
     except ImportError:  # pragma: no cover
@@ -157,6 +143,13 @@ def collect(task: str, episodes: int, out: str, workers: int = 1, seed: int = 0,
             raise DatasetError(out, f"cannot create the output folder {folder} ({e})") from None
     if os.path.exists(out) and not (resume or overwrite):
         raise DatasetError(out, "exists; pass --resume to continue it or --overwrite to replace it")
+    with engine_session(engine):  # connects to Ray (or fails) before the file is made
+        return _collect(task, episodes, out, seed, resume, duration, image_size, images,
+                        progress, engine, spec, tqdm)
+
+
+def _collect(task, episodes, out, seed, resume, duration, image_size, images, progress, engine,
+             spec, tqdm) -> list[dict]:
     writer = DatasetWriter(out, spec, mode="a" if resume else "w")
     summaries = []
     try:
@@ -167,16 +160,25 @@ def collect(task: str, episodes: int, out: str, workers: int = 1, seed: int = 0,
         if progress and tqdm is not None:
             bar = tqdm(total=episodes, initial=writer.n_episodes, unit="episode",
                        desc=f"collect {task}", file=sys.stderr, dynamic_ncols=True)
+        def warn(line):  # failures go to stderr, above the bar
+            (bar.write if bar is not None else print)(line, file=sys.stderr)
+
         say = (bar.write if bar is not None else print) if progress else (lambda line: None)
         if not todo:
             say(f"{out} already holds {writer.n_episodes} episodes (asked for {episodes})")
-        for result in _results(todo, workers):
+
+        def counted(results):  # the bar counts episodes as they finish, in any order
+            for index, result in results:
+                if bar is not None:
+                    bar.update(1)
+                yield index, result
+
+        finished = run_jobs(run_job, todo, engine, describe=describe_job, say=warn)
+        for _, result in in_job_order(counted(finished)):  # the file holds episodes 0..m-1
             index = writer.write_episode(result["episode"], result["attrs"])
             assert index == result["index"], (index, result["index"])
             summaries.append(result["summary"])
             say(format_summary(result["summary"]))
-            if bar is not None:
-                bar.update(1)
         if bar is not None:
             bar.close()
     finally:
@@ -193,7 +195,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         + ", ".join(f"{t} {n}" for t, n in DEFAULT_EPISODES.items()) + ")")
     p.add_argument("--out", required=True, help="dataset file to write (.h5)")
     p.add_argument("--workers", type=int, default=1,
-                   help="episodes simulated in parallel, each in its own process (default 1)")
+                   help="local engine: episodes simulated in parallel, each in its own process "
+                        "(default 1)")
+    add_engine_arguments(p)
     p.add_argument("--seed", type=int, default=0,
                    help="base seed S: episode k uses seed S + k (default 0)")
     p.add_argument("--resume", action="store_true",
@@ -215,6 +219,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--duration must be > 0")
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
+    if args.ray_address is not None and args.engine != "ray":
+        p.error(f"--ray-address {args.ray_address}: needs --engine ray")
     return args
 
 
@@ -223,8 +229,9 @@ def main(argv=None) -> int:
     try:
         collect(args.task, args.episodes, args.out, workers=args.workers, seed=args.seed,
                 resume=args.resume, overwrite=args.overwrite, duration=args.duration,
-                image_size=args.image_size, images=not args.no_images)
-    except (DatasetError, ScenarioError) as e:
+                image_size=args.image_size, images=not args.no_images,
+                engine=engine_options(args))
+    except (DatasetError, ScenarioError, EngineError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

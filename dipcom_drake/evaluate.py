@@ -5,6 +5,8 @@
     python -m dipcom_drake.evaluate --all-tasks --demos --rollouts 20 --workers 2 --out outputs/eval
     python -m dipcom_drake.evaluate --task peg --policies outputs/train/peg_dipcom/last \\
         --rollouts 2 --duration 5 --no-video --no-html --out /tmp/eval_peg
+    python -m dipcom_drake.evaluate --task peg --policies dipcom --rollouts 20 --engine ray \\
+        --ray-address HEAD:6379 --out outputs/eval/peg
 
 Policies (comma separated): ``dipcom`` / ``compact`` (the shipped checkpoints
 models/policies/<task>_<name>/), a checkpoint directory, ``scripted`` (the task's scripted
@@ -15,8 +17,11 @@ any simulation starts.
 Rollout i of every policy runs with seed S + i from the start ``TASKS[task].randomize(scenario,
 S + i)`` draws, as the demonstrations were collected (the scripted demonstrator runs style
 i % 3), so policies are compared on the same starts; a learned policy's sampling noise is
-seeded with S + i too. Rollouts run in ``--workers`` spawned processes, each building its own
-diagram and loading its own policy. Cameras that the policy does not read are left out of the
+seeded with S + i too. Rollouts run on the local engine (``--workers`` spawned processes) or
+as Ray tasks (``--engine ray [--ray-address HOST:PORT]``, see dipcom_drake.engine), each
+building its own diagram and loading its own policy; the results do not depend on the engine
+or on the order rollouts finish in, and a failed rollout is reported with its seed and run
+once more. Cameras that the policy does not read are left out of the
 diagram (they do not affect the physics) except the video camera of the recorded rollout.
 
 What it writes under --out DIR (with --all-tasks: DIR/<task>/ per task, plus DIR/results.md
@@ -42,18 +47,20 @@ import argparse
 import copy
 import dataclasses
 import json
-import multiprocessing
 import os
 import platform
 import shlex
-import signal
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake.engine import (
+    EngineError, EngineOptions, add_engine_arguments, engine_session, run_jobs,
+)
 from dipcom_drake.media import save_recording, start_recording, write_video
 from dipcom_drake.scenario import TASK_NAMES, Scenario, ScenarioError, load_scenario
 
@@ -213,7 +220,9 @@ class RolloutJob:
 
 
 def run_rollout(job: RolloutJob) -> dict:
-    """Simulates one rollout; returns a picklable record (metrics, forces, events, timing)."""
+    """Simulates one rollout; returns a picklable record (metrics, forces, events, timing).
+    The video and the Meshcat recording come back in the record ("files": {path: bytes}) for
+    the caller to write, so a rollout on another machine writes nothing there."""
     from dipcom_drake.rollout import (chunk_latencies, expert_action_source, needs_frame_hold,
                                       run_episode)
 
@@ -252,11 +261,15 @@ def run_rollout(job: RolloutJob) -> dict:
                       safety=safety,
                       frame_hold=needs_frame_hold(job.policy.kind == "learned",
                                                   job.video_path is not None))
-    if job.video_path is not None:
-        write_video(log.obs[f"{job.video_camera}.rgb"], Path(job.video_path),
-                    scenario.controller.action_rate)
-    if meshcat is not None:
-        save_recording(meshcat, Path(job.html_path))
+    files = {}
+    with tempfile.TemporaryDirectory(prefix="dipcom_rollout_") as tmp:
+        if job.video_path is not None:
+            write_video(log.obs[f"{job.video_camera}.rgb"], Path(tmp) / "video.mp4",
+                        scenario.controller.action_rate)
+            files[job.video_path] = (Path(tmp) / "video.mp4").read_bytes()
+        if meshcat is not None:
+            save_recording(meshcat, Path(tmp) / "rollout.html")
+            files[job.html_path] = (Path(tmp) / "rollout.html").read_bytes()
     forces = {k: np.asarray(v[:, 0], np.float32) for k, v in log.signals.items()
               if k.endswith("contact_normal_force")}
     latency = chunk_latencies(log.signals["policy_latency"]) if "policy_latency" in log.signals \
@@ -270,47 +283,12 @@ def run_rollout(job: RolloutJob) -> dict:
         "controller_events": dict(log.events), "policy_latency_s": latency.tolist(),
         "sim_time_s": sim_time, "wall_time_s": log.wall_time,
         "real_time_factor": sim_time / log.wall_time if log.wall_time > 0 else None,
-        "video": job.video_path, "html": job.html_path,
+        "video": job.video_path, "html": job.html_path, "files": files,
     }
 
 
-def _worker_init() -> None:
-    """Workers ignore Ctrl-C (the parent ends them), die with the parent, use one torch thread."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
-
-
-def run_jobs(jobs: list[RolloutJob], workers: int, progress=None):
-    """Yields run_rollout(job) records as they finish; in `workers` spawned processes when > 1."""
-    if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            record = run_rollout(job)
-            if progress is not None:
-                progress(record)
-            yield record
-        return
-    context = multiprocessing.get_context("spawn")  # each worker builds its own diagram
-    pool = context.Pool(min(workers, len(jobs)), initializer=_worker_init)
-    try:
-        for record in pool.imap_unordered(run_rollout, jobs, chunksize=1):
-            if progress is not None:
-                progress(record)
-            yield record
-        pool.close()
-    finally:
-        pool.terminate()
-        pool.join()
+def describe_job(job: RolloutJob) -> str:
+    return f"rollout {job.index} of {job.policy.label} (seed {job.seed})"
 
 
 # Aggregation ------------------------------------------------------------------------------------
@@ -597,6 +575,13 @@ class EvalOptions:
     # Fault conditions (dipcom_drake.faults specs): every policy also runs under each.
     faults: tuple[str, ...] = ()
     clean: bool = True  # with faults: run the clean condition too (the baseline)
+    engine: str = "local"  # where rollouts run: "local" (workers processes) or "ray"
+    ray_address: str | None = None  # ray: HOST:PORT of a running cluster (None: ray.init())
+
+    @property
+    def engine_options(self) -> EngineOptions:
+        return EngineOptions(engine=self.engine, workers=self.workers,
+                             ray_address=self.ray_address)
 
 
 def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
@@ -682,6 +667,9 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
     primary = _primary_metric(task)
 
     def progress(record):
+        for path, data in record.pop("files").items():  # written here, whoever ran it
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_bytes(data)
         if bar is not None:
             value = record["metrics"].get(primary)
             bar.set_postfix_str(f"{record['policy']} #{record['rollout']} {primary}={value:.3g}"
@@ -690,7 +678,14 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
 
     started = time.perf_counter()
     try:
-        records = list(run_jobs(jobs, options.workers, progress))
+        def say(line):  # failures go to stderr, above the bar
+            (bar.write if bar is not None else print)(line, file=sys.stderr)
+
+        records = []
+        for _, record in run_jobs(run_rollout, jobs, options.engine_options,
+                                  describe=describe_job, say=say):
+            progress(record)
+            records.append(record)
     finally:
         if bar is not None:
             bar.close()
@@ -738,6 +733,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
     results = {
         "task": task, "primary_metric": primary, "rollouts": options.rollouts,
         "seed": options.seed, "duration_s": duration, "workers": options.workers,
+        "engine": options.engine, "ray_address": options.ray_address,
         "created": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "wall_time_s": time.perf_counter() - started,
         "command": command, "machine": machine,
@@ -781,7 +777,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="also evaluate the scripted demonstrator (the demonstrations row)")
     p.add_argument("--rollouts", type=int, default=20, help="rollouts per policy (default: 20)")
     p.add_argument("--workers", type=int, default=1,
-                   help="worker processes running rollouts in parallel (default: 1)")
+                   help="local engine: worker processes running rollouts in parallel "
+                        "(default: 1)")
+    add_engine_arguments(p)
     p.add_argument("--seed", type=int, default=1000,
                    help="rollout i uses seed SEED + i (default: 1000, away from collect's seeds)")
     p.add_argument("--duration", type=float, default=None,
@@ -828,6 +826,8 @@ def main(argv=None) -> int:
             raise EvaluationError("no policies given")
         if len(set(names)) != len(names):
             raise EvaluationError(f"a policy is listed twice: {names}")
+        if args.ray_address is not None and args.engine != "ray":
+            raise EvaluationError(f"--ray-address {args.ray_address}: needs --engine ray")
         if args.no_clean and not args.faults:
             raise EvaluationError("--no-clean needs at least one --faults condition")
         if args.faults:
@@ -853,13 +853,22 @@ def main(argv=None) -> int:
                           workers=args.workers, video=args.video, html=args.html,
                           video_camera=args.video_camera, device=args.device,
                           progress=not args.no_progress, faults=tuple(args.faults),
-                          clean=not args.no_clean)
+                          clean=not args.no_clean, engine=args.engine,
+                          ray_address=args.ray_address)
     machine = dict(machine_info(), policy_device=args.device or "cpu")
     all_results = {}
-    for task in tasks:
-        out = args.out / task if args.all_tasks else args.out
-        all_results[task] = evaluate_task(task, refs[task], options, out, command, machine)
-        print(f"wrote {out / 'results.md'}", file=sys.stderr)
+    running = False
+    try:
+        with engine_session(options.engine_options):  # fails here, before any simulation
+            running = True
+            for task in tasks:
+                out = args.out / task if args.all_tasks else args.out
+                all_results[task] = evaluate_task(task, refs[task], options, out, command,
+                                                  machine)
+                print(f"wrote {out / 'results.md'}", file=sys.stderr)
+    except EngineError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1 if running else 2
     if args.all_tasks:
         (args.out / "results.md").write_text(combined_markdown(all_results, command, machine))
         (args.out / "results.json").write_text(json.dumps(
