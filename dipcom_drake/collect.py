@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 import time
@@ -215,8 +216,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.episodes = DEFAULT_EPISODES[args.task]
     if args.episodes < 0 or args.workers < 1:
         p.error("--episodes must be >= 0 and --workers >= 1")
-    if args.duration is not None and args.duration <= 0:
-        p.error("--duration must be > 0")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        p.error(f"--duration {args.duration:g}: must be a positive number of seconds")
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
     if args.ray_address is not None and args.engine != "ray":

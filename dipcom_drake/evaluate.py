@@ -817,8 +817,9 @@ def main(argv=None) -> int:
             raise EvaluationError(f"unknown task {tasks[0]!r}; tasks: {', '.join(TASK_NAMES)}")
         if args.rollouts < 1 or args.workers < 1:
             raise EvaluationError("--rollouts and --workers must be >= 1")
-        if args.duration is not None and not args.duration > 0:
-            raise EvaluationError("--duration must be > 0")
+        if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
+            raise EvaluationError(f"--duration {args.duration:g}: must be a positive number of "
+                                  f"seconds")
         names = [n.strip() for n in args.policies.split(",") if n.strip()]
         if args.demos and "scripted" not in names:
             names.insert(0, "scripted")

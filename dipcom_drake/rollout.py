@@ -26,6 +26,10 @@ from dipcom_drake.tasks import TASKS
 
 # Task output ports larger than this are not logged per step.
 MAX_SIGNAL_SIZE = 32
+# Counters of rejected actions before the safety layer and the controllers, reported with the
+# controller events: (event name, system name in the cell, its output port of size 1).
+REJECTION_PORTS = (("interpolator.rejected_action", "action_interpolator", "rejected"),
+                   ("ensemble.rejected_chunks", "temporal_ensemble", "rejected_chunks"))
 
 
 @dataclass
@@ -141,6 +145,13 @@ class StepRecorder:
         if layer is not None:
             for name, c in safety_event_counts(layer, context).items():
                 counts[f"safety.{name}"] = c
+        # Rejections upstream of the controllers: non-finite actions the interpolator ignored,
+        # and non-finite chunks the temporal ensemble dropped (where it counts them).
+        for key, system_name, port_name in REJECTION_PORTS:
+            system = self._cell.systems.get(system_name)
+            if system is not None and system.HasOutputPort(port_name):
+                port = system.GetOutputPort(port_name)
+                counts[key] = int(port.Eval(system.GetMyContextFromRoot(context))[0])
         return counts
 
     def record(self, simulator: Simulator, episode_time: float) -> None:

@@ -368,11 +368,36 @@ def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
     _require(c.max_target_speed > 0 and c.max_target_angular_speed > 0, where,
              "controller.max_target_speed and max_target_angular_speed must be > 0")
     _require(s.task_config.episode_duration > 0, where, "task_config.episode_duration must be > 0")
+    _check_task_params(s.task, s.task_config.params, where)
     ws = s.wrench_sensor
     _require(ws.force_noise_std >= 0 and ws.torque_noise_std >= 0, where,
              "wrench_sensor noise std must be >= 0")
     for v in list(ws.force_bias) + list(ws.torque_bias) + [ws.force_noise_std]:
         _require(math.isfinite(v), where, "wrench_sensor values must be finite")
+
+
+def task_param_names(task: str) -> tuple[str, ...]:
+    """The keys ``task_config.params`` may hold for `task`: the fields of its task model's
+    parameters (the powder bed of grinding, the pencil marks of the eraser; the insertion tasks
+    take none)."""
+    if task == "grinding":
+        from dipcom_drake.tasks.powder import PowderParams as params_class
+    elif task == "eraser":
+        from dipcom_drake.tasks.pencil import PencilParams as params_class
+    else:
+        return ()
+    return tuple(f.name for f in dataclasses.fields(params_class))
+
+
+def _check_task_params(task: str, params: dict, where: str) -> None:
+    names = task_param_names(task)
+    for key in params:
+        if key not in names:
+            close = difflib.get_close_matches(str(key), names, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            allowed = f"valid keys: {', '.join(names)}" if names else f"task {task!r} takes none"
+            raise ScenarioError(f"{where}: unknown task parameter 'task_config.params.{key}'"
+                                f"{hint}; {allowed}")
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:

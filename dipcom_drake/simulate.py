@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -39,6 +40,10 @@ def write_graphviz(diagram, path: Path) -> None:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
+
+
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m dipcom_drake.simulate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg", help=f"task name ({', '.join(TASK_NAMES)}) or a "
@@ -74,7 +79,34 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="drive learned policies without the safety layer (not recommended)")
     p.add_argument("--override", default=None,
                    help="YAML merged over the scenario, e.g. 'controller: {period: 0.002}'")
-    return p.parse_args(argv)
+    return p
+
+
+def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenario):
+    """Refuses a bad flag value before anything is built (parser.error: one line naming the
+    flag and its value, exit code 2). Returns the loaded learned policy, or None."""
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        parser.error(f"--duration {args.duration:g}: must be a positive number of seconds")
+    cameras = scenario.camera_names
+    if args.video_camera is not None and args.video_camera not in cameras:
+        parser.error(f"--video-camera {args.video_camera}: task {scenario.task!r} has cameras "
+                     f"{', '.join(cameras) or 'none'}")
+    if args.video is not None and (args.no_cameras or not cameras):
+        parser.error(f"--video {args.video}: needs a camera (--no-cameras was given or the "
+                     f"scenario has none)")
+    if args.policy in ("hold", "scripted"):
+        return None
+    from dipcom_drake.policy_runner import load_policy_for
+
+    try:
+        policy, _ = load_policy_for(scenario, args.policy)
+    except FileNotFoundError:
+        parser.error(f"--policy {args.policy}: not default, scripted, hold, dipcom, compact or a "
+                     f"checkpoint directory (no shipped {scenario.task}_{args.policy} either)")
+    except Exception as e:  # noqa: BLE001  (a mismatched or unreadable checkpoint)
+        message = " ".join(str(e).split())
+        parser.error(f"--policy {args.policy}: cannot run task {scenario.task!r}: {message}")
+    return policy
 
 
 def resolve_default_policy(policy: str, task: str) -> str:
@@ -86,7 +118,8 @@ def resolve_default_policy(policy: str, task: str) -> str:
     return "dipcom" if (SHIPPED_POLICIES_DIR / f"{task}_dipcom").is_dir() else "scripted"
 
 
-def make_action_source(policy: str, scenario, style: int, seed: int, faults=None):
+def make_action_source(policy: str, scenario, style: int, seed: int, faults=None, loaded=None):
+    """The action source of `policy`; `loaded` is the learned policy check_args loaded."""
     from dipcom_drake.rollout import expert_action_source
 
     if policy == "hold":
@@ -95,11 +128,13 @@ def make_action_source(policy: str, scenario, style: int, seed: int, faults=None
         return expert_action_source(scenario, style, seed)
     from dipcom_drake.policy_runner import learned_action_source
 
-    return learned_action_source(policy, scenario, faults=faults, fault_seed=seed)
+    return learned_action_source(policy if loaded is None else loaded, scenario, faults=faults,
+                                 fault_seed=seed)
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     try:
         scenario = load_scenario(args.task, overrides=args.override)
     except ScenarioError as e:
@@ -109,6 +144,7 @@ def main(argv=None) -> int:
 
     task = TASKS[scenario.task]
     args.policy = resolve_default_policy(args.policy, scenario.task)
+    loaded = check_args(parser, args, scenario)
     print(f"policy: {args.policy}", file=sys.stderr)
     seed = scenario.random_seed if args.seed is None else args.seed
     if args.policy == "scripted" and not 0 <= args.style < task.num_styles:
@@ -160,7 +196,8 @@ def main(argv=None) -> int:
     duration = args.duration if args.duration is not None else scenario.task_config.episode_duration
     bar = tqdm(total=int(round(duration * scenario.controller.action_rate)), unit="step",
                desc=f"{scenario.task} {args.policy}", file=sys.stderr, leave=False) if tqdm else None
-    log = run_episode(scenario, make_action_source(args.policy, scenario, args.style, seed, faults),
+    log = run_episode(scenario, make_action_source(args.policy, scenario, args.style, seed, faults,
+                                                   loaded),
                       duration=duration, cameras=not args.no_cameras,
                       record_images=args.video is not None, meshcat=meshcat,
                       progress=(lambda k, n: bar.update(1)) if bar else None,

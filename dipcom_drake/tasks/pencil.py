@@ -284,10 +284,11 @@ def marks_update(state: np.ndarray, samples: GridSamples, layout: PencilLayout,
 
 
 def percent_erased(state: np.ndarray, initial_graphite: np.ndarray) -> float:
-    """Graphite removed over graphite at t = 0, in percent."""
+    """Graphite removed over graphite at t = 0, in percent; NaN when there was none (nothing
+    to erase is not an erased page)."""
     n = initial_graphite.shape[0]
     g0 = float(np.sum(initial_graphite))
-    return 100.0 * (g0 - float(np.sum(state[:n]))) / g0 if g0 > 0 else 100.0
+    return 100.0 * (g0 - float(np.sum(state[:n]))) / g0 if g0 > 0 else float("nan")
 
 
 def paper_damaged(state: np.ndarray, params: PencilParams) -> bool:
@@ -298,11 +299,12 @@ def paper_damaged(state: np.ndarray, params: PencilParams) -> bool:
 
 def fraction_invisible(state: np.ndarray, initial_graphite: np.ndarray,
                        params: PencilParams) -> float:
-    """Fraction of the initially marked cells whose graphite is now below visibility."""
+    """Fraction of the initially marked cells whose graphite is now below visibility; NaN
+    when no cell was marked (which is not a success)."""
     n = initial_graphite.shape[0]
     marked = initial_graphite >= params.visible_graphite
     if not np.any(marked):
-        return 1.0
+        return float("nan")
     return float(np.mean(state[:n][marked] < params.visible_graphite))
 
 
@@ -345,7 +347,7 @@ def percent_erased_from_images(initial_image: np.ndarray, final_image: np.ndarra
     after = dark_pixels(final_image, threshold)
     n0 = int(np.count_nonzero(before))
     if n0 == 0:
-        return 100.0
+        return float("nan")
     return 100.0 * float(np.count_nonzero(before & ~after)) / n0
 
 
@@ -501,6 +503,13 @@ class PencilMarks(ContactGridSystem):
             params = PencilParams.from_params(params)
         self.params = params
         self.layout = make_pencil_layout(X_WP, paper_size, params, text)
+        marked = int(np.count_nonzero(self.layout.initial_graphite >= params.visible_graphite))
+        if marked == 0:  # success means erasing the marks: an empty page would pass unseen
+            raise ValueError(
+                f"eraser: no pencil marks at the start (text {text!r}, text_width "
+                f"{params.text_width:g} m, visible_graphite {params.visible_graphite:g}): no "
+                f"cell holds visible graphite, so there is nothing to erase; check "
+                f"task_config.params")
         self._scene_graph = scene_graph
         initial = initial_marks_state(self.layout)
         self.visual_source_id = None
