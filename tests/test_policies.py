@@ -437,6 +437,28 @@ def test_ddim_deterministic_with_fixed_noise_or_generator(spec, data):
         policy.predict_action_chunk(obs, noise=noise[:, :4])
 
 
+@pytest.mark.parametrize("preset", sorted(PRESETS["dipcom"]))
+def test_ddim_first_inference_step_is_pure_noise(preset, spec, data, tmp_path):
+    """The sampler starts from Gaussian noise, so the first DDIM step must be t = N - 1 (alpha_bar
+    ~ 0) at every step count the config allows; diffusers' default "leading" spacing starts at
+    N - N / steps (t = 90 of 100 at 10 steps: 14 % of the clean chunk expected in the input)."""
+    cfg = make_config("dipcom", preset)
+    assert cfg.timestep_spacing == "trailing"
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data), timestep_spacing=cfg.timestep_spacing,
+                         num_train_timesteps=cfg.num_train_timesteps)
+    n = cfg.num_train_timesteps
+    for steps in range(1, n + 1):
+        scheduler = policy.set_inference_timesteps(steps)
+        assert int(scheduler.timesteps[0]) == n - 1, (preset, steps, scheduler.timesteps[:3])
+        assert len(scheduler.timesteps) == steps and int(scheduler.timesteps.min()) >= 0
+    assert float(policy.noise_scheduler.alphas_cumprod[n - 1]) < 1e-4
+    # The spacing travels with the checkpoint.
+    policy.save(tmp_path / "ckpt")
+    saved = json.loads((tmp_path / "ckpt" / "config.json").read_text())["config"]
+    assert saved["timestep_spacing"] == "trailing"
+    assert load_policy(tmp_path / "ckpt").noise_scheduler.config.timestep_spacing == "trailing"
+
+
 def test_dipcom_epsilon_prediction_trains(spec, data):
     torch.manual_seed(0)
     policy = make_policy("dipcom", spec, "tiny", stats_of(data), prediction_type="epsilon")

@@ -17,6 +17,10 @@ class DipcomConfig(PolicyConfig):
     num_train_timesteps: int = 100  # diffusion steps in training (DDIM scheduler)
     num_inference_steps: int = 10  # DDIM steps per chunk at inference
     beta_schedule: str = "squaredcos_cap_v2"  # diffusers beta schedule
+    # Where DDIM's inference steps sit: "trailing" starts at t = N - 1 (pure noise, as the
+    # sampler's input is); diffusers' default "leading" starts at N - N / steps (alpha_bar 0.02
+    # for 100 / 10), which does not match a pure-noise start.
+    timestep_spacing: str = "trailing"
     clip_sample: bool = True  # clip the predicted clean chunk to [-clip_sample_range, +]
     clip_sample_range: float = 1.0  # normalized actions live in [-1, 1]
     prediction_type: str = "sample"  # "sample": predict a0 (the paper); "epsilon": the noise
@@ -29,6 +33,9 @@ class DipcomConfig(PolicyConfig):
             raise ValueError(f"prediction_type must be 'sample' or 'epsilon', got {self.prediction_type!r}")
         if self.beta_schedule not in ("linear", "scaled_linear", "squaredcos_cap_v2"):
             raise ValueError(f"unknown beta_schedule {self.beta_schedule!r}")
+        if self.timestep_spacing not in ("trailing", "leading", "linspace"):
+            raise ValueError(f"timestep_spacing must be 'trailing', 'leading' or 'linspace', "
+                             f"got {self.timestep_spacing!r}")
         if self.num_train_timesteps < 2:
             raise ValueError("num_train_timesteps must be >= 2")
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:

@@ -82,7 +82,19 @@ class DipcomPolicy(TorchPolicy):
             clip_sample=config.clip_sample,
             clip_sample_range=config.clip_sample_range,
             prediction_type=config.prediction_type,
+            timestep_spacing=config.timestep_spacing,
         )
+
+    def set_inference_timesteps(self, steps: int, device=None) -> DDIMScheduler:
+        """The scheduler set to ``steps`` DDIM steps, the first at t = N - 1 with "trailing".
+
+        diffusers 0.43's "trailing" spacing appends a step t = -1 at some counts (29, 31, 58,
+        62, 97 of 100): it would read alpha_bar[-1], so such steps are dropped."""
+        scheduler = self.noise_scheduler
+        scheduler.set_timesteps(int(steps), device=device)
+        if bool((scheduler.timesteps < 0).any()):
+            scheduler.timesteps = scheduler.timesteps[scheduler.timesteps >= 0]
+        return scheduler
 
     def compute_loss(self, batch, generator: torch.Generator | None = None):
         """MSE of the denoiser's prediction; ``generator`` fixes the noise (validation)."""
@@ -120,8 +132,8 @@ class DipcomPolicy(TorchPolicy):
             if tuple(noise.shape) != shape:
                 raise ValueError(f"noise has shape {tuple(noise.shape)}, expected {shape}")
             x = noise.to(device=device, dtype=memory.dtype)
-        scheduler = self.noise_scheduler
-        scheduler.set_timesteps(num_inference_steps or self.config.num_inference_steps, device=device)
+        scheduler = self.set_inference_timesteps(num_inference_steps or self.config.num_inference_steps,
+                                                 device=device)
         for t in scheduler.timesteps:
             pred = self.model.denoise(x, t.expand(batch), memory)
             x = scheduler.step(pred, t, x).prev_sample
