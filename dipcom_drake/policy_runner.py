@@ -5,6 +5,8 @@
 
 ```
  station ports ──► PolicySystem (every Ta steps) ──► TemporalEnsemble (every step) ──► action
+                       ▲                                                         │
+                       └──────────────── previous_action ◄───────────────────────┘
 ```
 """
 
@@ -27,8 +29,10 @@ class PolicyRunOptions:
     replan_steps: int | None = None
     # Modelled inference delay [s]: a chunk is released this long after its observation.
     delay: float = 0.0
-    # ACT's temporal-ensemble weight exp(-k i).
-    ensemble_k: float = 0.01
+    # Temporal ensemble: "step" (ACT's) or "chunk" (the paper's); None: the policy config's.
+    ensemble: str | None = None
+    # ACT's temporal-ensemble weight exp(-k i); None: the policy config's ensemble_k.
+    ensemble_k: float | None = None
     # Seed of the diffusion noise (None: torch's global generator).
     noise_seed: int | None = 0
     # torch threads for inference (None: leave torch's setting). One thread avoids OpenMP
@@ -89,18 +93,24 @@ def learned_action_source(policy, scenario: Scenario, options: PolicyRunOptions 
     horizons = policy.horizons
     replan = options.replan_steps or horizons.Ta
 
+    config = getattr(policy, "config", None)
+    mode = options.ensemble or getattr(config, "temporal_ensemble", "step")
+    k = options.ensemble_k if options.ensemble_k is not None else getattr(config, "ensemble_k", 0.01)
+    action_dim = policy.spec.action_dim
+
     def source(builder, cell):
         system = builder.AddNamedSystem(
             "policy", PolicySystem(policy, policy.spec.arms, policy.spec.cameras, period, replan,
                                    horizons.To, delay=options.delay,
                                    noise_seed=options.noise_seed,
-                                   offset=scenario.plant.time_step))
+                                   offset=scenario.plant.time_step, action_dim=action_dim))
         ensemble = builder.AddNamedSystem(
             "temporal_ensemble",
-            TemporalEnsemble(policy.spec.action_dim, period, initial_action(scenario),
-                             k=options.ensemble_k))
+            TemporalEnsemble(action_dim, period, initial_action(scenario), k=k, mode=mode))
         cell.systems.update(connect_policy(builder, cell.station, system, ensemble, faults,
                                            scenario, fault_seed, offset=scenario.plant.time_step))
+        # The policy reads what it commanded (no loop: both ports are state outputs).
+        builder.Connect(ensemble.action_output, system.previous_action_input)
         cell.systems["driver"] = system
         cell.systems["temporal_ensemble"] = ensemble
         cell.task_ports["policy_latency"] = system.latency_output

@@ -50,11 +50,11 @@ class _ChunkSchedule(LeafSystem):
         output.set_value(ready[-1] if ready else EMPTY_CHUNK)
 
 
-def _run_ensemble(chunks, arrival, steps, k=0.01):
+def _run_ensemble(chunks, arrival, steps, k=0.01, mode="step", with_ensemble=False):
     builder = DiagramBuilder()
     initial = np.concatenate([np.zeros(3), IDENTITY_6D, [0.0], np.full(6, 500.0)])
     source = builder.AddSystem(_ChunkSchedule(chunks, arrival))
-    ensemble = builder.AddSystem(TemporalEnsemble(16, PERIOD, initial, k=k))
+    ensemble = builder.AddSystem(TemporalEnsemble(16, PERIOD, initial, k=k, mode=mode))
     builder.Connect(source.get_output_port(), ensemble.chunk_input)
     diagram = builder.Build()
     simulator = Simulator(diagram)
@@ -65,6 +65,8 @@ def _run_ensemble(chunks, arrival, steps, k=0.01):
     for n in range(steps):
         simulator.AdvanceTo(n * PERIOD + 1e-6)
         outputs.append(ensemble.action_output.Eval(ens_context).copy())
+    if with_ensemble:
+        return np.array(outputs), initial, ensemble, ens_context
     return np.array(outputs), initial
 
 
@@ -94,6 +96,51 @@ def test_online_ensemble_equals_offline_reference(replan):
     assert online.shape == (steps, 16)
 
 
+def _constant_chunks(values, tp, replan):
+    """Chunk j starts at step j * replan, holds x = values[j] (and identity rotation)."""
+    chunks = []
+    for j, v in enumerate(values):
+        a = np.zeros((tp, 16))
+        a[:, 0] = v
+        a[:, 3:9] = IDENTITY_6D
+        a[:, 10:] = 300.0 + 100.0 * j  # stiffness blends like the position
+        chunks.append(ActionChunk(start_step=j * replan, actions=a))
+    return chunks
+
+
+def test_step_and_chunk_ensembles_against_hand_computed_reference():
+    """Tp = 6, a chunk every 2 steps holding x = 0, 10, 20, 30; k = 0 (equal weights).
+
+    Per-step (ACT): step n blends every chunk covering it: steps 0-1 -> 0; 2-3 -> (0+10)/2;
+    4-5 -> (0+10+20)/3; 6-7 -> (10+20+30)/3 (chunk 0 ends at 5).
+    Chunk-wise (the paper): one plan; a new chunk is blended with the previous plan's rest.
+    plan0 = [0]*6 (steps 0-5); chunk1 (start 2): steps 2-5 -> 5, steps 6-7 -> 10;
+    chunk2 (start 4): steps 4-5 -> (5+20)/2 = 12.5, 6-7 -> (10+20)/2 = 15, 8-9 -> 20;
+    chunk3 (start 6): steps 6-7 -> (15+30)/2 = 22.5, 8-9 -> 25, 10-11 -> 30."""
+    chunks = _constant_chunks([0.0, 10.0, 20.0, 30.0], tp=6, replan=2)
+    arrival = [c.start_step for c in chunks]
+    step_x = [0, 0, 5, 5, 10, 10, 20, 20, 25, 25, 30, 30]
+    chunk_x = [0, 0, 5, 5, 12.5, 12.5, 22.5, 22.5, 25, 25, 30, 30]
+    for mode, expected in (("step", step_x), ("chunk", chunk_x)):
+        online, _ = _run_ensemble(chunks, arrival, 12, k=0.0, mode=mode)
+        np.testing.assert_allclose(online[:, 0], expected, atol=1e-12, err_msg=mode)
+        # Stiffness follows the same weights (300 + 100 j per chunk): x / 10 * 100 + 300.
+        np.testing.assert_allclose(online[:, 10], 300.0 + 10.0 * np.array(expected), atol=1e-9)
+        np.testing.assert_allclose(online[:, 3:9], np.tile(IDENTITY_6D, (12, 1)), atol=1e-12)
+
+
+def test_chunk_ensemble_weights_and_late_chunk():
+    """k = 0.5: the previous plan weighs 1 / (1 + e^-0.5) = 0.6225 in the overlap; a chunk that
+    arrives late is still blended at its own start step, and the plan covers the wait."""
+    chunks = _constant_chunks([0.0, 10.0], tp=6, replan=2)
+    w_old = 1.0 / (1.0 + np.exp(-0.5))
+    online, _ = _run_ensemble(chunks, [0, 4], 8, k=0.5, mode="chunk")  # chunk 1 two steps late
+    expected = [0, 0, 0, 0, (1 - w_old) * 10, (1 - w_old) * 10, 10, 10]
+    np.testing.assert_allclose(online[:, 0], expected, atol=1e-12)
+    with pytest.raises(ValueError, match="mode"):
+        TemporalEnsemble(16, PERIOD, np.zeros(16), mode="average")
+
+
 def test_weights_put_most_on_the_oldest():
     w = ensemble_weights(3, 0.01)
     assert w.sum() == pytest.approx(1.0) and w[0] > w[1] > w[2]
@@ -114,13 +161,16 @@ def test_late_chunk_keeps_executing_older_horizon():
     np.testing.assert_allclose(online[15], online[15 - 0])
 
 
-def test_non_finite_chunk_is_dropped():
+@pytest.mark.parametrize("mode", ["step", "chunk"])
+def test_non_finite_chunk_is_dropped_and_counted(mode):
     rng = np.random.default_rng(2)
     good, bad = _chunk(0, rng), _chunk(3, rng)
     bad.actions[:, 0] = np.nan
-    online, _ = _run_ensemble([good, bad], [0, 3], 10)
+    online, _, ensemble, ctx = _run_ensemble([good, bad], [0, 3], 10, mode=mode, with_ensemble=True)
     assert np.all(np.isfinite(online))
     np.testing.assert_allclose(online[6, :3], good.actions[6, :3], atol=1e-12)
+    # Counted once, though the broken chunk stays on the input for 7 steps.
+    assert ensemble.rejected_output.Eval(ctx)[0] == 1.0
 
 
 class _RecordingPolicy:
@@ -170,6 +220,38 @@ def test_policy_system_queries_at_its_period_with_the_right_history():
     chunk = system.chunk_output.Eval(system.GetMyContextFromRoot(simulator.get_context()))
     assert chunk.start_step == 9 and chunk.actions[0, 0] == 4
     assert policy.calls[0]["observation.state"].shape == (1, 2, 10)
+
+
+def test_policy_system_gives_each_frame_the_action_commanded_before_it():
+    """previous_action = [t, ...]: frame n carries the value read at step n - 1 (frame 0 the
+    value at step 0), as the dataset's row t carries actions[t - 1] (row 0 for t = 0)."""
+    policy = _RecordingPolicy(to=2)
+    builder = DiagramBuilder()
+    system = builder.AddSystem(PolicySystem(policy, ["r1"], [], PERIOD, replan_steps=3, To=2,
+                                            action_dim=16))
+
+    class Clock(LeafSystem):
+        def __init__(self, size):
+            super().__init__()
+            self.DeclareVectorOutputPort("t", size, lambda c, o: o.SetFromVector(
+                np.concatenate([[c.get_time()], np.zeros(size - 1)])))
+
+    builder.Connect(builder.AddSystem(Clock(9)).get_output_port(), system.inputs["r1.pose_measured"])
+    builder.Connect(builder.AddSystem(Clock(16)).get_output_port(), system.previous_action_input)
+    builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(6))).get_output_port(),
+                    system.inputs["r1.wrench_measured"])
+    builder.Connect(builder.AddSystem(ConstantVectorSource([0.02])).get_output_port(),
+                    system.inputs["r1.gripper_width_measured"])
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    simulator.AdvanceTo(6 * PERIOD + 1e-6)
+    prev = [call["observation.prev_action"][0, :, 0] for call in policy.calls]
+    state = [call["observation.state"][0, :, 0] for call in policy.calls]
+    np.testing.assert_allclose(prev[0], [0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(state[1], [2 * PERIOD, 3 * PERIOD], atol=1e-9)
+    np.testing.assert_allclose(prev[1], [1 * PERIOD, 2 * PERIOD], atol=1e-6)
+    np.testing.assert_allclose(prev[2], [4 * PERIOD, 5 * PERIOD], atol=1e-6)
+    assert policy.calls[0]["observation.prev_action"].shape == (1, 2, 16)
 
 
 def test_policy_system_reads_camera_frames_only_for_its_queries():
@@ -243,7 +325,7 @@ def test_policy_system_delay_releases_later():
 from dipcom_drake.scenario import TASK_NAMES, load_scenario  # noqa: E402
 
 
-def _tiny_trained_policy(scenario, tmp_path, name):
+def _tiny_trained_policy(scenario, tmp_path, name, **overrides):
     import torch
 
     from dipcom_drake.data import DatasetSpec
@@ -264,7 +346,7 @@ def _tiny_trained_policy(scenario, tmp_path, name):
                       cameras=tuple(scenario.camera_names), image_shape=(3, cam.height, cam.width),
                       state_dim=10 * n, wrench_dim=6 * n, action_dim=16 * n, To=2, Tp=8)
     torch.manual_seed(0)
-    policy = make_policy(name, spec, preset="tiny", stats=load_or_compute_stats(path))
+    policy = make_policy(name, spec, preset="tiny", stats=load_or_compute_stats(path), **overrides)
     data = WindowDataset(path, To=2, Tp=8)
     loader = torch.utils.data.DataLoader(data, batch_size=8, shuffle=True)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-3)
@@ -282,7 +364,12 @@ def test_tiny_trained_policy_runs_one_second_closed_loop(task, tmp_path):
     from dipcom_drake.rollout import run_episode
 
     scenario = load_scenario(task)
-    policy = _tiny_trained_policy(scenario, tmp_path, "dipcom" if task != "eraser" else "compact")
+    # Grinding and the cuboid peg run the paper's chunk-wise ensemble on a policy that reads
+    # its previous commands; the others ACT's per-step ensemble without.
+    paper_style = task in ("grinding", "peg_cuboid")
+    overrides = dict(use_prev_action=True, temporal_ensemble="chunk") if paper_style else {}
+    policy = _tiny_trained_policy(scenario, tmp_path, "dipcom" if task != "eraser" else "compact",
+                                  **overrides)
     # Both camera paths: frame holds at the camera rate, and on-demand rendering (evaluate's).
     log = run_episode(scenario, learned_action_source(policy, scenario), duration=1.0,
                       cameras=True, record_images=False, policy_name="tiny",
@@ -291,5 +378,7 @@ def test_tiny_trained_policy_runs_one_second_closed_loop(task, tmp_path):
     assert np.all(np.isfinite(log.actions))
     latency = log.signals["policy_latency"][:, 0]
     assert latency.max() > 0  # the policy was really queried
+    if paper_style:
+        assert policy.model.tokenizer.prev_action_proj is not None
     for arm in scenario.active_arms:
         assert np.all(np.isfinite(log.obs[f"{arm}.pose"]))

@@ -479,11 +479,14 @@ def test_sampler_windows_and_padding_at_both_edges(small_dataset):
         assert int(sample["episode_index"]) == k and int(sample["frame_index"]) == t
         assert sample["action_is_pad"].dtype == torch.bool
         assert sample["action_is_pad"].tolist() == [bool(p) for p in pad]
-        for key, steps in (("observation.state", obs_steps), ("observation.wrench", obs_steps),
-                           ("action", action_steps)):
+        prev_steps = np.maximum(np.array(obs_steps) - 1, 0)  # the action commanded before
+        for key, source, steps in (("observation.state", "observation.state", obs_steps),
+                                   ("observation.wrench", "observation.wrench", obs_steps),
+                                   ("action", "action", action_steps),
+                                   ("observation.prev_action", "action", prev_steps)):
             assert sample[key].dtype == torch.float32
             np.testing.assert_array_equal(sample[key].numpy(),
-                                          lowdim[k][key][steps].astype(np.float32), err_msg=key)
+                                          lowdim[k][source][steps].astype(np.float32), err_msg=key)
         images = sample["observation.images.wrist_r1"]
         assert images.shape == (3, 3, 24, 32) and images.dtype == torch.float32
         np.testing.assert_array_equal(

@@ -459,6 +459,36 @@ def test_ddim_first_inference_step_is_pure_noise(preset, spec, data, tmp_path):
     assert load_policy(tmp_path / "ckpt").noise_scheduler.config.timestep_spacing == "trailing"
 
 
+@pytest.mark.parametrize("name", POLICIES)
+def test_previous_action_observation(name, spec, data, tmp_path):
+    """With use_prev_action the policy needs observation.prev_action (normalized with the action
+    statistics), its prediction depends on it, and the flag travels with the checkpoint."""
+    torch.manual_seed(0)
+    policy = make_policy(name, spec, "tiny", stats_of(data), use_prev_action=True)
+    batch = dict(data)
+    batch["observation.prev_action"] = data["action"][:, :spec.To]
+    loss, _ = policy.compute_loss(batch)
+    loss.backward()
+    assert policy.model.tokenizer.prev_action_proj[0].weight.grad.abs().sum() > 0
+    policy.eval()
+    obs = observation(batch)
+    noise = torch.zeros(8, spec.Tp, spec.action_dim)
+    kwargs = {"noise": noise} if name == "dipcom" else {}
+    a = policy.predict_action_chunk(obs, **kwargs)
+    shifted = dict(obs, **{"observation.prev_action": obs["observation.prev_action"] + 0.05})
+    assert not torch.allclose(a, policy.predict_action_chunk(shifted, **kwargs))
+    with pytest.raises(KeyError, match="observation.prev_action"):
+        policy.predict_action_chunk(observation(data))
+    policy.save(tmp_path / "ckpt")
+    loaded = load_policy(tmp_path / "ckpt")
+    assert loaded.config.use_prev_action
+    torch.testing.assert_close(loaded.predict_action_chunk(obs, **kwargs), a)
+    # A policy without the flag ignores the key.
+    plain = make_policy(name, spec, "tiny", stats_of(data)).eval()
+    assert plain.model.tokenizer.prev_action_proj is None
+    plain.predict_action_chunk(obs, **kwargs)
+
+
 def test_dipcom_epsilon_prediction_trains(spec, data):
     torch.manual_seed(0)
     policy = make_policy("dipcom", spec, "tiny", stats_of(data), prediction_type="epsilon")

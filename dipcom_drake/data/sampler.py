@@ -9,6 +9,9 @@ For every step t of every selected episode (length T), one sample:
     observation.images.<camera>  float32 (To, 3, H, W) in [0, 1]
     observation.state            float32 (To, 10 * n_arms)  per arm pose 9, gripper width 1
     observation.wrench           float32 (To, 6 * n_arms)   per arm force 3, torque 3
+    observation.prev_action      float32 (To, 16 * n_arms)  the action of the step before each
+                                                            observation step (row 0 for step 0):
+                                                            what the controller was commanded
     action                       float32 (Tp, 16 * n_arms)  per arm pose 9, gripper 1, stiffness 6
     action_is_pad                bool    (Tp,)
     episode_index, frame_index   int64   ()                 which episode k and step t
@@ -111,6 +114,8 @@ class WindowDataset(torch.utils.data.Dataset):
                 np.divide(frames.transpose(0, 3, 1, 2), np.float32(255.0), dtype=np.float32))
         sample["observation.state"] = torch.from_numpy(self._state[position][obs_steps])
         sample["observation.wrench"] = torch.from_numpy(self._wrench[position][obs_steps])
+        sample["observation.prev_action"] = torch.from_numpy(
+            self._action[position][np.maximum(obs_steps - 1, 0)])
         sample["action"] = torch.from_numpy(self._action[position][action_steps])
         sample["action_is_pad"] = torch.from_numpy(is_pad)
         sample["episode_index"] = torch.tensor(k, dtype=torch.int64)

@@ -10,8 +10,9 @@ and the scripted expert all implement it::
 
 ``obs`` holds the observation keys of the data contract, unnormalized, with a leading batch
 and a To time axis: ``observation.images.<camera>`` (B, To, 3, H, W) in [0, 1],
-``observation.state`` (B, To, 10 n_arms), ``observation.wrench`` (B, To, 6 n_arms); torch
-tensors or numpy arrays. The chunk's 6-D rotations are re-orthonormalized.
+``observation.state`` (B, To, 10 n_arms), ``observation.wrench`` (B, To, 6 n_arms) and, for
+policies configured with ``use_prev_action``, ``observation.prev_action`` (B, To, 16 n_arms: the
+action commanded before each observation step); torch tensors or numpy arrays. The chunk's 6-D rotations are re-orthonormalized.
 
 ``TorchPolicy`` holds (config, spec, normalizer) and the model; it normalizes inputs,
 unnormalizes outputs, and saves/loads checkpoint directories (see ``checkpoint.py``).
@@ -42,6 +43,7 @@ from dipcom_drake.policies.vision import ImageEncoder
 
 STATE_KEY = "observation.state"
 WRENCH_KEY = "observation.wrench"
+PREV_ACTION_KEY = "observation.prev_action"  # (B, To, 16 n_arms): the action commanded before each step
 ACTION_KEY = "action"
 PAD_KEY = "action_is_pad"
 NORMALIZED_KEYS = (STATE_KEY, WRENCH_KEY, ACTION_KEY)
@@ -193,6 +195,8 @@ class TorchPolicy(nn.Module, Policy):
         expected = {k: (3, *spec.image_shape[1:]) for k in spec.image_keys}
         expected[STATE_KEY] = (spec.state_dim,)
         expected[WRENCH_KEY] = (spec.wrench_dim,)
+        if self.config.use_prev_action:
+            expected[PREV_ACTION_KEY] = (spec.action_dim,)
         device = self.device
         out = {}
         for key, tail in expected.items():
@@ -207,7 +211,10 @@ class TorchPolicy(nn.Module, Policy):
                 raise ValueError(f"observation {key!r} has shape {tuple(x.shape)}, expected (B, {spec.To}, "
                                  f"{', '.join(map(str, tail))})")
             out[key] = x
-        return self.normalizer.normalize_batch(out)
+        out = self.normalizer.normalize_batch(out)
+        if PREV_ACTION_KEY in out:  # commanded actions share the action statistics
+            out[PREV_ACTION_KEY] = self.normalizer.normalize(ACTION_KEY, out[PREV_ACTION_KEY])
+        return out
 
     def prepare_batch(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """A training batch: observation (normalized), normalized action and the pad mask.

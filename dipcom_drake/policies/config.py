@@ -23,6 +23,7 @@ Invariants: To >= 1, Tp >= 1, 1 <= Ta <= Tp.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -170,6 +171,12 @@ class PolicyConfig:
     small_cnn_channels: tuple[int, ...] = (32, 64, 64, 128, 128)  # widths of the small_cnn layers
     # Observation tokens
     use_wrench: bool = True  # wrench tokens in the observation (False: ablation without F/T)
+    # Previous commanded action tokens (per arm: target pose 9, gripper 1, stiffness 6): row t-1
+    # of the dataset's actions (row 0 for t = 0); at run time the ensemble's last output.
+    use_prev_action: bool = False
+    # Deployment: how the temporal ensemble blends chunks (dipcom_drake.systems.temporal_ensemble)
+    temporal_ensemble: str = "step"  # "step": ACT's per-step ensemble; "chunk": the paper's overlap blend
+    ensemble_k: float = 0.01  # ACT's weight exp(-k i), i = 0 the oldest prediction
     # Sensor-fault augmentation while training (0 = off; see base.augment_observation)
     aug_force_noise: float = 0.0  # max std [N] of white noise on each force axis (per sample U[0, max])
     aug_torque_noise: float = 0.0  # max std [N m] of white noise on each torque axis
@@ -233,6 +240,10 @@ class PolicyConfig:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
         if not 0.0 <= self.aug_frame_drop <= 1.0:
             raise ValueError(f"aug_frame_drop is a probability in [0, 1], got {self.aug_frame_drop}")
+        if self.temporal_ensemble not in ("step", "chunk"):
+            raise ValueError(f"temporal_ensemble must be 'step' or 'chunk', got {self.temporal_ensemble!r}")
+        if not (isinstance(self.ensemble_k, (int, float)) and math.isfinite(self.ensemble_k)):
+            raise ValueError(f"ensemble_k must be a finite number, got {self.ensemble_k!r}")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must be in (0, 1) or None, got {self.ema_decay}")
 

@@ -2,7 +2,10 @@
 
 Per observation step (To of them) the tokens are, in this order::
 
-    [ image(cam_1) ... image(cam_C) | wrench(arm_1) ... wrench(arm_N) | state(arm_1) ... state(arm_N) ]
+    [ image(cam_1) ... image(cam_C) | wrench(arm_1) ... wrench(arm_N) | state(arm_1) ... state(arm_N)
+      | prev_action(arm_1) ... prev_action(arm_N) ]
+
+(wrench tokens only with ``use_wrench``, previous-action tokens only with ``use_prev_action``)
 
 image tokens come from one ImageEncoder per camera; wrench (6) and state (10) tokens from one
 Linear per arm. A learned embedding per (step, slot) marks time and type. Output
@@ -14,7 +17,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dipcom_drake.policies.config import STATE_DIM_PER_ARM, WRENCH_DIM_PER_ARM, PolicyConfig, PolicySpec
+from dipcom_drake.policies.config import (
+    ACTION_DIM_PER_ARM,
+    STATE_DIM_PER_ARM,
+    WRENCH_DIM_PER_ARM,
+    PolicyConfig,
+    PolicySpec,
+)
 from dipcom_drake.policies.vision import ImageEncoder
 
 
@@ -39,7 +48,11 @@ class ObservationTokenizer(nn.Module):
         )
         self.wrench_proj = nn.ModuleList(nn.Linear(WRENCH_DIM_PER_ARM, d) for _ in spec.arms) if self.use_wrench else None
         self.state_proj = nn.ModuleList(nn.Linear(STATE_DIM_PER_ARM, d) for _ in spec.arms)
-        self.tokens_per_step = len(spec.cameras) + (2 if self.use_wrench else 1) * spec.n_arms
+        self.use_prev_action = config.use_prev_action
+        self.prev_action_proj = nn.ModuleList(
+            nn.Linear(ACTION_DIM_PER_ARM, d) for _ in spec.arms) if self.use_prev_action else None
+        per_arm = 1 + int(self.use_wrench) + int(self.use_prev_action)
+        self.tokens_per_step = len(spec.cameras) + per_arm * spec.n_arms
         self.n_tokens = spec.To * self.tokens_per_step
         self.pos_embed = nn.Parameter(torch.zeros(1, spec.To, self.tokens_per_step, d))
         nn.init.normal_(self.pos_embed, std=0.02)
@@ -51,5 +64,8 @@ class ObservationTokenizer(nn.Module):
             tokens += [proj(wrench[..., i, :]) for i, proj in enumerate(self.wrench_proj)]
         state = obs["observation.state"].unflatten(-1, (self.n_arms, STATE_DIM_PER_ARM))
         tokens += [proj(state[..., i, :]) for i, proj in enumerate(self.state_proj)]
+        if self.use_prev_action:
+            prev = obs["observation.prev_action"].unflatten(-1, (self.n_arms, ACTION_DIM_PER_ARM))
+            tokens += [proj(prev[..., i, :]) for i, proj in enumerate(self.prev_action_proj)]
         x = torch.stack(tokens, dim=2) + self.pos_embed  # (B, To, tokens_per_step, d)
         return x.flatten(1, 2)

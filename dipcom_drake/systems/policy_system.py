@@ -19,6 +19,7 @@ class _History:
 
     frames: tuple = ()
     pending: tuple = ()  # (release_step, ActionChunk), oldest first
+    last_action: object = None  # previous_action as read at the last update (16 n), or None
 
 
 class PolicySystem(LeafSystem):
@@ -30,6 +31,7 @@ class PolicySystem(LeafSystem):
     <arm>.wrench_measured(6) ─►│ PolicySystem ├─► chunk (ActionChunk: start step, Tp x Da)
     <arm>.gripper_width  (1) ─►│              ├─► latency (1) [s] of the last chunk
     <camera>.rgb_image       ─►│              │
+    previous_action (16 n)   ─►│              │  (only with action_dim: the ensemble's output)
                               └──────────────┘
     ```
 
@@ -45,6 +47,11 @@ class PolicySystem(LeafSystem):
     t = 0 the plant's sampled reaction forces are not computed and the frame holds are empty),
     as the datasets' first rows do.
 
+    With ``action_dim`` the system also reads ``previous_action`` (the temporal ensemble's
+    output: the action being executed) at every step and gives frame n the value it read at
+    step n - 1 as ``observation.prev_action`` (frame 0: the value at step 0, the initial
+    action), as the datasets' row t holds actions[t - 1].
+
     Works with any policy of :mod:`dipcom_drake.policies` (``predict_action_chunk`` taking the
     data-contract observation dict with a batch of 1). Its inference runs inside the event, so
     the simulation's wall-clock time includes it.
@@ -52,7 +59,7 @@ class PolicySystem(LeafSystem):
 
     def __init__(self, policy, arms, cameras, action_period: float, replan_steps: int,
                  To: int, delay: float = 0.0, noise_seed: int | None = None,
-                 offset: float = 0.0):
+                 offset: float = 0.0, action_dim: int | None = None):
         super().__init__()
         self._policy = policy
         self._arms = list(arms)
@@ -75,6 +82,9 @@ class PolicySystem(LeafSystem):
             key = f"{cam}.rgb_image"
             self.inputs[key] = self.DeclareAbstractInputPort(
                 key, AbstractValue.Make(ImageRgba8U(1, 1)))
+        self.previous_action_input = None
+        if action_dim is not None:
+            self.previous_action_input = self.DeclareVectorInputPort("previous_action", int(action_dim))
         self._history_index = self.DeclareAbstractState(AbstractValue.Make(_History()))
         self._chunk_index = self.DeclareAbstractState(AbstractValue.Make(EMPTY_CHUNK))
         self._latency_index = self.DeclareDiscreteState(np.zeros(1))
@@ -112,6 +122,11 @@ class PolicySystem(LeafSystem):
         step = int(round((context.get_time() - self._offset) / self._period))
         history: _History = context.get_abstract_state(self._history_index).get_value()
         frame = self.read_frame(context, images=self.needs_images(step) or not history.frames)
+        last_action = None
+        if self.previous_action_input is not None:
+            last_action = np.array(self.previous_action_input.Eval(context), dtype=np.float32)
+            frame["observation.prev_action"] = (
+                history.last_action if history.last_action is not None else last_action)
         frames = list(history.frames) + [frame]
         if len(frames) < self._To:
             frames = [frames[0]] * (self._To - len(frames)) + frames
@@ -137,4 +152,4 @@ class PolicySystem(LeafSystem):
         if latency is not None:
             state.get_mutable_discrete_state(self._latency_index).set_value([latency])
         state.get_mutable_abstract_state(self._history_index).set_value(
-            _History(frames=tuple(frames), pending=tuple(pending)))
+            _History(frames=tuple(frames), pending=tuple(pending), last_action=last_action))
