@@ -335,7 +335,9 @@ def main(argv: list[str] | None = None) -> int:
         meta = ckpt.read_json(last / ckpt.CONFIG_FILE)
         if meta["policy"] != args.policy:
             raise SystemExit(f"--resume: {last / ckpt.CONFIG_FILE} holds policy {meta['policy']!r}, not {args.policy!r}")
-        cfg = POLICY_REGISTRY[args.policy].config_class.from_dict(meta["config"])
+        # A run started before the normalization floors keeps plain min-max (as its checkpoints load).
+        cfg = POLICY_REGISTRY[args.policy].config_class.from_dict(
+            {"norm_range_floors": None, **meta["config"]})
         preset = meta.get("preset")
         ignored = [f for f in ("lr", "weight_decay", "warmup_steps", "grad_clip", "batch")
                    if getattr(args, f) is not None] + (["--set"] if args.overrides else [])

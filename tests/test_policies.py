@@ -225,6 +225,53 @@ def test_normalizer_round_trip_and_constant_dims():
         MinMaxNormalizer(stats, keys=("v", "w"))
 
 
+def test_normalizer_range_floors_per_kind(spec, data):
+    """A near-constant 6-D rotation component (range 0.0066, as grinding's) made 1 degree of yaw
+    about 5 normalized units; floored to 0.2 it is 0.17. Exact constants stay constant."""
+    from dipcom_drake.policies.normalizer import floor_ranges
+
+    stats = stats_of(data)
+    rot = stats["observation.state"]
+    rot["min"][4], rot["max"][4] = 0.0, 0.0066  # r21 of a tcp that hardly yaws
+    rot["min"][9] = rot["max"][9] = 0.02  # gripper width constant in the data
+    stats["observation.wrench"]["min"][5], stats["observation.wrench"]["max"][5] = -0.05, 0.1
+    one_degree = math.sin(math.radians(1.0))
+
+    def normalized_step(policy, dim, delta):
+        x = torch.zeros(1, 1, spec.state_dim if dim < 100 else spec.wrench_dim)
+        key = "observation.state" if dim < 100 else "observation.wrench"
+        d = dim % 100
+        x[..., d] = float(stats[key]["min"][d])
+        y = x.clone()
+        y[..., d] += delta
+        n = policy.normalizer
+        return float((n.normalize(key, y) - n.normalize(key, x))[..., d])
+
+    plain = make_policy("dipcom", spec, "tiny", stats, norm_range_floors=None)
+    floored = make_policy("dipcom", spec, "tiny", stats)
+    assert normalized_step(plain, 4, one_degree) > 5.0
+    assert normalized_step(floored, 4, one_degree) == pytest.approx(2 * one_degree / 0.2, rel=1e-5)
+    assert normalized_step(plain, 105, 1.0) > 13  # 1 N m on a torque axis of range 0.15
+    assert normalized_step(floored, 105, 1.0) == pytest.approx(2.0, rel=1e-5)
+    # Constant stays constant; wide dimensions (the random rotations) keep their range.
+    assert normalized_step(floored, 9, 0.01) == 0.0
+    np.testing.assert_array_equal(floored.normalizer.stats["observation__state"].max[3].numpy(),
+                                  np.float32(stats["observation.state"]["max"][3]))
+    twice = floor_ranges(floor_ranges(stats, floored.config.norm_range_floors),
+                         floored.config.norm_range_floors)
+    np.testing.assert_allclose(twice["observation.state"]["max"],
+                               floor_ranges(stats, floored.config.norm_range_floors)["observation.state"]["max"])
+    with pytest.raises(ValueError, match="norm_range_floors"):
+        make_config("dipcom", "tiny", norm_range_floors=(1.0, 2.0))
+
+
+def test_checkpoints_from_before_the_floors_load_unfloored():
+    shipped = pathlib.Path(__file__).resolve().parents[1] / "models" / "policies" / "grinding_dipcom"
+    policy = load_policy(shipped)
+    assert policy.config.norm_range_floors is None
+    assert policy.config.timestep_spacing == "trailing"
+
+
 def test_horizons_validation():
     h = Horizons()
     assert (h.To, h.Tp, h.Ta) == (2, 48, 8)

@@ -37,7 +37,7 @@ from dipcom_drake.policies.config import (
     PolicyConfig,
     PolicySpec,
 )
-from dipcom_drake.policies.normalizer import MinMaxNormalizer
+from dipcom_drake.policies.normalizer import MinMaxNormalizer, floor_ranges
 from dipcom_drake.policies.rotation import orthonormalize_rotation_6d
 from dipcom_drake.policies.vision import ImageEncoder
 
@@ -146,6 +146,8 @@ class TorchPolicy(nn.Module, Policy):
         self.config = config
         self.spec = spec
         self.preset = preset
+        if config.norm_range_floors is not None:
+            stats = floor_ranges(stats, config.norm_range_floors)
         self.normalizer = MinMaxNormalizer(stats, keys=NORMALIZED_KEYS)
         dims = {STATE_KEY: spec.state_dim, WRENCH_KEY: spec.wrench_dim, ACTION_KEY: spec.action_dim}
         for key, dim in dims.items():
@@ -313,8 +315,11 @@ class TorchPolicy(nn.Module, Policy):
                    for k, v in wanted.items() if _tuple(have[k]) != _tuple(v)]
             if bad:
                 raise ckpt.CheckpointMismatchError(f"{config_path}: field {'; field '.join(bad)}")
+        config_dict = dict(meta["config"])
+        # Checkpoints made before the range floors were normalized plain min-max.
+        config_dict.setdefault("norm_range_floors", None)
         try:
-            config = klass.config_class.from_dict(meta["config"])
+            config = klass.config_class.from_dict(config_dict)
         except (TypeError, ValueError) as e:
             raise ckpt.CheckpointError(f"{config_path}: field 'config' is invalid: {e}") from e
         stats = MinMaxNormalizer.stats_from_tensors(ckpt.read_tensors(directory / ckpt.NORMALIZER_FILE))

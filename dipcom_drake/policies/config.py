@@ -174,6 +174,10 @@ class PolicyConfig:
     # Previous commanded action tokens (per arm: target pose 9, gripper 1, stiffness 6): row t-1
     # of the dataset's actions (row 0 for t = 0); at run time the ensemble's last output.
     use_prev_action: bool = False
+    # Normalization: minimum max - min per kind (position m, 6-D rotation, gripper m, stiffness
+    # N/m or N m/rad, force N, torque N m), so near-constant dimensions are not amplified; None:
+    # plain min-max (checkpoints made before the floors load as None).
+    norm_range_floors: tuple[float, ...] | None = (0.02, 0.2, 0.01, 50.0, 10.0, 1.0)
     # Deployment: how the temporal ensemble blends chunks (dipcom_drake.systems.temporal_ensemble)
     temporal_ensemble: str = "step"  # "step": ACT's per-step ensemble; "chunk": the paper's overlap blend
     ensemble_k: float = 0.01  # ACT's weight exp(-k i), i = 0 the oldest prediction
@@ -240,6 +244,13 @@ class PolicyConfig:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
         if not 0.0 <= self.aug_frame_drop <= 1.0:
             raise ValueError(f"aug_frame_drop is a probability in [0, 1], got {self.aug_frame_drop}")
+        if self.norm_range_floors is not None:
+            self.norm_range_floors = tuple(float(v) for v in self.norm_range_floors)
+            if len(self.norm_range_floors) != 6 or not all(
+                    math.isfinite(v) and v >= 0 for v in self.norm_range_floors):
+                raise ValueError("norm_range_floors must be 6 finite numbers >= 0 (position, "
+                                 "rotation_6d, gripper, stiffness, force, torque) or None, got "
+                                 f"{self.norm_range_floors!r}")
         if self.temporal_ensemble not in ("step", "chunk"):
             raise ValueError(f"temporal_ensemble must be 'step' or 'chunk', got {self.temporal_ensemble!r}")
         if not (isinstance(self.ensemble_k, (int, float)) and math.isfinite(self.ensemble_k)):

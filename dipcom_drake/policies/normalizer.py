@@ -3,6 +3,11 @@
     x_n = 2 (x - min) / (max - min) - 1          when max - min >= eps
     x_n = 0, and back to (min + max) / 2          when max - min <  eps (a constant dimension)
 
+Near-constant dimensions (a pose that hardly rotates, an unloaded torque axis) would make a
+tiny change or sensor noise look like a large normalized one, so :func:`floor_ranges` widens
+each dimension's range, about its centre, to at least a floor of its kind (position, 6-D
+rotation, gripper, stiffness, force, torque); exactly constant dimensions stay constant.
+
 Statistics come from the dataset (``dipcom_drake.data.stats``: {key: {"min", "max", "mean",
 "std"}}); the module keeps all four as buffers (mean/std for the record) and saves them to
 safetensors under names ``"<key>/<stat>"``. Images are not normalized here.
@@ -17,6 +22,45 @@ import torch
 from torch import nn
 
 STAT_NAMES = ("min", "max", "mean", "std")
+
+# Kinds of the per-arm dimensions of each normalized key (the data contract's layout).
+KIND_LAYOUT = {
+    "observation.state": ("position",) * 3 + ("rotation_6d",) * 6 + ("gripper",),
+    "observation.wrench": ("force",) * 3 + ("torque",) * 3,
+    "action": ("position",) * 3 + ("rotation_6d",) * 6 + ("gripper",) + ("stiffness",) * 6,
+}
+FLOOR_KINDS = ("position", "rotation_6d", "gripper", "stiffness", "force", "torque")
+
+
+def dimension_kinds(key: str, dim: int) -> tuple[str, ...]:
+    """The kind of every dimension of `key` (dim = per-arm size times the number of arms)."""
+    per_arm = KIND_LAYOUT[key]
+    if dim % len(per_arm):
+        raise ValueError(f"{key!r} has {dim} dims, not a multiple of {len(per_arm)} per arm")
+    return per_arm * (dim // len(per_arm))
+
+
+def floor_ranges(stats: Mapping[str, Mapping[str, np.ndarray]], floors,
+                 eps: float = 1e-6) -> dict[str, dict[str, np.ndarray]]:
+    """New statistics whose max - min is at least ``floors[kind]`` in every dimension of the keys
+    of KIND_LAYOUT (widened symmetrically about (min + max) / 2); ``floors`` is a mapping or a
+    sequence in FLOOR_KINDS order. Dimensions with max - min < eps (exactly constant in the
+    data) and other keys are copied unchanged. Applying it twice changes nothing."""
+    if not isinstance(floors, Mapping):
+        floors = dict(zip(FLOOR_KINDS, floors, strict=True))
+    out = {}
+    for key, entry in stats.items():
+        entry = {name: np.array(value, dtype=np.float64) for name, value in entry.items()}
+        if key in KIND_LAYOUT:
+            lo, hi = entry["min"].reshape(-1), entry["max"].reshape(-1)
+            floor = np.array([floors[k] for k in dimension_kinds(key, lo.size)], dtype=np.float64)
+            span = hi - lo
+            widen = (span >= eps) & (span < floor)
+            centre = (hi + lo) / 2
+            entry["min"] = np.where(widen, centre - floor / 2, lo)
+            entry["max"] = np.where(widen, centre + floor / 2, hi)
+        out[key] = entry
+    return out
 
 
 def _module_name(key: str) -> str:
