@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Subset
+from torch.utils.data import BatchSampler, DataLoader, DistributedSampler, RandomSampler, Subset
 
 from dipcom_drake.policies import POLICY_REGISTRY, PRESETS, PolicySpec, TorchPolicy, make_config
 from dipcom_drake.policies import checkpoint as ckpt
@@ -83,10 +83,18 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--val-every", type=int, default=None, help="validate every N steps [= --save-every]")
     ap.add_argument("--save-every", type=int, default=None, help="checkpoint every N steps [steps / 10]")
     ap.add_argument("--log-every", type=int, default=10, help="loss.csv row every N steps [10]")
-    ap.add_argument("--num-workers", type=int, default=0, help="DataLoader worker processes per rank [0]")
+    ap.add_argument("--data", choices=("memory", "lazy"), default="memory",
+                    help="memory: decode every frame once into uint8 arrays and gather each batch "
+                         "in one index (fast; about H*W*3 bytes per frame and camera); lazy: read "
+                         "each sample's frames from the HDF5 file through a DataLoader (for "
+                         "datasets larger than memory) [memory]")
+    ap.add_argument("--num-workers", type=int, default=0,
+                    help="DataLoader worker processes per rank, with --data lazy [0]")
     ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads [torch's default]; on a shared "
                     "machine use 1, or set OMP_WAIT_POLICY=PASSIVE, to avoid OpenMP spin-wait stalls")
-    ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast for forward and loss")
+    ap.add_argument("--bf16", action="store_true",
+                    help="bfloat16 autocast for forward and loss (about 1.5x on CPUs with "
+                         "avx512_bf16 or AMX, and on GPUs; see benchmark train)")
     ap.add_argument("--resume", action="store_true", help="continue from DIR/last (config, weights, optimizer)")
     ap.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     return ap
@@ -263,8 +271,10 @@ def load_data(args, cfg):
     train_ids, val_ids = (ids[:-k], ids[-k:]) if k else (ids, [])
     h = cfg.horizons
     inc = args.include_failed
+    in_memory = args.data == "memory"
     train_ds = WindowDataset(args.dataset, To=h.To, Tp=h.Tp, episodes=train_ids,
-                             include_failed=inc)
+                             include_failed=inc, in_memory=in_memory,
+                             progress=in_memory and not args.no_progress)
     val_ds = WindowDataset(args.dataset, To=h.To, Tp=h.Tp, episodes=val_ids,
                            include_failed=inc) if val_ids else None
     # The normalizer sees the training episodes only (with no split: the cached whole-file stats).
@@ -279,6 +289,16 @@ def infinite_batches(loader: DataLoader, sampler, epoch: int):
         if isinstance(sampler, DistributedSampler):
             sampler.set_epoch(epoch)
         yield from loader
+        epoch += 1
+
+
+def infinite_gathered_batches(dataset, sampler, batch_size: int, drop_last: bool, epoch: int):
+    """Batches of an in-memory WindowDataset, one ``get_batch`` gather each (no DataLoader)."""
+    while True:
+        if isinstance(sampler, DistributedSampler):
+            sampler.set_epoch(epoch)
+        for indices in BatchSampler(sampler, batch_size, drop_last):
+            yield dataset.get_batch(indices)
         epoch += 1
 
 
@@ -398,9 +418,14 @@ def main(argv: list[str] | None = None) -> int:
                                      seed=args.seed + start_step, drop_last=True)
     else:
         sampler = RandomSampler(train_ds, generator=g)
-    loader = DataLoader(train_ds, batch_size=per_rank_batch, sampler=sampler, num_workers=args.num_workers,
-                        drop_last=len(train_ds) >= per_rank_batch * world, pin_memory=device.type == "cuda",
-                        persistent_workers=args.num_workers > 0)
+    drop_last = len(train_ds) >= per_rank_batch * world
+    if train_ds.in_memory:
+        batches = infinite_gathered_batches(train_ds, sampler, per_rank_batch, drop_last, start_step)
+    else:
+        loader = DataLoader(train_ds, batch_size=per_rank_batch, sampler=sampler,
+                            num_workers=args.num_workers, drop_last=drop_last,
+                            pin_memory=device.type == "cuda", persistent_workers=args.num_workers > 0)
+        batches = infinite_batches(loader, sampler, epoch=start_step)
     val_batches = []
     if val_ds is not None and is_main:
         n = min(len(val_ds), args.val_batches * per_rank_batch)
@@ -425,7 +450,7 @@ def main(argv: list[str] | None = None) -> int:
             "train_episodes": train_ids, "val_episodes": val_ids,
             "include_failed": bool(args.include_failed),
             "step": step, "total_steps": total_steps, "seed": args.seed, "batch_size": cfg.batch_size,
-            "world_size": world, "device": str(device), "bf16": args.bf16,
+            "world_size": world, "device": str(device), "bf16": args.bf16, "data": args.data,
             "ema_decay": cfg.ema_decay, "train_loss": train_loss, "val_loss": val_loss,
             "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "versions": ckpt.versions(),
         }
@@ -435,7 +460,6 @@ def main(argv: list[str] | None = None) -> int:
         from tqdm import tqdm
 
         progress = tqdm(total=total_steps, initial=start_step, desc=f"train {args.policy}", dynamic_ncols=True)
-    batches = infinite_batches(loader, sampler, epoch=start_step)
     window_losses, window_norms, window_time = [], [], 0.0
     train_loss = val_loss = None
     step = start_step

@@ -6,6 +6,7 @@ import dataclasses
 import importlib.util
 import json
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -495,6 +496,31 @@ def test_sampler_windows_and_padding_at_both_edges(small_dataset):
     assert dataset[-1]["frame_index"] == 5
     with pytest.raises(IndexError):
         dataset[11]
+
+
+@pytest.mark.parametrize("in_memory", [True, False])
+def test_get_batch_equals_collated_samples(small_dataset, in_memory):
+    """One gather over the in-memory frames gives what per-sample reads + the DataLoader's
+    collation give (images as uint8 there, float / 255 here), padding and edges included."""
+    dataset = WindowDataset(small_dataset, To=3, Tp=4, in_memory=in_memory, image_size=(20, 28))
+    indices = [10, 0, 4, 5, 2, 2, 7]
+    batch = dataset.get_batch(indices)
+    reference = torch.utils.data.default_collate([dataset[i] for i in indices])
+    assert set(batch) == set(reference)
+    for key, value in reference.items():
+        got = batch[key]
+        if key.startswith("observation.images."):
+            assert got.dtype == (torch.uint8 if in_memory else torch.float32)
+            got = got.float() / 255.0 if in_memory else got
+            assert got.shape == (7, 3, 3, 20, 28)
+        else:
+            assert got.dtype == value.dtype, key
+        torch.testing.assert_close(got, value, atol=0, rtol=0, msg=key)
+    with pytest.raises(IndexError):
+        dataset.get_batch([0, len(dataset)])
+    if in_memory:
+        with pytest.raises(TypeError, match="in_memory"):
+            pickle.dumps(dataset)
 
 
 def test_sampler_selection_resize_and_workers(small_dataset):

@@ -536,6 +536,47 @@ def test_previous_action_observation(name, spec, data, tmp_path):
     plain.predict_action_chunk(obs, **kwargs)
 
 
+def test_noise_draws_encode_once_and_average_the_loss(spec, data):
+    """K noise draws: the observation is encoded once per window and the decoder denoises K
+    (noise, step) pairs of it; the loss is the mean over the K B pairs."""
+    torch.manual_seed(0)
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data), noise_draws=3)
+    calls = {"tokenizer": [], "decoder": []}
+    for name in calls:
+        getattr(policy.model, name).register_forward_hook(
+            lambda m, args, out, n=name: calls[n].append(out.shape[0]))
+    g = torch.Generator().manual_seed(0)
+    loss, _ = policy.compute_loss(data, generator=g)
+    assert calls["tokenizer"] == [8] and calls["decoder"] == [24]
+    # Same (noise, step) draws by hand, on the model with the memory repeated: the same loss.
+    policy.eval()
+    b = policy.prepare_batch(data)
+    g = torch.Generator().manual_seed(0)
+    a0 = b["action"].repeat_interleave(3, 0)
+    memory = policy.model.encode(b).repeat_interleave(3, 0)
+    noise = torch.randn(a0.shape, generator=g)
+    n = torch.randint(0, policy.config.num_train_timesteps, (24,), generator=g)
+    pred = policy.model.denoise(policy.noise_scheduler.add_noise(a0, noise, n), n, memory)
+    loss_eval, _ = policy.compute_loss(data, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(loss_eval, torch.nn.functional.mse_loss(pred, a0))
+    with pytest.raises(ValueError, match="noise_draws"):
+        make_config("dipcom", "tiny", noise_draws=0)
+
+
+def test_uint8_frames_are_scaled_like_float_images(spec, data):
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data), small_cnn_activation="silu").eval()
+    assert isinstance(policy.model.tokenizer.image_encoders[0].backbone.net[2], torch.nn.SiLU)
+    obs = observation(data)
+    frames = {k: (v * 255).round().to(torch.uint8) if k.startswith("observation.images.") else v
+              for k, v in obs.items()}
+    scaled = {k: v.float() / 255 if v.dtype == torch.uint8 else v for k, v in frames.items()}
+    noise = torch.zeros(8, spec.Tp, spec.action_dim)
+    torch.testing.assert_close(policy.predict_action_chunk(frames, noise=noise),
+                               policy.predict_action_chunk(scaled, noise=noise))
+    with pytest.raises(ValueError, match="float images in \\[0, 1\\] or uint8"):
+        policy.predict_action_chunk({**obs, spec.image_keys[0]: obs[spec.image_keys[0]].to(torch.int32)})
+
+
 def test_dipcom_epsilon_prediction_trains(spec, data):
     torch.manual_seed(0)
     policy = make_policy("dipcom", spec, "tiny", stats_of(data), prediction_type="epsilon")

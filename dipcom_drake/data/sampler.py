@@ -16,9 +16,14 @@ For every step t of every selected episode (length T), one sample:
     action_is_pad                bool    (Tp,)
     episode_index, frame_index   int64   ()                 which episode k and step t
 
-Low-dimensional arrays are read once and kept in memory; images are read lazily, one slice of
-To frames per sample, from an HDF5 handle opened per process (so DataLoader workers started
-by fork or spawn each open their own).
+Low-dimensional arrays are read once and kept in memory. Images are either read lazily, one
+slice of To frames per sample, from an HDF5 handle opened per process (so DataLoader workers
+started by fork or spawn each open their own), or, with ``in_memory=True``, decoded once into
+one uint8 array per camera (about H W 3 bytes per frame: 2.6 GB for 40 grinding episodes at
+96x96) so that ``get_batch(indices)`` gathers a whole batch with one fancy index, images as
+uint8 (B, To, 3, H, W) (the policies scale uint8 images by 1/255 themselves). That is the
+training path: per-sample reads, float conversion and collation cost more than the small CPU
+model's step (``benchmark train``).
 """
 
 from __future__ import annotations
@@ -48,7 +53,8 @@ class WindowDataset(torch.utils.data.Dataset):
     def __init__(self, path: str | os.PathLike, To: int = 2, Tp: int = 48,
                  episodes: Sequence[int] | None = None,
                  image_size: int | Sequence[int] | None = None,
-                 include_failed: bool = False, expected_spec: DatasetSpec | None = None):
+                 include_failed: bool = False, expected_spec: DatasetSpec | None = None,
+                 in_memory: bool = False, progress: bool = False):
         if int(To) < 1 or int(Tp) < 1:
             raise ValueError(f"To and Tp must be >= 1, got To={To}, Tp={Tp}")
         self.path = os.fspath(path)
@@ -77,6 +83,36 @@ class WindowDataset(torch.utils.data.Dataset):
         self._h5: h5py.File | None = None
         self._h5_pid: int | None = None
         self._image_datasets: dict[tuple[int, str], h5py.Dataset] = {}
+        # Flat per-step arrays for get_batch: row starts[position] + t is step t of an episode.
+        self._lengths_arr = np.asarray(self.episode_lengths, dtype=np.int64)
+        self._flat = {"observation.state": np.concatenate(self._state),
+                      "observation.wrench": np.concatenate(self._wrench),
+                      "action": np.concatenate(self._action)}
+        self._images: dict[str, np.ndarray] | None = None
+        if in_memory:
+            self._images = self._decode_all(progress)
+
+    @property
+    def in_memory(self) -> bool:
+        return self._images is not None
+
+    def _decode_all(self, progress: bool) -> dict[str, np.ndarray]:
+        """Every frame of every selected episode, (N, 3, H, W) uint8 per camera, in step order."""
+        height, width = self.image_size
+        total = int(self._starts[-1])
+        images = {c: np.empty((total, 3, height, width), dtype=np.uint8) for c in self.spec.cameras}
+        work = [(position, k, camera) for position, k in enumerate(self.episode_ids)
+                for camera in self.spec.cameras]
+        if progress:
+            from tqdm import tqdm
+
+            work = tqdm(work, desc="decode frames", unit="episode-camera", dynamic_ncols=True)
+        for position, k, camera in work:
+            steps = np.arange(self.episode_lengths[position])
+            frames = self._frames(k, camera, steps)  # (T, H, W, 3), resized if asked
+            start = int(self._starts[position])
+            images[camera][start:start + len(steps)] = frames.transpose(0, 3, 1, 2)
+        return images
 
     def __len__(self) -> int:
         return int(self._starts[-1])
@@ -122,6 +158,36 @@ class WindowDataset(torch.utils.data.Dataset):
         sample["frame_index"] = torch.tensor(t, dtype=torch.int64)
         return sample
 
+    def get_batch(self, indices) -> dict[str, torch.Tensor]:
+        """The samples `indices` stacked, as the DataLoader would collate them, in one gather:
+        images uint8 (B, To, 3, H, W) when in memory, else float32 in [0, 1] read per sample."""
+        index = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if index.size and (index.min() < 0 or index.max() >= len(self)):
+            raise IndexError(f"samples {index.min()}..{index.max()} out of range [0, {len(self)})")
+        position = np.searchsorted(self._starts, index, side="right") - 1
+        t = index - self._starts[position]
+        start, length = self._starts[position], self._lengths_arr[position]
+        obs_rows = start[:, None] + np.maximum(t[:, None] + np.arange(1 - self.To, 1), 0)
+        prev_rows = start[:, None] + np.maximum(t[:, None] + np.arange(1 - self.To, 1) - 1, 0)
+        action_steps = t[:, None] + np.arange(self.Tp)
+        is_pad = action_steps > (length - 1)[:, None]
+        action_rows = start[:, None] + np.minimum(action_steps, (length - 1)[:, None])
+        batch = {}
+        for camera in self.spec.cameras:
+            key = IMAGE_KEY_PREFIX + camera
+            if self._images is not None:
+                batch[key] = torch.from_numpy(self._images[camera][obs_rows])
+            else:
+                batch[key] = torch.stack([self[int(i)][key] for i in index])
+        batch["observation.state"] = torch.from_numpy(self._flat["observation.state"][obs_rows])
+        batch["observation.wrench"] = torch.from_numpy(self._flat["observation.wrench"][obs_rows])
+        batch["observation.prev_action"] = torch.from_numpy(self._flat["action"][prev_rows])
+        batch["action"] = torch.from_numpy(self._flat["action"][action_rows])
+        batch["action_is_pad"] = torch.from_numpy(is_pad)
+        batch["episode_index"] = torch.as_tensor(np.asarray(self.episode_ids)[position], dtype=torch.int64)
+        batch["frame_index"] = torch.from_numpy(t.astype(np.int64))
+        return batch
+
     # Lazy images ------------------------------------------------------------------------------
     def _frames(self, k: int, camera: str, steps: np.ndarray) -> np.ndarray:
         dataset = self._image_dataset(k, camera)
@@ -153,6 +219,9 @@ class WindowDataset(torch.utils.data.Dataset):
         return self._image_datasets[key]
 
     def __getstate__(self):
+        if self._images is not None:
+            raise TypeError("an in_memory WindowDataset is not sent to worker processes "
+                            "(it holds every frame): use get_batch in the main process")
         state = self.__dict__.copy()
         state.update(_h5=None, _h5_pid=None, _image_datasets={})  # handles do not pickle
         return state

@@ -9,7 +9,7 @@ and the scripted expert all implement it::
     policy.save(directory); Policy.load(directory)   # learned policies only
 
 ``obs`` holds the observation keys of the data contract, unnormalized, with a leading batch
-and a To time axis: ``observation.images.<camera>`` (B, To, 3, H, W) in [0, 1],
+and a To time axis: ``observation.images.<camera>`` (B, To, 3, H, W) in [0, 1] (or uint8 frames, scaled by 1/255),
 ``observation.state`` (B, To, 10 n_arms), ``observation.wrench`` (B, To, 6 n_arms) and, for
 policies configured with ``use_prev_action``, ``observation.prev_action`` (B, To, 16 n_arms: the
 action commanded before each observation step); torch tensors or numpy arrays. The chunk's 6-D rotations are re-orthonormalized.
@@ -205,10 +205,14 @@ class TorchPolicy(nn.Module, Policy):
             if key not in obs:
                 raise KeyError(f"observation is missing {key!r}; the policy needs {sorted(expected)}")
             value = obs[key]
-            if key in spec.image_keys and not _is_float(value):
-                raise ValueError(f"observation {key!r} must be float images in [0, 1], not "
-                                 f"{value.dtype} (divide uint8 frames by 255)")
-            x = torch.as_tensor(value, device=device, dtype=torch.float32)
+            if key in spec.image_keys and _is_uint8(value):
+                # uint8 frames (the in-memory training batches) are scaled here, on the device.
+                x = torch.as_tensor(value, device=device).to(torch.float32).div_(255.0)
+            elif key in spec.image_keys and not _is_float(value):
+                raise ValueError(f"observation {key!r} must be float images in [0, 1] or uint8 "
+                                 f"frames, not {value.dtype}")
+            else:
+                x = torch.as_tensor(value, device=device, dtype=torch.float32)
             if x.dim() != 2 + len(tail) or x.shape[1] != spec.To or tuple(x.shape[2:]) != tail:
                 raise ValueError(f"observation {key!r} has shape {tuple(x.shape)}, expected (B, {spec.To}, "
                                  f"{', '.join(map(str, tail))})")
@@ -329,6 +333,12 @@ class TorchPolicy(nn.Module, Policy):
         if device is not None:
             policy.to(device)
         return policy
+
+
+def _is_uint8(value) -> bool:
+    dtype = getattr(value, "dtype", None)
+    return dtype == torch.uint8 or (dtype is not None and not isinstance(dtype, torch.dtype)
+                                    and np.dtype(dtype) == np.uint8)
 
 
 def _is_float(value) -> bool:

@@ -169,6 +169,7 @@ class PolicyConfig:
     crop_shape: tuple[int, int] | None = (84, 84)  # random crop (train) / centre crop (eval), or None
     spatial_softmax_num_keypoints: int = 32  # keypoints per camera: image feature = 2 x this
     small_cnn_channels: tuple[int, ...] = (32, 64, 64, 128, 128)  # widths of the small_cnn layers
+    small_cnn_activation: str = "mish"  # "mish" | "silu" | "relu" after each small_cnn GroupNorm
     # Observation tokens
     use_wrench: bool = True  # wrench tokens in the observation (False: ablation without F/T)
     # Previous commanded action tokens (per arm: target pose 9, gripper 1, stiffness 6): row t-1
@@ -223,6 +224,9 @@ class PolicyConfig:
             if any(c > r for c, r in zip(self.crop_shape, self.resize_shape)):
                 raise ValueError(f"crop_shape {self.crop_shape} exceeds resize_shape {self.resize_shape}")
         self.small_cnn_channels = tuple(int(c) for c in self.small_cnn_channels)
+        if self.small_cnn_activation not in ("mish", "silu", "relu"):
+            raise ValueError(f"small_cnn_activation must be 'mish', 'silu' or 'relu', got "
+                             f"{self.small_cnn_activation!r}")
         self.betas = tuple(float(b) for b in self.betas)
         if self.spatial_softmax_num_keypoints < 1:
             raise ValueError("spatial_softmax_num_keypoints must be >= 1")

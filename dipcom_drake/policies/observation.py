@@ -43,6 +43,7 @@ class ObservationTokenizer(nn.Module):
                 num_keypoints=config.spatial_softmax_num_keypoints,
                 d_model=d,
                 small_cnn_channels=config.small_cnn_channels,
+                small_cnn_activation=config.small_cnn_activation,
             )
             for _ in spec.cameras
         )

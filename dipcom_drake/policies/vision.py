@@ -35,12 +35,18 @@ def resnet18_groupnorm() -> nn.Module:
 class SmallCNN(nn.Module):
     """A small GroupNorm CNN (about 0.28 M parameters with the default widths).
 
-    Layer i: 3x3 conv (5x5 for the first), stride 2 on layers 0, 1 and 3, GroupNorm(8), Mish.
+    Layer i: 3x3 conv (5x5 for the first), stride 2 on layers 0, 1 and 3, GroupNorm(8), then
+    the activation (Mish, or SiLU: on 2 CPU cores Mish's forward and backward took a quarter
+    of a `cpu`-preset DIPCOM training step, SiLU less than half of that).
     A 64x64 crop becomes an 8x8 feature map.
     """
 
-    def __init__(self, channels: tuple[int, ...] = (32, 64, 64, 128, 128)):
+    ACTIVATIONS = {"mish": nn.Mish, "silu": nn.SiLU, "relu": nn.ReLU}
+
+    def __init__(self, channels: tuple[int, ...] = (32, 64, 64, 128, 128), activation: str = "mish"):
         super().__init__()
+        if activation not in self.ACTIVATIONS:
+            raise ValueError(f"small_cnn activation must be one of {sorted(self.ACTIVATIONS)}, got {activation!r}")
         layers = []
         c_in = 3
         for i, c in enumerate(channels):
@@ -49,7 +55,7 @@ class SmallCNN(nn.Module):
             layers += [
                 nn.Conv2d(c_in, c, k, stride=stride, padding=k // 2, bias=False),
                 nn.GroupNorm(min(8, c), c),
-                nn.Mish(),
+                self.ACTIVATIONS[activation](),
             ]
             c_in = c
         self.net = nn.Sequential(*layers)
@@ -116,6 +122,7 @@ class ImageEncoder(nn.Module):
         num_keypoints: int,
         d_model: int,
         small_cnn_channels: tuple[int, ...] = (32, 64, 64, 128, 128),
+        small_cnn_activation: str = "mish",
     ):
         super().__init__()
         self.resize_shape = tuple(resize_shape) if resize_shape else None
@@ -124,7 +131,7 @@ class ImageEncoder(nn.Module):
         if backbone == "resnet18":
             self.backbone = resnet18_groupnorm()
         elif backbone == "small_cnn":
-            self.backbone = SmallCNN(small_cnn_channels)
+            self.backbone = SmallCNN(small_cnn_channels, small_cnn_activation)
         else:
             raise ValueError(f"unknown backbone {backbone!r}")
         with torch.no_grad():

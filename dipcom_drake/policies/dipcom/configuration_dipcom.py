@@ -26,6 +26,10 @@ class DipcomConfig(PolicyConfig):
     prediction_type: str = "sample"  # "sample": predict a0 (the paper); "epsilon": the noise
     causal_attn: bool = True  # causal self-attention over the action tokens of the decoder
     mask_loss_for_padding: bool = False  # drop padded actions from the MSE (sampler pads by copy)
+    # Training: diffusion noise draws (noise, step) per encoded observation window. The image
+    # encoder runs once per window and the decoder K times, so K > 1 averages the denoising
+    # loss over K noise levels for less than K times the cost.
+    noise_draws: int = 1
 
     def __post_init__(self):
         super().__post_init__()
@@ -43,6 +47,8 @@ class DipcomConfig(PolicyConfig):
                 f"num_inference_steps must be in [1, num_train_timesteps={self.num_train_timesteps}], "
                 f"got {self.num_inference_steps}"
             )
+        if not isinstance(self.noise_draws, int) or isinstance(self.noise_draws, bool) or self.noise_draws < 1:
+            raise ValueError(f"noise_draws must be an int >= 1, got {self.noise_draws!r}")
         if self.clip_sample_range <= 0:
             raise ValueError("clip_sample_range must be > 0")
 

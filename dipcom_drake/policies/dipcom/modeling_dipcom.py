@@ -8,7 +8,8 @@
                                  ──► Linear ──► â0 (prediction_type "sample") or ε̂ ("epsilon")
 
 Training: a0 is the normalized chunk, n ~ U{0..N-1}, a^n = add_noise(a0, ε, n); loss =
-MSE(â0, a0) (the paper) or MSE(ε̂, ε). Inference: DDIM (diffusers) from Gaussian noise with
+MSE(â0, a0) (the paper) or MSE(ε̂, ε); with ``noise_draws`` K > 1 each encoded window is
+denoised at K independent (ε, n), averaged. Inference: DDIM (diffusers) from Gaussian noise with
 ``num_inference_steps`` steps; the encoder runs once per chunk, only the decoder per step.
 """
 
@@ -100,7 +101,11 @@ class DipcomPolicy(TorchPolicy):
         """MSE of the denoiser's prediction; ``generator`` fixes the noise (validation)."""
         b = self.prepare_batch(batch)
         a0 = b[ACTION_KEY]
-        memory = self.model.encode(b)
+        memory = self.model.encode(b)  # once per window; the decoder sees K noise draws of it
+        pad = b[PAD_KEY]
+        draws = self.config.noise_draws
+        if draws > 1:
+            a0, memory, pad = (x.repeat_interleave(draws, dim=0) for x in (a0, memory, pad))
         noise = torch.randn(a0.shape, generator=generator, device=a0.device, dtype=a0.dtype)
         n = torch.randint(0, self.config.num_train_timesteps, (a0.shape[0],), generator=generator,
                           device=a0.device)
@@ -109,7 +114,7 @@ class DipcomPolicy(TorchPolicy):
         target = a0 if self.config.prediction_type == "sample" else noise
         err = F.mse_loss(pred, target, reduction="none")
         if self.config.mask_loss_for_padding:
-            valid = (~b[PAD_KEY]).unsqueeze(-1).to(err.dtype)
+            valid = (~pad).unsqueeze(-1).to(err.dtype)
             loss = (err * valid).sum() / (valid.sum() * err.shape[-1]).clamp_min(1.0)
         else:
             loss = err.mean()
