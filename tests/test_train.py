@@ -6,6 +6,7 @@ import csv
 import json
 import os
 
+import numpy as np
 import pytest
 import torch
 
@@ -123,3 +124,66 @@ def test_lr_schedule():
     assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
     assert f[10] == pytest.approx(1.0) and f[60] == pytest.approx(0.5) and f[110] == pytest.approx(0.0)
     assert all(a >= b for a, b in zip(f[10:], f[11:]))
+
+
+# ---------------------------------------------------------------------------------------------
+# Offline check (python -m dipcom_drake.offline)
+
+
+def test_offline_action_errors_by_hand():
+    from dipcom_drake.offline import action_errors
+    from dipcom_drake.policies.rotation import matrix_to_rotation_6d
+
+    def action(x, yaw_deg, grip, kz):
+        c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+        R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+        return np.concatenate([[x, 0.2, 0.1], matrix_to_rotation_6d(R), [grip], [300, 300, kz],
+                               [100, 100, 100]])
+
+    demo = np.stack([action(0.5, 0.0, 0.02, 300.0), action(0.5, 5.0, 0.02, 300.0)])
+    pred = np.stack([action(0.503, 10.0, 0.025, 800.0), action(0.5, 5.0, 0.02, 300.0)])
+    e = action_errors(pred, demo)
+    np.testing.assert_allclose(e["position_mm"], [3.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(e["rotation_deg"], [10.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(e["gripper_mm"], [5.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(e["stiffness_translation"], [500.0 / 3, 0.0], atol=1e-9)
+    np.testing.assert_allclose(e["stiffness_rotation"], [0.0, 0.0], atol=1e-9)
+
+
+def test_offline_check_of_a_trained_checkpoint(dataset, tmp_path):
+    from dipcom_drake import offline
+
+    out = tmp_path / "run"
+    assert train.main(["--policy", "dipcom", "--dataset", str(dataset), "--out", str(out),
+                       "--preset", "tiny", "--batch", "4", "--steps", "4", "--device", "cpu",
+                       "--no-progress", "--threads", "1"]) == 0
+    report = offline.evaluate_offline(out / "last", dataset, out=tmp_path / "offline", progress=False)
+    assert report["episodes"] == [2]  # the checkpoint's validation episode
+    assert report["errors"]["position_mm"]["n"] == 20  # every step of the 20-step episode
+    assert all(np.isfinite(e["mean"]) for e in report["errors"].values())
+    assert (tmp_path / "offline" / "offline.png").stat().st_size > 10_000
+    assert "position [mm]" in (tmp_path / "offline" / "offline.md").read_text()
+
+    # A stand-in policy that returns the demonstrated actions has zero error everywhere.
+    from dipcom_drake.data.sampler import WindowDataset
+
+    data = WindowDataset(dataset, To=2, Tp=8, episodes=[2], in_memory=True)
+    actions = data._flat["action"]
+
+    class Oracle:
+        name = "oracle"
+
+        def predict_action_chunk(self, obs, **kwargs):
+            rows = [int(np.argmin(np.abs(data._flat["observation.state"] - s[-1].numpy()).sum(1)))
+                    for s in obs["observation.state"]]
+            idx = np.minimum(np.array(rows)[:, None] + np.arange(8), len(actions) - 1)
+            return torch.from_numpy(actions[idx])
+
+    _, pred, demo = offline.executed_predictions(Oracle(), data, 0, replan=4)
+    assert pred.shape == (20, 16)
+    errors = offline.action_errors(pred, demo)
+    assert max(float(v.max()) for v in errors.values()) < 1e-3
+    with pytest.raises(SystemExit, match="task"):
+        other = make_synthetic_dataset(tmp_path / "other.h5", DatasetSpec(
+            task="grinding", arms=("r1",), cameras=("wrist",), image_shape=(32, 32)), 1, 10)
+        offline.evaluate_offline(out / "last", other, episodes=[0], progress=False)
