@@ -225,6 +225,53 @@ def test_normalizer_round_trip_and_constant_dims():
         MinMaxNormalizer(stats, keys=("v", "w"))
 
 
+def test_normalizer_range_floors_per_kind(spec, data):
+    """A near-constant 6-D rotation component (range 0.0066, as grinding's) made 1 degree of yaw
+    about 5 normalized units; floored to 0.2 it is 0.17. Exact constants stay constant."""
+    from dipcom_drake.policies.normalizer import floor_ranges
+
+    stats = stats_of(data)
+    rot = stats["observation.state"]
+    rot["min"][4], rot["max"][4] = 0.0, 0.0066  # r21 of a tcp that hardly yaws
+    rot["min"][9] = rot["max"][9] = 0.02  # gripper width constant in the data
+    stats["observation.wrench"]["min"][5], stats["observation.wrench"]["max"][5] = -0.05, 0.1
+    one_degree = math.sin(math.radians(1.0))
+
+    def normalized_step(policy, dim, delta):
+        x = torch.zeros(1, 1, spec.state_dim if dim < 100 else spec.wrench_dim)
+        key = "observation.state" if dim < 100 else "observation.wrench"
+        d = dim % 100
+        x[..., d] = float(stats[key]["min"][d])
+        y = x.clone()
+        y[..., d] += delta
+        n = policy.normalizer
+        return float((n.normalize(key, y) - n.normalize(key, x))[..., d])
+
+    plain = make_policy("dipcom", spec, "tiny", stats, norm_range_floors=None)
+    floored = make_policy("dipcom", spec, "tiny", stats)
+    assert normalized_step(plain, 4, one_degree) > 5.0
+    assert normalized_step(floored, 4, one_degree) == pytest.approx(2 * one_degree / 0.2, rel=1e-5)
+    assert normalized_step(plain, 105, 1.0) > 13  # 1 N m on a torque axis of range 0.15
+    assert normalized_step(floored, 105, 1.0) == pytest.approx(2.0, rel=1e-5)
+    # Constant stays constant; wide dimensions (the random rotations) keep their range.
+    assert normalized_step(floored, 9, 0.01) == 0.0
+    np.testing.assert_array_equal(floored.normalizer.stats["observation__state"].max[3].numpy(),
+                                  np.float32(stats["observation.state"]["max"][3]))
+    twice = floor_ranges(floor_ranges(stats, floored.config.norm_range_floors),
+                         floored.config.norm_range_floors)
+    np.testing.assert_allclose(twice["observation.state"]["max"],
+                               floor_ranges(stats, floored.config.norm_range_floors)["observation.state"]["max"])
+    with pytest.raises(ValueError, match="norm_range_floors"):
+        make_config("dipcom", "tiny", norm_range_floors=(1.0, 2.0))
+
+
+def test_checkpoints_from_before_the_floors_load_unfloored():
+    shipped = pathlib.Path(__file__).resolve().parents[1] / "models" / "policies" / "grinding_dipcom"
+    policy = load_policy(shipped)
+    assert policy.config.norm_range_floors is None
+    assert policy.config.timestep_spacing == "trailing"
+
+
 def test_horizons_validation():
     h = Horizons()
     assert (h.To, h.Tp, h.Ta) == (2, 48, 8)
@@ -435,6 +482,99 @@ def test_ddim_deterministic_with_fixed_noise_or_generator(spec, data):
     assert c.shape == a.shape and not torch.equal(a, c)
     with pytest.raises(ValueError, match="noise"):
         policy.predict_action_chunk(obs, noise=noise[:, :4])
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS["dipcom"]))
+def test_ddim_first_inference_step_is_pure_noise(preset, spec, data, tmp_path):
+    """The sampler starts from Gaussian noise, so the first DDIM step must be t = N - 1 (alpha_bar
+    ~ 0) at every step count the config allows; diffusers' default "leading" spacing starts at
+    N - N / steps (t = 90 of 100 at 10 steps: 14 % of the clean chunk expected in the input)."""
+    cfg = make_config("dipcom", preset)
+    assert cfg.timestep_spacing == "trailing"
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data), timestep_spacing=cfg.timestep_spacing,
+                         num_train_timesteps=cfg.num_train_timesteps)
+    n = cfg.num_train_timesteps
+    for steps in range(1, n + 1):
+        scheduler = policy.set_inference_timesteps(steps)
+        assert int(scheduler.timesteps[0]) == n - 1, (preset, steps, scheduler.timesteps[:3])
+        assert len(scheduler.timesteps) == steps and int(scheduler.timesteps.min()) >= 0
+    assert float(policy.noise_scheduler.alphas_cumprod[n - 1]) < 1e-4
+    # The spacing travels with the checkpoint.
+    policy.save(tmp_path / "ckpt")
+    saved = json.loads((tmp_path / "ckpt" / "config.json").read_text())["config"]
+    assert saved["timestep_spacing"] == "trailing"
+    assert load_policy(tmp_path / "ckpt").noise_scheduler.config.timestep_spacing == "trailing"
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_previous_action_observation(name, spec, data, tmp_path):
+    """With use_prev_action the policy needs observation.prev_action (normalized with the action
+    statistics), its prediction depends on it, and the flag travels with the checkpoint."""
+    torch.manual_seed(0)
+    policy = make_policy(name, spec, "tiny", stats_of(data), use_prev_action=True)
+    batch = dict(data)
+    batch["observation.prev_action"] = data["action"][:, :spec.To]
+    loss, _ = policy.compute_loss(batch)
+    loss.backward()
+    assert policy.model.tokenizer.prev_action_proj[0].weight.grad.abs().sum() > 0
+    policy.eval()
+    obs = observation(batch)
+    noise = torch.zeros(8, spec.Tp, spec.action_dim)
+    kwargs = {"noise": noise} if name == "dipcom" else {}
+    a = policy.predict_action_chunk(obs, **kwargs)
+    shifted = dict(obs, **{"observation.prev_action": obs["observation.prev_action"] + 0.05})
+    assert not torch.allclose(a, policy.predict_action_chunk(shifted, **kwargs))
+    with pytest.raises(KeyError, match="observation.prev_action"):
+        policy.predict_action_chunk(observation(data))
+    policy.save(tmp_path / "ckpt")
+    loaded = load_policy(tmp_path / "ckpt")
+    assert loaded.config.use_prev_action
+    torch.testing.assert_close(loaded.predict_action_chunk(obs, **kwargs), a)
+    # A policy without the flag ignores the key.
+    plain = make_policy(name, spec, "tiny", stats_of(data)).eval()
+    assert plain.model.tokenizer.prev_action_proj is None
+    plain.predict_action_chunk(obs, **kwargs)
+
+
+def test_noise_draws_encode_once_and_average_the_loss(spec, data):
+    """K noise draws: the observation is encoded once per window and the decoder denoises K
+    (noise, step) pairs of it; the loss is the mean over the K B pairs."""
+    torch.manual_seed(0)
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data), noise_draws=3)
+    calls = {"tokenizer": [], "decoder": []}
+    for name in calls:
+        getattr(policy.model, name).register_forward_hook(
+            lambda m, args, out, n=name: calls[n].append(out.shape[0]))
+    g = torch.Generator().manual_seed(0)
+    loss, _ = policy.compute_loss(data, generator=g)
+    assert calls["tokenizer"] == [8] and calls["decoder"] == [24]
+    # Same (noise, step) draws by hand, on the model with the memory repeated: the same loss.
+    policy.eval()
+    b = policy.prepare_batch(data)
+    g = torch.Generator().manual_seed(0)
+    a0 = b["action"].repeat_interleave(3, 0)
+    memory = policy.model.encode(b).repeat_interleave(3, 0)
+    noise = torch.randn(a0.shape, generator=g)
+    n = torch.randint(0, policy.config.num_train_timesteps, (24,), generator=g)
+    pred = policy.model.denoise(policy.noise_scheduler.add_noise(a0, noise, n), n, memory)
+    loss_eval, _ = policy.compute_loss(data, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(loss_eval, torch.nn.functional.mse_loss(pred, a0))
+    with pytest.raises(ValueError, match="noise_draws"):
+        make_config("dipcom", "tiny", noise_draws=0)
+
+
+def test_uint8_frames_are_scaled_like_float_images(spec, data):
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data), small_cnn_activation="silu").eval()
+    assert isinstance(policy.model.tokenizer.image_encoders[0].backbone.net[2], torch.nn.SiLU)
+    obs = observation(data)
+    frames = {k: (v * 255).round().to(torch.uint8) if k.startswith("observation.images.") else v
+              for k, v in obs.items()}
+    scaled = {k: v.float() / 255 if v.dtype == torch.uint8 else v for k, v in frames.items()}
+    noise = torch.zeros(8, spec.Tp, spec.action_dim)
+    torch.testing.assert_close(policy.predict_action_chunk(frames, noise=noise),
+                               policy.predict_action_chunk(scaled, noise=noise))
+    with pytest.raises(ValueError, match="float images in \\[0, 1\\] or uint8"):
+        policy.predict_action_chunk({**obs, spec.image_keys[0]: obs[spec.image_keys[0]].to(torch.int32)})
 
 
 def test_dipcom_epsilon_prediction_trains(spec, data):

@@ -9,9 +9,10 @@ and the scripted expert all implement it::
     policy.save(directory); Policy.load(directory)   # learned policies only
 
 ``obs`` holds the observation keys of the data contract, unnormalized, with a leading batch
-and a To time axis: ``observation.images.<camera>`` (B, To, 3, H, W) in [0, 1],
-``observation.state`` (B, To, 10 n_arms), ``observation.wrench`` (B, To, 6 n_arms); torch
-tensors or numpy arrays. The chunk's 6-D rotations are re-orthonormalized.
+and a To time axis: ``observation.images.<camera>`` (B, To, 3, H, W) in [0, 1] (or uint8 frames, scaled by 1/255),
+``observation.state`` (B, To, 10 n_arms), ``observation.wrench`` (B, To, 6 n_arms) and, for
+policies configured with ``use_prev_action``, ``observation.prev_action`` (B, To, 16 n_arms: the
+action commanded before each observation step); torch tensors or numpy arrays. The chunk's 6-D rotations are re-orthonormalized.
 
 ``TorchPolicy`` holds (config, spec, normalizer) and the model; it normalizes inputs,
 unnormalizes outputs, and saves/loads checkpoint directories (see ``checkpoint.py``).
@@ -36,12 +37,13 @@ from dipcom_drake.policies.config import (
     PolicyConfig,
     PolicySpec,
 )
-from dipcom_drake.policies.normalizer import MinMaxNormalizer
+from dipcom_drake.policies.normalizer import MinMaxNormalizer, floor_ranges
 from dipcom_drake.policies.rotation import orthonormalize_rotation_6d
 from dipcom_drake.policies.vision import ImageEncoder
 
 STATE_KEY = "observation.state"
 WRENCH_KEY = "observation.wrench"
+PREV_ACTION_KEY = "observation.prev_action"  # (B, To, 16 n_arms): the action commanded before each step
 ACTION_KEY = "action"
 PAD_KEY = "action_is_pad"
 NORMALIZED_KEYS = (STATE_KEY, WRENCH_KEY, ACTION_KEY)
@@ -144,6 +146,8 @@ class TorchPolicy(nn.Module, Policy):
         self.config = config
         self.spec = spec
         self.preset = preset
+        if config.norm_range_floors is not None:
+            stats = floor_ranges(stats, config.norm_range_floors)
         self.normalizer = MinMaxNormalizer(stats, keys=NORMALIZED_KEYS)
         dims = {STATE_KEY: spec.state_dim, WRENCH_KEY: spec.wrench_dim, ACTION_KEY: spec.action_dim}
         for key, dim in dims.items():
@@ -193,21 +197,30 @@ class TorchPolicy(nn.Module, Policy):
         expected = {k: (3, *spec.image_shape[1:]) for k in spec.image_keys}
         expected[STATE_KEY] = (spec.state_dim,)
         expected[WRENCH_KEY] = (spec.wrench_dim,)
+        if self.config.use_prev_action:
+            expected[PREV_ACTION_KEY] = (spec.action_dim,)
         device = self.device
         out = {}
         for key, tail in expected.items():
             if key not in obs:
                 raise KeyError(f"observation is missing {key!r}; the policy needs {sorted(expected)}")
             value = obs[key]
-            if key in spec.image_keys and not _is_float(value):
-                raise ValueError(f"observation {key!r} must be float images in [0, 1], not "
-                                 f"{value.dtype} (divide uint8 frames by 255)")
-            x = torch.as_tensor(value, device=device, dtype=torch.float32)
+            if key in spec.image_keys and _is_uint8(value):
+                # uint8 frames (the in-memory training batches) are scaled here, on the device.
+                x = torch.as_tensor(value, device=device).to(torch.float32).div_(255.0)
+            elif key in spec.image_keys and not _is_float(value):
+                raise ValueError(f"observation {key!r} must be float images in [0, 1] or uint8 "
+                                 f"frames, not {value.dtype}")
+            else:
+                x = torch.as_tensor(value, device=device, dtype=torch.float32)
             if x.dim() != 2 + len(tail) or x.shape[1] != spec.To or tuple(x.shape[2:]) != tail:
                 raise ValueError(f"observation {key!r} has shape {tuple(x.shape)}, expected (B, {spec.To}, "
                                  f"{', '.join(map(str, tail))})")
             out[key] = x
-        return self.normalizer.normalize_batch(out)
+        out = self.normalizer.normalize_batch(out)
+        if PREV_ACTION_KEY in out:  # commanded actions share the action statistics
+            out[PREV_ACTION_KEY] = self.normalizer.normalize(ACTION_KEY, out[PREV_ACTION_KEY])
+        return out
 
     def prepare_batch(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """A training batch: observation (normalized), normalized action and the pad mask.
@@ -306,8 +319,11 @@ class TorchPolicy(nn.Module, Policy):
                    for k, v in wanted.items() if _tuple(have[k]) != _tuple(v)]
             if bad:
                 raise ckpt.CheckpointMismatchError(f"{config_path}: field {'; field '.join(bad)}")
+        config_dict = dict(meta["config"])
+        # Checkpoints made before the range floors were normalized plain min-max.
+        config_dict.setdefault("norm_range_floors", None)
         try:
-            config = klass.config_class.from_dict(meta["config"])
+            config = klass.config_class.from_dict(config_dict)
         except (TypeError, ValueError) as e:
             raise ckpt.CheckpointError(f"{config_path}: field 'config' is invalid: {e}") from e
         stats = MinMaxNormalizer.stats_from_tensors(ckpt.read_tensors(directory / ckpt.NORMALIZER_FILE))
@@ -317,6 +333,12 @@ class TorchPolicy(nn.Module, Policy):
         if device is not None:
             policy.to(device)
         return policy
+
+
+def _is_uint8(value) -> bool:
+    dtype = getattr(value, "dtype", None)
+    return dtype == torch.uint8 or (dtype is not None and not isinstance(dtype, torch.dtype)
+                                    and np.dtype(dtype) == np.uint8)
 
 
 def _is_float(value) -> bool:

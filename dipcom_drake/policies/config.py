@@ -23,6 +23,7 @@ Invariants: To >= 1, Tp >= 1, 1 <= Ta <= Tp.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -168,8 +169,19 @@ class PolicyConfig:
     crop_shape: tuple[int, int] | None = (84, 84)  # random crop (train) / centre crop (eval), or None
     spatial_softmax_num_keypoints: int = 32  # keypoints per camera: image feature = 2 x this
     small_cnn_channels: tuple[int, ...] = (32, 64, 64, 128, 128)  # widths of the small_cnn layers
+    small_cnn_activation: str = "mish"  # "mish" | "silu" | "relu" after each small_cnn GroupNorm
     # Observation tokens
     use_wrench: bool = True  # wrench tokens in the observation (False: ablation without F/T)
+    # Previous commanded action tokens (per arm: target pose 9, gripper 1, stiffness 6): row t-1
+    # of the dataset's actions (row 0 for t = 0); at run time the ensemble's last output.
+    use_prev_action: bool = False
+    # Normalization: minimum max - min per kind (position m, 6-D rotation, gripper m, stiffness
+    # N/m or N m/rad, force N, torque N m), so near-constant dimensions are not amplified; None:
+    # plain min-max (checkpoints made before the floors load as None).
+    norm_range_floors: tuple[float, ...] | None = (0.02, 0.2, 0.01, 50.0, 10.0, 1.0)
+    # Deployment: how the temporal ensemble blends chunks (dipcom_drake.systems.temporal_ensemble)
+    temporal_ensemble: str = "step"  # "step": ACT's per-step ensemble; "chunk": the paper's overlap blend
+    ensemble_k: float = 0.01  # ACT's weight exp(-k i), i = 0 the oldest prediction
     # Sensor-fault augmentation while training (0 = off; see base.augment_observation)
     aug_force_noise: float = 0.0  # max std [N] of white noise on each force axis (per sample U[0, max])
     aug_torque_noise: float = 0.0  # max std [N m] of white noise on each torque axis
@@ -212,6 +224,9 @@ class PolicyConfig:
             if any(c > r for c, r in zip(self.crop_shape, self.resize_shape)):
                 raise ValueError(f"crop_shape {self.crop_shape} exceeds resize_shape {self.resize_shape}")
         self.small_cnn_channels = tuple(int(c) for c in self.small_cnn_channels)
+        if self.small_cnn_activation not in ("mish", "silu", "relu"):
+            raise ValueError(f"small_cnn_activation must be 'mish', 'silu' or 'relu', got "
+                             f"{self.small_cnn_activation!r}")
         self.betas = tuple(float(b) for b in self.betas)
         if self.spatial_softmax_num_keypoints < 1:
             raise ValueError("spatial_softmax_num_keypoints must be >= 1")
@@ -233,6 +248,17 @@ class PolicyConfig:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
         if not 0.0 <= self.aug_frame_drop <= 1.0:
             raise ValueError(f"aug_frame_drop is a probability in [0, 1], got {self.aug_frame_drop}")
+        if self.norm_range_floors is not None:
+            self.norm_range_floors = tuple(float(v) for v in self.norm_range_floors)
+            if len(self.norm_range_floors) != 6 or not all(
+                    math.isfinite(v) and v >= 0 for v in self.norm_range_floors):
+                raise ValueError("norm_range_floors must be 6 finite numbers >= 0 (position, "
+                                 "rotation_6d, gripper, stiffness, force, torque) or None, got "
+                                 f"{self.norm_range_floors!r}")
+        if self.temporal_ensemble not in ("step", "chunk"):
+            raise ValueError(f"temporal_ensemble must be 'step' or 'chunk', got {self.temporal_ensemble!r}")
+        if not (isinstance(self.ensemble_k, (int, float)) and math.isfinite(self.ensemble_k)):
+            raise ValueError(f"ensemble_k must be a finite number, got {self.ensemble_k!r}")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must be in (0, 1) or None, got {self.ema_decay}")
 

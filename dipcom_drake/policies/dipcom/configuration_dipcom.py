@@ -17,11 +17,19 @@ class DipcomConfig(PolicyConfig):
     num_train_timesteps: int = 100  # diffusion steps in training (DDIM scheduler)
     num_inference_steps: int = 10  # DDIM steps per chunk at inference
     beta_schedule: str = "squaredcos_cap_v2"  # diffusers beta schedule
+    # Where DDIM's inference steps sit: "trailing" starts at t = N - 1 (pure noise, as the
+    # sampler's input is); diffusers' default "leading" starts at N - N / steps (alpha_bar 0.02
+    # for 100 / 10), which does not match a pure-noise start.
+    timestep_spacing: str = "trailing"
     clip_sample: bool = True  # clip the predicted clean chunk to [-clip_sample_range, +]
     clip_sample_range: float = 1.0  # normalized actions live in [-1, 1]
     prediction_type: str = "sample"  # "sample": predict a0 (the paper); "epsilon": the noise
     causal_attn: bool = True  # causal self-attention over the action tokens of the decoder
     mask_loss_for_padding: bool = False  # drop padded actions from the MSE (sampler pads by copy)
+    # Training: diffusion noise draws (noise, step) per encoded observation window. The image
+    # encoder runs once per window and the decoder K times, so K > 1 averages the denoising
+    # loss over K noise levels for less than K times the cost.
+    noise_draws: int = 1
 
     def __post_init__(self):
         super().__post_init__()
@@ -29,6 +37,9 @@ class DipcomConfig(PolicyConfig):
             raise ValueError(f"prediction_type must be 'sample' or 'epsilon', got {self.prediction_type!r}")
         if self.beta_schedule not in ("linear", "scaled_linear", "squaredcos_cap_v2"):
             raise ValueError(f"unknown beta_schedule {self.beta_schedule!r}")
+        if self.timestep_spacing not in ("trailing", "leading", "linspace"):
+            raise ValueError(f"timestep_spacing must be 'trailing', 'leading' or 'linspace', "
+                             f"got {self.timestep_spacing!r}")
         if self.num_train_timesteps < 2:
             raise ValueError("num_train_timesteps must be >= 2")
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
@@ -36,6 +47,8 @@ class DipcomConfig(PolicyConfig):
                 f"num_inference_steps must be in [1, num_train_timesteps={self.num_train_timesteps}], "
                 f"got {self.num_inference_steps}"
             )
+        if not isinstance(self.noise_draws, int) or isinstance(self.noise_draws, bool) or self.noise_draws < 1:
+            raise ValueError(f"noise_draws must be an int >= 1, got {self.noise_draws!r}")
         if self.clip_sample_range <= 0:
             raise ValueError("clip_sample_range must be > 0")
 
