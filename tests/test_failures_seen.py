@@ -108,3 +108,23 @@ def test_an_eraser_page_without_marks_is_refused_and_never_a_success():
     scenario = load_scenario("eraser", overrides="task_config: {params: {visible_graphite: 2.0}}")
     with pytest.raises(ValueError, match="eraser: no pencil marks at the start"):
         build_cell(scenario, cameras=False)
+
+
+def test_chunks_the_temporal_ensemble_drops_are_counted_in_the_controller_events():
+    """The shipped peg DIPCOM with every chunk broken to NaN (faults nan=1): the ensemble drops
+    each one (the arms hold), and the summary counts them."""
+    from dipcom_drake.faults import parse_faults
+    from dipcom_drake.policy_runner import learned_action_source
+    from dipcom_drake.rollout import needs_frame_hold, run_episode, summary
+
+    scenario = load_scenario("peg")
+    source = learned_action_source(_peg_checkpoint(), scenario, faults=parse_faults("nan=1"))
+    log = run_episode(scenario, source, duration=0.5, record_images=False,
+                      frame_hold=needs_frame_hold(True, False))
+    events = summary(log)["controller_events"]
+    ensemble = log.cell.systems["temporal_ensemble"]
+    dropped = int(ensemble.GetOutputPort("rejected_chunks").Eval(
+        ensemble.GetMyContextFromRoot(log.context))[0])
+    assert dropped >= 2  # a query every Ta = 8 steps: t = 0, 0.27 s (and maybe more)
+    assert events["ensemble.rejected_chunks"] == dropped
+    assert events["interpolator.rejected_action"] == 0 and events["rejected_target"] == 0
