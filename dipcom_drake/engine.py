@@ -76,6 +76,7 @@ def engine_session(options: EngineOptions):
     if ray.is_initialized():  # a caller's own Ray session: leave it open
         yield
         return
+    _check_reachable(options.ray_address)
     try:
         ray.init(address=options.ray_address, include_dashboard=False, logging_level="WARNING",
                  log_to_driver=False)
@@ -241,6 +242,22 @@ def _run_pool(fn, jobs, options, describe, say):
 def _is_loopback(address: str | None) -> bool:
     host = (address or "").split("://", 1)[-1].rsplit(":", 1)[0].strip("[]")
     return host in ("127.0.0.1", "localhost", "::1")
+
+
+def _check_reachable(address: str | None, timeout: float = 5.0) -> None:
+    """A HOST:PORT that does not answer is an error now: ray.init would retry it for minutes."""
+    if not address or address in ("auto", "local"):
+        return
+    host, _, port = address.split("://", 1)[-1].rpartition(":")
+    if not host or not port.isdigit():
+        raise EngineError(f"--ray-address {address}: expected HOST:PORT (e.g. 10.0.0.5:6379)")
+    import socket
+
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as e:
+        raise EngineError(f"--ray-address {address}: no Ray head answers there ({e}); start one "
+                          f"with ray start --head") from None
 
 
 def _import_ray(address: str | None = None):

@@ -72,14 +72,21 @@ def test_engine_flags_are_checked_before_anything_runs(tmp_path, capsys):
     assert evaluate.main(["--task", "peg", "--policies", "scripted", "--ray-address",
                           "127.0.0.1:1", "--out", str(out), "--no-progress"]) == 2
     assert "--ray-address 127.0.0.1:1: needs --engine ray" in capsys.readouterr().err
+    if HAVE_RAY:  # an address where no head listens fails at once, not after minutes
+        start = time.perf_counter()
+        assert evaluate.main(["--task", "peg", "--policies", "scripted", "--engine", "ray",
+                              "--ray-address", f"127.0.0.1:{_free_port()}", "--out", str(out),
+                              "--no-progress"]) == 2
+        assert "no Ray head answers there" in capsys.readouterr().err
+        assert time.perf_counter() - start < 30
     with pytest.raises(SystemExit) as e:
         collect.parse_args(["--task", "peg", "--out", str(tmp_path / "x.h5"), "--engine", "dask"])
     assert e.value.code == 2
     assert not out.exists()
 
 
-@pytest.mark.skipif(HAVE_RAY, reason="Ray is installed")
-def test_ray_engine_without_ray_says_how_to_install_it(tmp_path, capsys):
+def test_ray_engine_without_ray_says_how_to_install_it(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
     code = collect.main(["--task", "peg", "--episodes", "1", "--engine", "ray",
                          "--out", str(tmp_path / "peg.h5")])
     assert code == 2 and 'pip install -e ".[ray]"' in capsys.readouterr().err
