@@ -21,7 +21,9 @@ has committed them to its file).
 Engines:
 
 * ``local``: ``workers`` 1 runs the jobs here, one after another; more runs them in that many
-  spawned processes (each with one torch thread; they die with this process).
+  spawned processes (each with one torch thread; they die with this process). It retries jobs
+  that raise; a worker process killed from outside is not noticed (multiprocessing.Pool
+  waits for its job forever), which the Ray engine handles.
 * ``ray``: each job is one Ray task of 1 CPU (one torch thread), at most twice the cluster's
   CPUs in flight. ``ray_address`` None starts or joins a local Ray instance (``ray.init()``);
   an address ("HOST:PORT" of a head started with ``ray start --head``) joins that cluster.
