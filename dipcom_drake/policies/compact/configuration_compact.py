@@ -40,7 +40,7 @@ PRESETS: dict[str, dict] = {
     # A useful policy on 2 CPU cores in about an hour.
     "cpu": dict(
         horizons=Horizons(To=2, Tp=48, Ta=8),
-        backbone="small_cnn", resize_shape=(72, 72), crop_shape=(64, 64),
+        backbone="small_cnn", resize_shape=(72, 72), crop_shape=(64, 64), small_cnn_activation="silu",
         spatial_softmax_num_keypoints=32, d_model=128, n_heads=4, dim_feedforward=512,
         n_encoder_layers=2, n_decoder_layers=2, n_vae_encoder_layers=2, latent_dim=32,
         dropout=0.1, actions_per_token=4, kl_weight=10.0,
