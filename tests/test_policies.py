@@ -645,8 +645,8 @@ def test_observation_checks(spec, data):
         policy.predict_action_chunk({k: v for k, v in obs.items() if "images" not in k})
     with pytest.raises(ValueError, match="observation.state"):
         policy.predict_action_chunk({**obs, "observation.state": obs["observation.state"][:, :1]})
-    with pytest.raises(ValueError, match="float images"):
-        policy.predict_action_chunk({**obs, "observation.images.wrist": (obs["observation.images.wrist"] * 255).to(torch.uint8)})
+    with pytest.raises(ValueError, match="float images"):  # uint8 frames are accepted, other ints not
+        policy.predict_action_chunk({**obs, "observation.images.wrist": (obs["observation.images.wrist"] * 255).to(torch.int16)})
 
 
 def test_policy_interface_and_registry():
