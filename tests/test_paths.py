@@ -1,0 +1,45 @@
+"""Tool-path statistics (dipcom_drake.paths): spread, circle radius and lifts against hand values."""
+
+import numpy as np
+import pytest
+
+from dipcom_drake.paths import circle_radius, count_lifts, path_spread, plot_paths, resample_path
+
+
+def test_path_spread_by_hand():
+    t = np.linspace(0, 1, 50)[:, None]
+    base = np.hstack([t, 0 * t, 0 * t])
+    a, b, c = base, base + [0, 0.003, 0], base + [0, 0, 0.004]
+    # Pairs: a-b 3 mm, a-c 4 mm, b-c 5 mm -> mean 4 mm.
+    assert path_spread([a, b, c]) == pytest.approx(0.004, abs=1e-12)
+    # Equal fractions of the duration: a path sampled twice as often is the same path.
+    fine = np.hstack([np.linspace(0, 1, 99)[:, None], np.zeros((99, 2))])
+    assert path_spread([base, fine]) == pytest.approx(0.0, abs=1e-12)
+    assert path_spread([a]) is None
+    with pytest.raises(ValueError):
+        resample_path(np.zeros((1, 3)))
+
+
+def test_circle_radius_and_lifts():
+    rate = 30.0
+    t = np.arange(300) / rate
+    radius, period = 0.012, 1.0  # one revolution a second
+    centre = np.array([0.5, -0.1]) + 0.001 * t[:, None]  # a slowly drifting centre
+    xy = centre + radius * np.stack([np.cos(2 * np.pi * t / period), np.sin(2 * np.pi * t / period)], 1)
+    assert circle_radius(xy, window=int(rate * period)) == pytest.approx(radius, rel=0.02)
+    assert circle_radius(xy, 30, mask=np.zeros(300, bool)) is None
+    # Contact 0-3 s, off 3-4 s (z up 3 cm), on 4-6 s, off 6-6.2 s (too short), on to the end.
+    contact = np.ones(300, bool)
+    contact[90:120] = False
+    contact[180:186] = False
+    z = np.where(contact, 0.10, 0.13)
+    assert count_lifts(contact, z, rate) == 1
+    assert count_lifts(contact, np.full(300, 0.1), rate) == 0  # off but not raised
+
+
+def test_plot_paths(tmp_path):
+    t = np.linspace(0, 1, 30)[:, None]
+    paths = {"scripted": [np.hstack([t, t, t]), np.hstack([t, t + 0.01, t])],
+             "dipcom": [np.hstack([t, 0 * t, t])]}
+    plot_paths(tmp_path / "paths.png", paths)
+    assert (tmp_path / "paths.png").stat().st_size > 10_000
