@@ -270,6 +270,8 @@ def test_checkpoints_from_before_the_floors_load_unfloored():
     policy = load_policy(shipped)
     assert policy.config.norm_range_floors is None
     assert policy.config.timestep_spacing == "trailing"
+    peg = load_policy(shipped.parent / "peg_dipcom")  # shipped as it was trained: no ensemble field
+    assert peg.config.temporal_ensemble == "step" and peg.config.horizons.Ta == 8
 
 
 def test_horizons_validation():

@@ -320,8 +320,10 @@ class TorchPolicy(nn.Module, Policy):
             if bad:
                 raise ckpt.CheckpointMismatchError(f"{config_path}: field {'; field '.join(bad)}")
         config_dict = dict(meta["config"])
-        # Checkpoints made before the range floors were normalized plain min-max.
+        # Checkpoints from before these fields keep what they were made and measured with:
+        # plain min-max normalization and ACT's per-step ensemble.
         config_dict.setdefault("norm_range_floors", None)
+        config_dict.setdefault("temporal_ensemble", "step")
         try:
             config = klass.config_class.from_dict(config_dict)
         except (TypeError, ValueError) as e:

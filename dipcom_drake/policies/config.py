@@ -2,20 +2,22 @@
 
 Horizons (defined here once; every policy and the data sampler use these three numbers)::
 
-    env step     t-1    t     t+1   ...  t+7   t+8   ...              t+47
+    env step     t-1    t     t+1   ...  t+23  t+24  ...              t+47
     observed    [o    o  ]                                              To = 2 (o_{t-1}, o_t)
     predicted         [a    a     ...  a     a     ...                a ]  Tp = 48 (a_t..a_{t+Tp-1})
-    executed          [a    a     ...  a  ]                                Ta = 8, then replan
-                                              ^ next chunk is predicted from o_{t+7}, o_{t+8}
+    executed          [a    a     ...  a  ]                                Ta = 24 (cpu, paper), then replan
+                                              ^ next chunk is predicted from o_{t+23}, o_{t+24}
 
 - ``To`` observation steps: the policy sees the last To observations, the newest at step t.
 - ``Tp`` prediction horizon: one chunk holds Tp actions, the first one for step t (the step of
   the newest observation), as in ACT and LeRobot.
-- ``Ta`` executed steps per replanning: the policy is queried every Ta steps. With a temporal
-  ensemble (as the paper does) every step is then covered by Tp / Ta = 6 overlapping chunks,
-  which smooths transitions; Ta = 8 keeps the compute per step at 1/8 of a chunk (a 30 ms
-  chunk every 8 control steps) while the newest chunk is at most 7 steps old. Ta = 1 is the
-  ACT setting (query every step) for when compute allows it.
+- ``Ta`` executed steps per replanning: the policy is queried every Ta steps. The temporal
+  ensemble (``PolicyConfig.temporal_ensemble``) blends the chunks: in the paper's chunk-wise
+  mode the Tp - Ta steps a new chunk shares with the previous plan are blended and the rest
+  is the new chunk's (the paper's authors execute 32 of 46); in ACT's per-step mode every step
+  is covered by up to Tp / Ta chunks. Ta = 24 with the chunk-wise mode measured best on
+  grinding (benchmarks/ensemble/); Ta = 1 is the ACT setting (query every step) for when
+  compute allows it. Ta only matters at run time, not in training.
 
 Invariants: To >= 1, Tp >= 1, 1 <= Ta <= Tp.
 """
@@ -180,7 +182,9 @@ class PolicyConfig:
     # plain min-max (checkpoints made before the floors load as None).
     norm_range_floors: tuple[float, ...] | None = (0.02, 0.2, 0.01, 50.0, 10.0, 1.0)
     # Deployment: how the temporal ensemble blends chunks (dipcom_drake.systems.temporal_ensemble)
-    temporal_ensemble: str = "step"  # "step": ACT's per-step ensemble; "chunk": the paper's overlap blend
+    # "chunk": the paper's overlap blend (measured better on grinding and eraser,
+    # benchmarks/ensemble/); "step": ACT's per-step ensemble (checkpoints without the field)
+    temporal_ensemble: str = "chunk"
     ensemble_k: float = 0.01  # ACT's weight exp(-k i), i = 0 the oldest prediction
     # Sensor-fault augmentation while training (0 = off; see base.augment_observation)
     aug_force_noise: float = 0.0  # max std [N] of white noise on each force axis (per sample U[0, max])

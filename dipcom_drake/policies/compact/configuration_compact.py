@@ -39,7 +39,7 @@ PRESETS: dict[str, dict] = {
     ),
     # A useful policy on 2 CPU cores in about an hour.
     "cpu": dict(
-        horizons=Horizons(To=2, Tp=48, Ta=8),
+        horizons=Horizons(To=2, Tp=48, Ta=24),
         backbone="small_cnn", resize_shape=(72, 72), crop_shape=(64, 64), small_cnn_activation="silu",
         spatial_softmax_num_keypoints=32, d_model=128, n_heads=4, dim_feedforward=512,
         n_encoder_layers=2, n_decoder_layers=2, n_vae_encoder_layers=2, latent_dim=32,
@@ -48,7 +48,7 @@ PRESETS: dict[str, dict] = {
     ),
     # Paper-sized: ResNet18 (GroupNorm), d_model 256, 4 + 4 layers, Tp 48.
     "paper": dict(
-        horizons=Horizons(To=2, Tp=48, Ta=8),
+        horizons=Horizons(To=2, Tp=48, Ta=24),
         backbone="resnet18", resize_shape=(96, 96), crop_shape=(84, 84),
         spatial_softmax_num_keypoints=32, d_model=256, n_heads=4, dim_feedforward=1024,
         n_encoder_layers=4, n_decoder_layers=4, n_vae_encoder_layers=4, latent_dim=32,

@@ -67,7 +67,7 @@ PRESETS: dict[str, dict] = {
     ),
     # A useful policy on 2 CPU cores in about an hour (10k steps of 64 at ~180 samples/s).
     "cpu": dict(
-        horizons=Horizons(To=2, Tp=48, Ta=8),
+        horizons=Horizons(To=2, Tp=48, Ta=24),
         backbone="small_cnn", resize_shape=(72, 72), crop_shape=(64, 64), small_cnn_activation="silu",
         spatial_softmax_num_keypoints=32, d_model=128, n_heads=4, dim_feedforward=512,
         n_encoder_layers=2, n_decoder_layers=2, dropout=0.1, actions_per_token=4,
@@ -76,7 +76,7 @@ PRESETS: dict[str, dict] = {
     ),
     # The paper: ResNet18 (GroupNorm), d_model 256, 4 + 4 layers, Tp 48; sized for GPUs.
     "paper": dict(
-        horizons=Horizons(To=2, Tp=48, Ta=8),
+        horizons=Horizons(To=2, Tp=48, Ta=24),
         backbone="resnet18", resize_shape=(96, 96), crop_shape=(84, 84),
         spatial_softmax_num_keypoints=32, d_model=256, n_heads=4, dim_feedforward=1024,
         n_encoder_layers=4, n_decoder_layers=4, dropout=0.1, actions_per_token=1,
