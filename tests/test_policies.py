@@ -270,6 +270,8 @@ def test_checkpoints_from_before_the_floors_load_unfloored():
     policy = load_policy(shipped)
     assert policy.config.norm_range_floors is None
     assert policy.config.timestep_spacing == "trailing"
+    peg = load_policy(shipped.parent / "peg_dipcom")  # shipped as it was trained: no ensemble field
+    assert peg.config.temporal_ensemble == "step" and peg.config.horizons.Ta == 8
 
 
 def test_horizons_validation():
@@ -645,8 +647,8 @@ def test_observation_checks(spec, data):
         policy.predict_action_chunk({k: v for k, v in obs.items() if "images" not in k})
     with pytest.raises(ValueError, match="observation.state"):
         policy.predict_action_chunk({**obs, "observation.state": obs["observation.state"][:, :1]})
-    with pytest.raises(ValueError, match="float images"):
-        policy.predict_action_chunk({**obs, "observation.images.wrist": (obs["observation.images.wrist"] * 255).to(torch.uint8)})
+    with pytest.raises(ValueError, match="float images"):  # uint8 frames are accepted, other ints not
+        policy.predict_action_chunk({**obs, "observation.images.wrist": (obs["observation.images.wrist"] * 255).to(torch.int16)})
 
 
 def test_policy_interface_and_registry():
