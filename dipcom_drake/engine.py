@@ -21,9 +21,8 @@ has committed them to its file).
 Engines:
 
 * ``local``: ``workers`` 1 runs the jobs here, one after another; more runs them in that many
-  spawned processes (each with one torch thread; they die with this process). It retries jobs
-  that raise; a worker process killed from outside is not noticed (multiprocessing.Pool
-  waits for its job forever), which the Ray engine handles.
+  spawned processes (each with one torch thread; they die with this process); a worker that
+  dies is replaced and its job runs again.
 * ``ray``: each job is one Ray task of 1 CPU (one torch thread), at most twice the cluster's
   CPUs in flight. ``ray_address`` None starts or joins a local Ray instance (``ray.init()``);
   an address ("HOST:PORT" of a head started with ``ray start --head``) joins that cluster.
@@ -38,7 +37,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
-import queue
 import signal
 import traceback
 from typing import Any, Callable, Iterable, Iterator, Sequence
@@ -208,35 +206,80 @@ def _call(fn, job):
         return False, _short(e) + "\n" + traceback.format_exc(limit=-3)
 
 
+def _pool_worker(connection) -> None:
+    """A local worker process: runs (fn, job) messages until the pipe closes."""
+    worker_init()
+    while True:
+        try:
+            message = connection.recv()
+        except (EOFError, OSError):
+            return
+        if message is None:
+            return
+        fn, job = message
+        connection.send(_call(fn, job))
+
+
 def _run_pool(fn, jobs, options, describe, say):
+    """Each worker process takes one job at a time over its own pipe, so a worker that dies
+    (killed, out of memory, a crash in native code) is noticed with the job it held; it is
+    replaced and that job runs again."""
     import multiprocessing
+    from multiprocessing.connection import wait
 
-    retries = _Retries(jobs, options, describe, say)
-    done: queue.Queue = queue.Queue()
     context = multiprocessing.get_context("spawn")  # each worker builds its own diagrams
-    pool = context.Pool(min(options.workers, len(jobs)), initializer=worker_init)
+    retries = _Retries(jobs, options, describe, say)
+    waiting = list(range(len(jobs)))  # job indices not yet handed out
+    workers: dict = {}  # pipe -> [process, job index it holds or None]
 
-    def submit(index):
-        pool.apply_async(_call, (fn, jobs[index]),
-                         callback=lambda out: done.put((index, out)),
-                         error_callback=lambda e: done.put((index, (False, _short(e)))))
+    def start_worker():
+        here, there = context.Pipe()
+        process = context.Process(target=_pool_worker, args=(there,), daemon=True)
+        process.start()
+        there.close()
+        workers[here] = [process, None]
 
     try:
-        for index in range(len(jobs)):
-            submit(index)
+        for _ in range(min(options.workers, len(jobs))):
+            start_worker()
         remaining = len(jobs)
         while remaining:
-            index, (ok, value) = done.get()
-            if not ok:
-                retries.failed(index, value.splitlines()[0])
-                submit(index)
-                continue
-            remaining -= 1
-            yield index, value
-        pool.close()
+            for pipe, slot in workers.items():
+                if slot[1] is None and waiting:
+                    slot[1] = waiting.pop(0)
+                    pipe.send((fn, jobs[slot[1]]))
+            ready = set(wait(list(workers) + [slot[0].sentinel for slot in workers.values()]))
+            for pipe, slot in list(workers.items()):
+                process, index = slot
+                if pipe in ready:
+                    try:
+                        ok, value = pipe.recv()
+                    except (EOFError, OSError):  # died: handled below
+                        pass
+                    else:
+                        slot[1] = None
+                        if ok:
+                            remaining -= 1
+                            yield index, value
+                        else:
+                            retries.failed(index, value.splitlines()[0])
+                            waiting.insert(0, index)
+                        continue
+                if process.sentinel in ready or not process.is_alive():
+                    process.join()
+                    del workers[pipe]
+                    pipe.close()
+                    if index is not None:
+                        retries.failed(index, f"its worker process died (exit code "
+                                              f"{process.exitcode})")
+                        waiting.insert(0, index)
+                    start_worker()
     finally:
-        pool.terminate()
-        pool.join()
+        for pipe, (process, _) in workers.items():
+            process.terminate()
+        for pipe, (process, _) in workers.items():
+            process.join()
+            pipe.close()
 
 
 # Ray engine -------------------------------------------------------------------------------------

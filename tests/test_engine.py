@@ -67,6 +67,31 @@ def test_local_engine_reports_a_failed_job_and_runs_it_again(tmp_path):
                       describe=lambda job: f"job seed {job}", say=said.append))
 
 
+def _dies_or_fails_once(marker_dir: str, job: int) -> int:
+    """The first attempt of job 1 kills its own process, that of job 2 raises."""
+    marker = os.path.join(marker_dir, f"attempted_{job}")
+    first = not os.path.exists(marker)
+    open(marker, "w").close()
+    if first and job == 1:
+        os.kill(os.getpid(), signal.SIGKILL)
+    if first and job == 2:
+        raise RuntimeError("first attempt breaks")
+    return 10 * job
+
+
+def test_local_workers_replace_a_killed_worker_and_run_its_job_again(tmp_path):
+    said = []
+    results = run_jobs(functools.partial(_dies_or_fails_once, str(tmp_path)), [0, 1, 2, 3],
+                       EngineOptions(workers=2), describe=lambda job: f"job seed {job}",
+                       say=said.append)
+    assert sorted(results) == [(0, 0), (1, 10), (2, 20), (3, 30)]
+    assert sorted(said) == [
+        "job seed 1 failed (its worker process died (exit code -9)); running it again "
+        "(1 of 1 retries)",
+        "job seed 2 failed (RuntimeError: first attempt breaks); running it again "
+        "(1 of 1 retries)"]
+
+
 def test_engine_flags_are_checked_before_anything_runs(tmp_path, capsys):
     out = tmp_path / "eval"
     assert evaluate.main(["--task", "peg", "--policies", "scripted", "--ray-address",
