@@ -35,6 +35,8 @@ and DIR/results.json over all tasks):
                         per-policy details, the machine and the command
     force_profile.png   normal contact force mean and SD over time, one curve per policy
     forces.npz          the force series behind it ("<policy>/<rollout>", N at the action rate)
+    paths.png           every rollout's r1 tcp path (x-y, x-z) per policy, with the path spread
+    paths.npz           the tcp paths behind it ("<policy>/<rollout>/<arm>", m at the action rate)
     videos/<policy>.mp4 rollout 0 of each policy seen by --video-camera (--no-video: none)
     rollout.html        a Meshcat recording of rollout 0 of the first learned policy
                         (--no-html: none); open it in a browser, no server needed
@@ -272,6 +274,9 @@ def run_rollout(job: RolloutJob) -> dict:
             files[job.html_path] = (Path(tmp) / "rollout.html").read_bytes()
     forces = {k: np.asarray(v[:, 0], np.float32) for k, v in log.signals.items()
               if k.endswith("contact_normal_force")}
+    # The tcp path of every active arm (m, at the action rate): path spread, circles, lifts.
+    paths = {arm: np.asarray(log.obs[f"{arm}.pose"][:, :3], np.float32)
+             for arm in scenario.active_arms if f"{arm}.pose" in log.obs}
     latency = chunk_latencies(log.signals["policy_latency"]) if "policy_latency" in log.signals \
         else np.zeros(0)
     sim_time = log.duration + 1.0 / scenario.controller.action_rate
@@ -279,12 +284,53 @@ def run_rollout(job: RolloutJob) -> dict:
         "policy": job.policy.label, "rollout": job.index, "seed": job.seed,
         "style": job.style if job.policy.kind == "scripted" else None,
         "metrics": {k: float(v) if np.isfinite(v) else None for k, v in log.metrics.items()},
-        "force": log.contact_force_summary(), "forces": forces,
+        "force": log.contact_force_summary(), "forces": forces, "paths": paths,
+        "path_stats": path_stats(task_path_rule(job.task), paths, forces,
+                                 scenario.controller.action_rate),
         "controller_events": dict(log.events), "policy_latency_s": latency.tolist(),
         "sim_time_s": sim_time, "wall_time_s": log.wall_time,
         "real_time_factor": sim_time / log.wall_time if log.wall_time > 0 else None,
         "video": job.video_path, "html": job.html_path, "files": files,
     }
+
+
+def task_path_rule(task: str) -> str | None:
+    """Which per-rollout path statistics a task reports: grinding's circles and lifts, the
+    eraser's lifts; the spread across rollouts is reported for every task."""
+    return {"grinding": "circles", "eraser": "lifts"}.get(task)
+
+
+def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict:
+    """Per-rollout tool-path numbers of the first arm (dipcom_drake.paths): for "circles" the
+    circle radius while pressed [mm] and the lifts, for "lifts" the lifts."""
+    from dipcom_drake.paths import circle_radius, count_lifts
+
+    if rule is None or "r1" not in paths or "r1.contact_normal_force" not in forces:
+        return {}
+    path = np.asarray(paths["r1"], float)
+    in_contact = np.asarray(forces["r1.contact_normal_force"]) > 0.5
+    out = {"lifts": count_lifts(in_contact, path[:, 2], rate)}
+    if rule == "circles":
+        radius = circle_radius(path[:, :2], window=int(round(rate)), mask=in_contact)
+        out["circle_radius_mm"] = None if radius is None else 1000.0 * radius
+    return out
+
+
+def path_summary(records: list[dict]) -> dict:
+    """Across one policy's rollouts: the spread of each arm's tcp path [mm] (mean pairwise
+    distance at equal fractions of the duration) and the mean of the per-rollout numbers."""
+    from dipcom_drake.paths import path_spread
+
+    arms = sorted({arm for r in records for arm in r.get("paths", {})})
+    out = {"spread_mm": {}}
+    for arm in arms:
+        spread = path_spread([r["paths"][arm] for r in records if arm in r.get("paths", {})])
+        out["spread_mm"][arm] = None if spread is None else 1000.0 * spread
+    keys = sorted({k for r in records for k in r.get("path_stats", {})})
+    for key in keys:
+        values = [r["path_stats"][key] for r in records if r["path_stats"].get(key) is not None]
+        out[key] = float(np.mean(values)) if values else None
+    return out
 
 
 def describe_job(job: RolloutJob) -> str:
@@ -470,6 +516,7 @@ def task_markdown(results: dict) -> str:
     if files.get("force_profile"):
         lines += ["## Normal contact force", "",
                   f"![normal contact force]({files['force_profile'][0]})", ""]
+    lines += path_section(policies, files)
     extra = [f"- video of rollout 0, {label}: `{path}`" for label, path in files["videos"].items()]
     if files.get("html"):
         extra.append(f"- Meshcat recording: `{files['html']}` (open in a browser)")
@@ -479,6 +526,32 @@ def task_markdown(results: dict) -> str:
               "## Machine and command", "", machine_line(results["machine"]), "",
               "```", results["command"], "```", ""]
     return "\n".join(lines)
+
+
+def path_section(policies: list[dict], files: dict) -> list[str]:
+    """The tool-path table: spread across rollouts per arm, circle radius and lifts."""
+    rows, stat_keys = [], []
+    for p in policies:
+        paths = p["summary"].get("paths") or {}
+        stat_keys = stat_keys or [k for k in ("circle_radius_mm", "lifts") if k in paths]
+    for p in policies:
+        paths = p["summary"].get("paths") or {}
+        spread = ", ".join(f"{arm} {'–' if v is None else f'{v:.1f}'}"
+                           for arm, v in paths.get("spread_mm", {}).items())
+        extra = ["–" if paths.get(k) is None else f"{paths[k]:.1f}" for k in stat_keys]
+        rows.append([p["display"], str(p["summary"]["rollouts"]), spread or "–", *extra])
+    if not rows:
+        return []
+    names = {"circle_radius_mm": "circle radius while pressed [mm]", "lifts": "lifts per rollout"}
+    lines = ["## Tool paths", "", _md_table(["Policy", "n", "path spread [mm]",
+                                              *[names[k] for k in stat_keys]], rows), "",
+             "Path spread: mean pairwise distance between the rollouts' tcp paths at equal "
+             "fractions of the episode (how much the paths vary). Circle radius: median distance "
+             "of the tcp from its own one-second moving centre while pressed. Lifts: contact "
+             "left for at least 0.5 s and 1 cm.", ""]
+    if files.get("paths"):
+        lines += [f"![tcp paths]({files['paths']})", ""]
+    return lines
 
 
 def fault_section(policies: list[dict], primary: str | None) -> list[str]:
@@ -716,6 +789,15 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
                             families={r.display: r.family for r in refs})
         figures.append(name)
     np.savez_compressed(out / "forces.npz", **arrays)
+    from dipcom_drake.paths import plot_paths
+
+    path_arrays = {f"{r['policy']}/{r['rollout']}/{arm}": p for r in records
+                   for arm, p in r.get("paths", {}).items()}
+    np.savez_compressed(out / "paths.npz", **path_arrays)
+    plot_paths(out / "paths.png", {ref.display: [r["paths"]["r1"] for r in records
+                                                 if r["policy"] == ref.label and "r1" in r["paths"]]
+                                   for ref in refs},
+               title=f"{TASK_TITLES.get(task, task)}: r1 tcp paths of every rollout")
 
     policies = {}
     for ref in refs:
@@ -724,8 +806,8 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
             "label": ref.label, "display": ref.display, "family": ref.family, "kind": ref.kind,
             "faults": ref.faults,
             "source": ref.path or ref.name, "paper": PAPER_RESULTS.get(task, {}).get(ref.family),
-            "summary": aggregate(own),
-            "rollouts": [{k: v for k, v in r.items() if k != "forces"} for r in own],
+            "summary": {**aggregate(own), "paths": path_summary(own)},
+            "rollouts": [{k: v for k, v in r.items() if k not in ("forces", "paths")} for r in own],
         }
     videos = {ref.display: os.path.relpath(j.video_path, out) for ref in refs for j in jobs
               if j.policy is ref and j.video_path}
@@ -740,6 +822,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
         "policies": policies, "paper": PAPER_RESULTS.get(task),
         "files": {"force_profile": figures, "videos": videos, "html": html,
                   "csv": "results.csv", "markdown": "results.md", "forces": "forces.npz",
+                  "paths": "paths.png", "path_series": "paths.npz",
                   "scenario": "scenario.yaml"},
     }
     (out / "results.json").write_text(json.dumps(results, indent=2, default=_json_default))

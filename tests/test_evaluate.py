@@ -82,11 +82,22 @@ def test_evaluate_two_rollouts_writes_every_file(tiny_checkpoint, tmp_path):
     assert len(rows) == 4 and {r["policy"] for r in rows} == {"scripted", "peg_tiny"}
     forces = np.load(out / "forces.npz")
     assert forces["peg_tiny/0/r1.contact_normal_force"].shape == (30,)  # 1 s at 30 Hz
+    # Tool paths: both arms' tcp paths of every rollout, their spread across the 2 rollouts.
+    paths = np.load(out / "paths.npz")
+    assert paths["scripted/1/r2"].shape == (30, 3)
+    from dipcom_drake.paths import path_spread
+
+    spread = results["policies"]["scripted"]["summary"]["paths"]["spread_mm"]
+    assert spread["r1"] == pytest.approx(
+        1000 * path_spread([paths["scripted/0/r1"], paths["scripted/1/r1"]]), rel=1e-5)
+    assert spread["r1"] > 0  # two seeds start from different randomized poses
+    assert (out / "paths.png").stat().st_size > 10_000
 
     md = (out / "results.md").read_text()
     assert "| Method | n | success rate | paper: success rate |" in md
     assert "| peg_tiny (DIPCOM) | 2 |" in md and "| 100.0% |" in md
     assert "Demonstrations (scripted)" in md and "median latency" in md
+    assert "## Tool paths" in md and "path spread [mm]" in md
     assert results["command"] in md and "Drake 1.51.1" in md
 
 

@@ -43,3 +43,22 @@ def test_plot_paths(tmp_path):
              "dipcom": [np.hstack([t, 0 * t, t])]}
     plot_paths(tmp_path / "paths.png", paths)
     assert (tmp_path / "paths.png").stat().st_size > 10_000
+
+
+def test_evaluate_path_stats_per_task_rule():
+    from dipcom_drake.evaluate import path_stats, path_summary, task_path_rule
+
+    rate = 30.0
+    t = np.arange(300) / rate
+    xy = np.array([0.5, -0.25]) + 0.012 * np.stack([np.cos(2 * np.pi * t), np.sin(2 * np.pi * t)], 1)
+    contact = np.ones(300, bool)
+    contact[120:150] = False
+    path = np.hstack([xy, np.where(contact, 0.04, 0.10)[:, None]])
+    forces = {"r1.contact_normal_force": np.where(contact, 15.0, 0.0)}
+    stats = path_stats(task_path_rule("grinding"), {"r1": path}, forces, rate)
+    assert stats["lifts"] == 1 and stats["circle_radius_mm"] == pytest.approx(12.0, rel=0.03)
+    assert set(path_stats(task_path_rule("eraser"), {"r1": path}, forces, rate)) == {"lifts"}
+    assert path_stats(task_path_rule("peg"), {"r1": path}, forces, rate) == {}
+    summary = path_summary([{"paths": {"r1": path}, "path_stats": stats},
+                            {"paths": {"r1": path + [0, 0.002, 0]}, "path_stats": stats}])
+    assert summary["spread_mm"]["r1"] == pytest.approx(2.0) and summary["lifts"] == 1.0
