@@ -47,6 +47,18 @@ class ArmControlModel:
     q_upper: np.ndarray
     effort_limits: np.ndarray
 
+    def __post_init__(self):
+        # The 1 kHz path: the arm's velocities as a slice when they are contiguous (they are:
+        # the fingers come after the arm), the world frame and p = 0 looked up once.
+        n = len(self.v_indices)
+        start = int(self.v_indices[0])
+        contiguous = np.array_equal(self.v_indices, np.arange(start, start + n))
+        self._v_select = slice(start, start + n) if contiguous else self.v_indices
+        self._M_select = ((self._v_select, self._v_select) if contiguous
+                          else np.ix_(self.v_indices, self.v_indices))
+        self._world = self.plant.world_frame()
+        self._origin = np.zeros(3)
+
     def set_arm_state(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
         self.plant.SetPositions(self.context, self.arm_instance, q)
         if v is not None:
@@ -73,16 +85,16 @@ class ArmControlModel:
         """Everything the impedance law needs at q, from one kinematics update:
         (R_WT 3x3, p_WT 3, J 6x6 [angular; linear], M 6x6 or None, g 6 = gravity torques).
         (Velocities stay zero in this context: none of these depend on them.)"""
-        self.plant.SetPositions(self.context, self.arm_instance, q)
         plant, ctx = self.plant, self.context
+        plant.SetPositions(ctx, self.arm_instance, q)
         X = self.tcp_frame.CalcPoseInWorld(ctx)
-        W = plant.world_frame()
+        W = self._world
         J = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, self.tcp_frame,
-                                              np.zeros(3), W, W)[:, self.v_indices]
+                                              self._origin, W, W)[:, self._v_select]
         M = None
         if with_mass_matrix:
-            M = plant.CalcMassMatrix(ctx)[np.ix_(self.v_indices, self.v_indices)]
-        g = -plant.CalcGravityGeneralizedForces(ctx)[self.v_indices]
+            M = plant.CalcMassMatrix(ctx)[self._M_select]
+        g = -plant.CalcGravityGeneralizedForces(ctx)[self._v_select]
         return X.rotation().matrix(), X.translation(), J, M, g
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -165,15 +177,17 @@ def solve_ik(model: ArmControlModel, X_WT: RigidTransform, q_seed,
 
 def r6_to_matrix(r6) -> np.ndarray:
     """One 6-D rotation [column 1, column 2] -> 3x3 matrix by Gram-Schmidt."""
-    a1 = np.asarray(r6[0:3], dtype=float)
-    a2 = np.asarray(r6[3:6], dtype=float)
-    b1 = a1 / math.sqrt(a1 @ a1)
-    b2 = a2 - (b1 @ a2) * b1
-    b2 = b2 / math.sqrt(b2 @ b2)
-    b3 = np.array([b1[1] * b2[2] - b1[2] * b2[1],
-                   b1[2] * b2[0] - b1[0] * b2[2],
-                   b1[0] * b2[1] - b1[1] * b2[0]])
-    return np.column_stack((b1, b2, b3))
+    # Scalar arithmetic: for one rotation it is several times faster than small numpy ops.
+    a1x, a1y, a1z, a2x, a2y, a2z = (float(x) for x in r6[0:6])
+    n1 = math.sqrt(a1x * a1x + a1y * a1y + a1z * a1z)
+    b1x, b1y, b1z = a1x / n1, a1y / n1, a1z / n1
+    dot = b1x * a2x + b1y * a2y + b1z * a2z
+    b2x, b2y, b2z = a2x - dot * b1x, a2y - dot * b1y, a2z - dot * b1z
+    n2 = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z)
+    b2x, b2y, b2z = b2x / n2, b2y / n2, b2z / n2
+    return np.array([[b1x, b2x, b1y * b2z - b1z * b2y],
+                     [b1y, b2y, b1z * b2x - b1x * b2z],
+                     [b1z, b2z, b1x * b2y - b1y * b2x]])
 
 
 def matrix_to_r6(R: np.ndarray) -> np.ndarray:
@@ -182,25 +196,31 @@ def matrix_to_r6(R: np.ndarray) -> np.ndarray:
 
 def rotation_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector (axis * angle) of a 3x3 rotation matrix."""
-    cos = min(1.0, max(-1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R).tolist()
+    cos = min(1.0, max(-1.0, 0.5 * (r00 + r11 + r22 - 1.0)))
     angle = math.acos(cos)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    wx, wy, wz = r21 - r12, r02 - r20, r10 - r01
     if angle < 1e-6:
-        return 0.5 * w
+        return np.array([0.5 * wx, 0.5 * wy, 0.5 * wz])
     if math.pi - angle < 1e-4:
         # Near a half turn: axis from the diagonal of (R + I) / 2.
-        M = 0.5 * (R + np.eye(3))
+        M = 0.5 * (np.asarray(R) + np.eye(3))
         k = int(np.argmax(np.diag(M)))
         axis = M[:, k] / math.sqrt(max(M[k, k], 1e-12))
         return axis * angle
-    return w * (angle / (2.0 * math.sin(angle)))
+    c = angle / (2.0 * math.sin(angle))
+    return np.array([wx * c, wy * c, wz * c])
 
 
 def rotation_exp(w: np.ndarray) -> np.ndarray:
     """3x3 rotation matrix of a rotation vector (Rodrigues)."""
-    angle = math.sqrt(w @ w)
+    wx, wy, wz = (float(x) for x in w[0:3])
+    angle = math.sqrt(wx * wx + wy * wy + wz * wz)
     if angle < 1e-12:
         return np.eye(3)
-    k = w / angle
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+    kx, ky, kz = wx / angle, wy / angle, wz / angle
+    s, c = math.sin(angle), math.cos(angle)
+    t = 1.0 - c
+    return np.array([[c + t * kx * kx, t * kx * ky - s * kz, t * kx * kz + s * ky],
+                     [t * kx * ky + s * kz, c + t * ky * ky, t * ky * kz - s * kx],
+                     [t * kx * kz - s * ky, t * ky * kz + s * kx, c + t * kz * kz]])

@@ -211,3 +211,61 @@ def test_target_twist_is_the_targets_motion_clipped():
     moved[:3] = previous[:3] + [0.01, 0.0, 0.0]  # 10 m/s: clipped to max_target_speed
     twist = controller.target_twist(previous, moved)
     assert np.linalg.norm(twist[3:]) == pytest.approx(scenario.controller.max_target_speed)
+
+
+def test_error_damping_passes_a_steady_target_motion_but_not_action_jitter():
+    """Issue 12 item 4: under "error" damping the target's twist V_d is low-passed, so a target
+    that jumps back and forth from one 30 Hz action to the next (a learned policy's jitter)
+    reaches the arm as a much smaller damping force than its raw finite difference, while a
+    steady motion passes. V_d is read from the commanded wrench: with the arm at rest the
+    "error" law commands K e + D V_d and the "twist" law K e."""
+    from dipcom_drake.systems.impedance_controller import _SLICES
+
+    _, q0, action, scenario = _controller_alone()
+    period = scenario.controller.period
+    segment = 1.0 / scenario.controller.action_rate
+    loops = {}
+    for reference in ("error", "twist"):
+        scenario.controller.damping_reference = reference
+        model = make_arm_control_model(scenario, "r1")
+        controller = CartesianImpedanceController(model, scenario.controller, q0, action[:9],
+                                                  action[10:16])
+        context = controller.CreateDefaultContext()
+        controller.stiffness_input.FixValue(context, action[10:16])
+        controller.state_input.FixValue(context, np.concatenate([q0, np.zeros(6)]))
+        target = controller.target_input.FixValue(context, action[:9])
+        simulator = Simulator(controller, context)
+        simulator.Initialize()
+        loops[reference] = (controller, simulator, target)
+
+    def run(offset_x, t_start, duration):
+        """V_d along x at every control step while the target's x is action x + offset_x(t)."""
+        vd = []
+        for k in range(1, int(round(duration / period)) + 1):
+            t = t_start + k * period
+            moved = action[:9].copy()
+            moved[0] += offset_x(t)
+            force = {}
+            for reference, (controller, simulator, target) in loops.items():
+                target.GetMutableData().set_value(moved)
+                simulator.AdvanceTo(t)
+                force[reference] = controller.wrench_output.Eval(simulator.get_context())[0]
+            x = loops["error"][1].get_context().get_discrete_state_vector().value()
+            k_x, lambda_x = x[_SLICES["stiffness"]][0], x[_SLICES["lambda"]][3]
+            damping = 2.0 * scenario.controller.damping_ratio * np.sqrt(k_x * lambda_x)
+            vd.append((force["error"] - force["twist"]) / damping)
+        return np.array(vd)
+
+    # Jitter: +-1 mm, reversing at every action (a triangle wave, 0.06 m/s raw speed).
+    amplitude = 0.001
+    raw_speed = 2 * amplitude / segment
+
+    def jitter(t):
+        phase = (t / segment) % 2.0
+        return amplitude * (2.0 * phase - 1.0 if phase < 1.0 else 3.0 - 2.0 * phase)
+
+    vd = run(jitter, 0.0, 1.0)
+    assert np.abs(vd[500:]).max() < 0.4 * raw_speed
+    # A steady motion at 5 cm/s passes at its speed once the filter has settled.
+    vd = run(lambda t: 0.05 * (t - 1.0), 1.0, 0.5)
+    assert vd[-1] == pytest.approx(0.05, rel=0.02)

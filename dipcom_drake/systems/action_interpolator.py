@@ -60,6 +60,13 @@ class ActionInterpolator(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self._T, 0.0, self.Sample)
         self.DeclareInitializationDiscreteUpdateEvent(self.Sample)
         size = ACTION_DIM_PER_ARM * self._n
+        # The segment (prev -> next) in the form the 1 kHz evaluation needs, computed once per
+        # sample: per arm the start rotation R0 and the rotation vector of R0^T R1.
+        self._segment_cache = self.DeclareCacheEntry(
+            "segment",
+            ValueProducer(allocate=lambda: AbstractValue.Make(()),
+                          calc=self.CalcSegment),
+            prerequisites_of_calc={self.xd_ticket()})
         self._interp_cache = self.DeclareCacheEntry(
             "interpolated",
             ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(size)),
@@ -92,17 +99,31 @@ class ActionInterpolator(LeafSystem):
         discrete_state.set_value(self._next, np.asarray(a, dtype=float))
         discrete_state.set_value(self._t, [t])
 
-    def _interpolate(self, context) -> np.ndarray:
-        a0 = context.get_discrete_state(self._prev).get_value()
-        a1 = context.get_discrete_state(self._next).get_value()
-        t0 = context.get_discrete_state(self._t).get_value()[0]
-        s = float(np.clip((context.get_time() - t0) / self._T, 0.0, 1.0))
-        if s >= 1.0:
-            return np.array(a1)
-        out = np.empty_like(a0)
+    def CalcSegment(self, context, value):
+        a0 = np.array(context.get_discrete_state(self._prev).get_value())
+        a1 = np.array(context.get_discrete_state(self._next).get_value())
+        rotations = []
         for i in range(self._n):
-            sl = slice(ACTION_DIM_PER_ARM * i, ACTION_DIM_PER_ARM * (i + 1))
-            out[sl] = interpolate_arm_action(a0[sl], a1[sl], s)
+            o = ACTION_DIM_PER_ARM * i
+            R0 = r6_to_matrix(a0[o + 3:o + 9])
+            w01 = rotation_log(R0.T @ r6_to_matrix(a1[o + 3:o + 9]))
+            rotations.append((o, R0, w01))
+        value.set_value((a0, a1 - a0, a1, tuple(rotations)))
+
+    def _interpolate(self, context) -> np.ndarray:
+        """Linear in position, gripper and stiffness, slerp in rotation (as
+        ``interpolate_arm_action``, which the tests compare against), from the cached segment."""
+        t0 = context.get_discrete_state(self._t).get_value()[0]
+        s = (context.get_time() - t0) / self._T
+        a0, delta, a1, rotations = self._segment_cache.Eval(context)
+        if s >= 1.0:
+            return a1.copy()
+        s = max(s, 0.0)
+        out = a0 + s * delta
+        for o, R0, w01 in rotations:
+            R = R0 @ rotation_exp(s * w01)
+            out[o + 3:o + 6] = R[:, 0]
+            out[o + 6:o + 9] = R[:, 1]
         return out
 
     def CalcInterpolated(self, context, value):

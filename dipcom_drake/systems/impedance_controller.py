@@ -13,13 +13,21 @@ from dipcom_drake.kinematics import r6_to_matrix, rotation_log
 EVENT_NAMES = ("rejected_target", "rejected_stiffness", "stiffness_clamped", "wrench_saturated",
                "torque_clamped")
 _SIZES = (("target", 9), ("stiffness", 6), ("events", len(EVENT_NAMES)), ("tau", 6),
-          ("wrench", 6), ("lambda", 6), ("step", 1))
+          ("wrench", 6), ("lambda", 6), ("step", 1), ("target_twist", 6))
 _SLICES = {}
 _offset = 0
 for _name, _n in _SIZES:
     _SLICES[_name] = slice(_offset, _offset + _n)
     _offset += _n
 _STATE_SIZE = _offset
+_TARGET, _STIFFNESS, _EVENTS, _TAU, _WRENCH, _LAMBDA, _TWIST = (
+    _SLICES[k] for k in ("target", "stiffness", "events", "tau", "wrench", "lambda",
+                         "target_twist"))
+_STEP = _SLICES["step"].start
+# [angular; linear] order of a [linear; angular] 6-vector.
+_ANGULAR_FIRST = np.array([3, 4, 5, 0, 1, 2])
+# Time constant of the low-pass filter on the target's twist V_d ("error" damping) [s].
+TARGET_TWIST_TIME_CONSTANT = 0.05
 
 
 class CartesianImpedanceController(LeafSystem):
@@ -54,7 +62,13 @@ class CartesianImpedanceController(LeafSystem):
       the tcp's own motion, V_d = 0; "error" damps only the deviation from a moving target:
       V_d is the change of the (interpolated) target over the last control period, clipped to
       ``max_target_speed`` / ``max_target_angular_speed`` (0 on a step whose target was
-      rejected). At rest both are the same law.
+      rejected), then low-passed (first order, time constant
+      ``target_twist_time_constant``, default 50 ms; kept in the state). The filter passes
+      a steady motion (a circle at 1 Hz keeps 95 % of its speed) and damps action-to-action
+      jitter: a target that jumps back and forth every 33 ms action step moves its raw
+      finite difference by the full jump speed, and a learned policy's jitter then reaches
+      the arm as a damping force D V_d. It applies to every action source (interpolated
+      actions, the safety layer's output). At rest both laws are the same.
     * F is saturated to ``max_force`` / ``max_torque`` by norm (``wrench_saturated`` counts).
     * g(q) is the gravity torque of the arm, gripper and held payload from the arm's control model.
     * Jbar = M^-1 J^T Lambda; the posture term acts only in the null space (empty for a 6-joint
@@ -64,7 +78,8 @@ class CartesianImpedanceController(LeafSystem):
       counts the event. Output torques are always finite and within the effort limits.
     """
 
-    def __init__(self, control_model, config, q_rest, initial_pose9, initial_stiffness):
+    def __init__(self, control_model, config, q_rest, initial_pose9, initial_stiffness,
+                 target_twist_time_constant: float = TARGET_TWIST_TIME_CONSTANT):
         super().__init__()
         self._model = control_model
         self._period = float(config.period)
@@ -84,6 +99,12 @@ class CartesianImpedanceController(LeafSystem):
         self._track_target = config.damping_reference == "error"
         self._v_max = float(config.max_target_speed)
         self._w_max = float(config.max_target_angular_speed)
+        tc = float(target_twist_time_constant)
+        if not tc >= 0.0:
+            raise ValueError(f"target_twist_time_constant must be >= 0, got {tc}")
+        # Discrete first-order low-pass: V_d += alpha (raw - V_d) every period.
+        self._twist_alpha = self._period / (tc + self._period)
+        self._k_min_max = (self._k_min, self._k_max)
 
         self.target_input = self.DeclareVectorInputPort("target_pose", 9)
         self.stiffness_input = self.DeclareVectorInputPort("stiffness", 6)
@@ -117,53 +138,61 @@ class CartesianImpedanceController(LeafSystem):
 
     def Update(self, context, discrete_state):
         x = context.get_discrete_state_vector().value().copy()
-        events = x[_SLICES["events"]]
-        k_prev = x[_SLICES["stiffness"]].copy()
+        events = x[_EVENTS]
+        k_prev = x[_STIFFNESS].copy()
+        first_step = x[_STEP] == 0
 
         new_target = self.target_input.Eval(context)
-        previous_target = None  # for V_d ("error" damping); None: V_d = 0
-        if np.all(np.isfinite(new_target)) and new_target[3:6] @ new_target[3:6] > 1e-12 \
+        raw_twist = None  # the target's clipped finite difference ("error" damping)
+        if np.isfinite(new_target).all() and new_target[3:6] @ new_target[3:6] > 1e-12 \
                 and new_target[6:9] @ new_target[6:9] > 1e-12:
-            if self._track_target and x[_SLICES["step"]][0] > 0:
-                previous_target = x[_SLICES["target"]].copy()
-            x[_SLICES["target"]] = new_target
+            if self._track_target and not first_step:
+                raw_twist = self.target_twist(x[_TARGET], new_target)
+            x[_TARGET] = new_target
         else:
             events[0] += 1
-        target = x[_SLICES["target"]]
+        target = x[_TARGET]
         k_cmd = self.stiffness_input.Eval(context)
-        if np.all(np.isfinite(k_cmd)):
-            k_clamped = np.clip(k_cmd, self._k_min, self._k_max)
-            if np.any(k_clamped != k_cmd):
+        if np.isfinite(k_cmd).all():
+            k_clamped = np.minimum(np.maximum(k_cmd, self._k_min), self._k_max)
+            if (k_clamped != k_cmd).any():
                 events[2] += 1
         else:
             events[1] += 1
             k_clamped = k_prev
-        k = k_prev + np.clip(k_clamped - k_prev, -self._k_rate, self._k_rate)
-        x[_SLICES["stiffness"]] = k
+        k = k_prev + np.minimum(np.maximum(k_clamped - k_prev, -self._k_rate), self._k_rate)
+        x[_STIFFNESS] = k
+
+        target_twist = None
+        if self._track_target:
+            vd = x[_TWIST]
+            vd += self._twist_alpha * ((0.0 if raw_twist is None else raw_twist) - vd)
+            target_twist = vd
 
         state = self.state_input.Eval(context)
         q, v = state[:6], state[6:]
-        refresh = x[_SLICES["step"]][0] % self._refresh_steps == 0 or x[_SLICES["lambda"]][0] < 0
+        refresh = x[_STEP] % self._refresh_steps == 0 or x[_LAMBDA.start] < 0
         tau, wrench, saturated, lambda_diag = self.compute_torque(
-            q, v, target, k, None if refresh else x[_SLICES["lambda"]], previous_target)
-        x[_SLICES["lambda"]] = lambda_diag
+            q, v, target, k, None if refresh else x[_LAMBDA], target_twist=target_twist)
+        x[_LAMBDA] = lambda_diag
         if saturated:
             events[3] += 1
-        tau_clamped = np.clip(tau, -self._tau_max, self._tau_max)
-        if np.any(tau_clamped != tau):
+        tau_clamped = np.minimum(np.maximum(tau, -self._tau_max), self._tau_max)
+        if (tau_clamped != tau).any():
             events[4] += 1
-        if not np.all(np.isfinite(tau_clamped)):  # never hand a NaN to the plant
+        if not np.isfinite(tau_clamped).all():  # never hand a NaN to the plant
             tau_clamped = np.clip(np.nan_to_num(self._model.gravity_torques(q)),
                                   -self._tau_max, self._tau_max)
-        x[_SLICES["tau"]] = tau_clamped
-        x[_SLICES["wrench"]] = wrench
-        x[_SLICES["step"]] += 1
+        x[_TAU] = tau_clamped
+        x[_WRENCH] = wrench
+        x[_STEP] += 1
         discrete_state.get_mutable_vector().SetFromVector(x)
 
     def target_twist(self, previous9: np.ndarray, target9: np.ndarray, R_d=None) -> np.ndarray:
         """V_d = [w_d; v_d] of a target that moved from `previous9` to `target9` in one control
-        period, world axes, clipped by norm to the maximum target speeds. `R_d`: the rotation
-        matrix of `target9` when the caller has it."""
+        period, world axes, clipped by norm to the maximum target speeds (before the low-pass
+        filter of the control law). `R_d`: the rotation matrix of `target9` when the caller
+        has it."""
         if R_d is None:
             R_d = r6_to_matrix(target9[3:9])
         w = rotation_log(R_d @ r6_to_matrix(previous9[3:9]).T)
@@ -176,20 +205,24 @@ class CartesianImpedanceController(LeafSystem):
         return np.concatenate((w, v))
 
     def compute_torque(self, q, v, target9: np.ndarray, k: np.ndarray, lambda_diag=None,
-                       previous_target9=None):
-        """The control law above for one state; V_d comes from the step `previous_target9` ->
-        `target9` (None: V_d = 0).
+                       previous_target9=None, target_twist=None):
+        """The control law above for one state. V_d is `target_twist` ([w; v], used as given)
+        or, if None, the unfiltered step `previous_target9` -> `target9` (both None: V_d = 0).
 
         `lambda_diag` is the cached diagonal of the task-space inertia; None recomputes it (and
         then applies the null-space posture term, which needs the full inertia).
         Returns (tau, commanded wrench [f; t], saturated, lambda_diag)."""
         R, p, J, M, g = self._model.dynamics(q, with_mass_matrix=lambda_diag is None)
         R_d = r6_to_matrix(target9[3:9])
-        err = np.concatenate((rotation_log(R_d @ R.T), target9[:3] - p))
+        err = np.empty(6)
+        err[:3] = rotation_log(R_d @ R.T)
+        err[3:] = target9[:3] - p
         twist = J @ v
-        if previous_target9 is not None:
-            twist = twist - self.target_twist(previous_target9, target9, R_d)
-        k_al = np.concatenate((k[3:], k[:3]))  # stiffness in [angular; linear] order
+        if target_twist is not None:
+            twist -= target_twist
+        elif previous_target9 is not None:
+            twist -= self.target_twist(previous_target9, target9, R_d)
+        k_al = k[_ANGULAR_FIRST]  # stiffness in [angular; linear] order
         Lambda = None
         if lambda_diag is None:
             M_inv_Jt = np.linalg.solve(M, J.T)
@@ -201,18 +234,17 @@ class CartesianImpedanceController(LeafSystem):
             lambda_diag = np.clip(np.diag(Lambda), 1e-6, 1e3)
         d = 2.0 * self._zeta * np.sqrt(k_al * lambda_diag)
         F = k_al * err - d * twist  # [torque; force]
-        torque, force = F[:3], F[3:]
         saturated = False
-        fn, tn = math.sqrt(force @ force), math.sqrt(torque @ torque)
+        fn = math.sqrt(F[3:] @ F[3:])
+        tn = math.sqrt(F[:3] @ F[:3])
         if fn > self._f_max:
-            force = force * (self._f_max / fn)
+            F[3:] *= self._f_max / fn
             saturated = True
         if tn > self._t_max:
-            torque = torque * (self._t_max / tn)
+            F[:3] *= self._t_max / tn
             saturated = True
-        F = np.concatenate((torque, force))
         tau = J.T @ F + g
         if Lambda is not None and (self._kn > 0.0 or self._dn > 0.0):
             N = np.eye(6) - J.T @ (M_inv_Jt @ Lambda).T
             tau += N @ (self._kn * (self._q_rest - q) - self._dn * v)
-        return tau, np.concatenate((force, torque)), saturated, lambda_diag
+        return tau, F[_ANGULAR_FIRST], saturated, lambda_diag
