@@ -72,16 +72,19 @@ illustration and perception roles, no proximity) lying on the sheet: runs of cel
 with the same grey level (G quantized to ``visual_levels`` = 4 steps, cells below G = 0.1 not
 drawn) merged into one box, and boxes of identical runs in consecutive rows merged again
 (about 260 boxes for "OSX"; if more than ``visual_max_boxes``, rows are drawn in pairs). Torn
-cells are drawn brown. The simulation loop redraws them between ``AdvanceTo`` steps with
+cells are drawn brown. The boxes of one level are registered as ONE geometry (an in-memory
+mesh): a renderer pays per geometry, and 260 separate boxes cost the 96x96 front camera about
+20 ms a frame. The simulation loop redraws them between ``AdvanceTo`` steps with
 :meth:`PencilMarks.UpdateVisuals` (or
-:func:`dipcom_drake.tasks.contact.advance_with_visual_updates`): boxes that changed are removed
-from the SceneGraph context and registered again; each box's rectangle and level are in its
-name, so the update keeps no state.
+:func:`dipcom_drake.tasks.contact.advance_with_visual_updates`): the levels whose boxes
+changed are removed from the SceneGraph context and registered again; each level mesh's name
+holds its level and a digest of its rectangles, so the update keeps no state.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from dataclasses import dataclass
 
 import cv2
@@ -92,7 +95,7 @@ from pydrake.math import RigidTransform
 from dipcom_drake.tasks.contact import (
     ContactGridSystem, GridSamples, PlanarGrid, params_from_dict,
 )
-from dipcom_drake.tasks.visuals import colored_box
+from dipcom_drake.tasks.visuals import colored_boxes
 
 PAPER_RGB = (0.96, 0.96, 0.92)
 TORN_RGB = (0.55, 0.42, 0.30)
@@ -412,58 +415,76 @@ def mark_rectangles(state: np.ndarray, layout: PencilLayout,
         k *= 2
 
 
-def _rect_name(rect) -> str:
-    i0, i1, j0, j1, level = rect
-    return f"{VISUAL_SOURCE_NAME}/r{i0}_{i1}_c{j0}_{j1}_l{level}"
-
-
-def _rect_instance(rect, layout: PencilLayout, params: PencilParams) -> GeometryInstance:
+def _rect_box(rect, layout: PencilLayout, params: PencilParams):
+    """(X_WB, size) of the box of one rectangle."""
     i0, i1, j0, j1, level = rect
     grid = layout.grid
     h = grid.cell_size
     x = grid.x0 + 0.5 * (j0 + j1) * h
     y = grid.y0 + 0.5 * (i0 + i1) * h
     z = 0.5 * params.visual_thickness + 1e-4
+    return (grid.X_WG @ RigidTransform([x, y, z]),
+            ((j1 - j0) * h, (i1 - i0) * h, params.visual_thickness))
+
+
+def _level_rgb(level: int, params: PencilParams):
     if level == TORN_LEVEL:
-        rgb = TORN_RGB
-    else:
-        g = level / max(1, int(params.visual_levels))
-        rgb = tuple(c * (1.0 - params.image_darkness * g) for c in PAPER_RGB)
-    return colored_box(grid.X_WG @ RigidTransform([x, y, z]),
-                       ((j1 - j0) * h, (i1 - i0) * h, params.visual_thickness),
-                       _rect_name(rect), rgb)
+        return TORN_RGB
+    g = level / max(1, int(params.visual_levels))
+    return tuple(c * (1.0 - params.image_darkness * g) for c in PAPER_RGB)
+
+
+def _level_meshes(state: np.ndarray, layout: PencilLayout, params: PencilParams) -> dict:
+    """{geometry name: (level, rectangles)}: one mesh per grey level (and torn), named after
+    its level and a digest of its rectangles, so an unchanged level keeps its name."""
+    by_level = {}
+    for rect in mark_rectangles(state, layout, params):
+        by_level.setdefault(rect[4], []).append(rect)
+    out = {}
+    for level, rects in sorted(by_level.items()):
+        digest = hashlib.sha1(repr(rects).encode()).hexdigest()[:16]
+        out[f"{VISUAL_SOURCE_NAME}/level_{level}/{digest}"] = (level, rects)
+    return out
+
+
+def _level_instance(name, level, rects, layout: PencilLayout,
+                    params: PencilParams) -> GeometryInstance:
+    return colored_boxes([_rect_box(r, layout, params) for r in rects], name,
+                         _level_rgb(level, params))
 
 
 def register_marks_visuals(scene_graph, layout: PencilLayout, state: np.ndarray,
                            params: PencilParams):
     """Register the marks in the SceneGraph's model (before the diagram's context exists);
-    returns the visual source id."""
+    returns the visual source id. The boxes of one grey level are one mesh (a renderer pays
+    per geometry: 264 separate boxes cost the front camera about 20 ms a frame)."""
     source_id = scene_graph.RegisterSource(VISUAL_SOURCE_NAME)
-    for rect in mark_rectangles(state, layout, params):
-        scene_graph.RegisterAnchoredGeometry(source_id, _rect_instance(rect, layout, params))
+    for name, (level, rects) in _level_meshes(state, layout, params).items():
+        scene_graph.RegisterAnchoredGeometry(
+            source_id, _level_instance(name, level, rects, layout, params))
     return source_id
 
 
 def update_marks_visuals(scene_graph, sg_context, source_id, layout: PencilLayout,
                          state: np.ndarray, params: PencilParams) -> int:
-    """Make the boxes in the SceneGraph context match ``state``: remove the boxes that are no
-    longer wanted, register the new ones. Returns the number of boxes removed plus added."""
+    """Make the marks in the SceneGraph context match ``state``: re-register the grey levels
+    whose boxes changed. Returns the number of level meshes removed plus added."""
     inspector = scene_graph.get_query_output_port().Eval(sg_context).inspector()
     drawn = {}
     for gid in inspector.GetGeometries(inspector.world_frame_id()):
         if inspector.BelongsToSource(gid, source_id):
             drawn[inspector.GetName(gid)] = gid
-    wanted = {_rect_name(r): r for r in mark_rectangles(state, layout, params)}
+    wanted = _level_meshes(state, layout, params)
     changes = 0
     for name, gid in drawn.items():
         if name not in wanted:
             scene_graph.RemoveGeometry(sg_context, source_id, gid)
             changes += 1
     world = inspector.world_frame_id()
-    for name, rect in wanted.items():
+    for name, (level, rects) in wanted.items():
         if name not in drawn:
             scene_graph.RegisterGeometry(sg_context, source_id, world,
-                                         _rect_instance(rect, layout, params))
+                                         _level_instance(name, level, rects, layout, params))
             changes += 1
     return changes
 

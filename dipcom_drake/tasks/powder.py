@@ -90,13 +90,13 @@ so the simulation loop refreshes the tiles between ``AdvanceTo`` steps::
     simulator.AdvanceTo(t); bed.UpdateVisuals(simulator.get_mutable_context())
 
 or :func:`dipcom_drake.tasks.contact.advance_with_visual_updates` (every 0.2 s = 5 Hz). The
-update removes the tiles whose colour level changed and registers them again with the new
-colour (``SceneGraph.RemoveGeometry`` / ``RegisterGeometry`` on the context; ``AssignRole`` with
-``kReplace`` does not reach the renderer). The tile's level is part of its geometry name, so the
-update keeps no state of its own. Cost (2 shared cores): 0.5 ms per changed tile (remove +
-register) and about 1 ms to find the drawn ones; the next camera frame after a change costs
-20-25 ms more. Colours change slowly (16 levels over an episode), so at 5 Hz most updates
-touch a few tiles. MeshcatVisualizer follows the change too (it watches the geometry
+update re-registers the colour levels whose set of tiles changed
+(``SceneGraph.RemoveGeometry`` / ``RegisterGeometry`` on the context; ``AssignRole`` with
+``kReplace`` does not reach the renderer). The tiles of one level are ONE geometry (an
+in-memory mesh of boxes; a renderer pays per geometry, about 50 us each on this machine's
+software renderer), and the level and its tiles are in the geometry's name, so the update keeps
+no state of its own. Colours change slowly (16 levels over an episode), so at 5 Hz most updates
+redraw a level or two. MeshcatVisualizer follows the change too (it watches the geometry
 version). ``RgbdSensorAsync`` refuses geometry changes after the simulation has started
 (Drake raises even after ``Simulator.Initialize()``): use ``RgbdSensor``.
 
@@ -115,7 +115,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from dipcom_drake.tasks.contact import (
     ContactGridSystem, GridSamples, PlanarGrid, params_from_dict,
 )
-from dipcom_drake.tasks.visuals import colored_box
+from dipcom_drake.tasks.visuals import colored_boxes
 
 # Colours of the powder: coarse granules (dark brown) and fine powder (light tan), RGB.
 COARSE_RGB = (0.30, 0.17, 0.07)
@@ -369,53 +369,72 @@ def tile_levels(layout: PowderLayout, state: np.ndarray, params: PowderParams) -
     return np.clip(np.rint(frac * (levels - 1)), 0, levels - 1).astype(int)
 
 
-def _tile_name(tile: int, level: int) -> str:
-    return f"{VISUAL_SOURCE_NAME}/tile_{tile:03d}/level_{level:02d}"
+def _level_name(level: int, tiles) -> str:
+    """Name of the mesh of the tiles at one colour level: the level and the set of tiles (as a
+    hexadecimal bit mask), so that an update can tell which tiles it redraws."""
+    mask = sum(1 << int(t) for t in tiles)
+    return f"{VISUAL_SOURCE_NAME}/level_{level:02d}/tiles_{mask:x}"
 
 
-def _tile_instance(layout: PowderLayout, params: PowderParams, tile: int,
-                   level: int) -> GeometryInstance:
+def _tiles_of_name(name: str) -> tuple[int, set]:
+    """(level, tiles) back from a :func:`_level_name`."""
+    _, level, mask = name.split("/")
+    mask = int(mask[len("tiles_"):], 16)
+    return int(level[len("level_"):]), {t for t in range(mask.bit_length()) if mask >> t & 1}
+
+
+def _level_meshes(layout: PowderLayout, state: np.ndarray, params: PowderParams) -> dict:
+    """{geometry name: (level, tiles)} of the tiles drawn at each colour level."""
+    by_level = {}
+    for tile, level in enumerate(tile_levels(layout, state, params)):
+        by_level.setdefault(int(level), []).append(tile)
+    return {_level_name(level, tiles): (level, tiles) for level, tiles in sorted(by_level.items())}
+
+
+def _level_instance(layout: PowderLayout, params: PowderParams, name: str, level: int,
+                    tiles) -> GeometryInstance:
     levels = max(2, int(params.visual_levels))
     rgb = powder_color(level / (levels - 1))
-    sx, sy = layout.tile_size[tile]
-    return colored_box(layout.X_WT[tile], (sx, sy, params.visual_thickness),
-                       _tile_name(tile, level), rgb)
+    boxes = [(layout.X_WT[t], (*layout.tile_size[t], params.visual_thickness)) for t in tiles]
+    return colored_boxes(boxes, name, rgb)
 
 
 def register_powder_visuals(scene_graph, layout: PowderLayout, state: np.ndarray,
                             params: PowderParams):
     """Register the tiles in the SceneGraph's model (before the diagram's context exists);
-    returns the visual source id."""
+    returns the visual source id. The tiles of one colour level are one mesh (a renderer
+    pays per geometry)."""
     source_id = scene_graph.RegisterSource(VISUAL_SOURCE_NAME)
-    for tile, level in enumerate(tile_levels(layout, state, params)):
-        scene_graph.RegisterAnchoredGeometry(source_id,
-                                             _tile_instance(layout, params, tile, int(level)))
+    for name, (level, tiles) in _level_meshes(layout, state, params).items():
+        scene_graph.RegisterAnchoredGeometry(
+            source_id, _level_instance(layout, params, name, level, tiles))
     return source_id
 
 
 def update_powder_visuals(scene_graph, sg_context, source_id, layout: PowderLayout,
                           state: np.ndarray, params: PowderParams) -> int:
-    """Re-register, in the SceneGraph context, the tiles whose colour level differs from the one
-    drawn. Returns the number of tiles changed."""
+    """Re-register, in the SceneGraph context, the colour levels whose set of tiles changed.
+    Returns the number of tiles whose colour level changed."""
     inspector = scene_graph.get_query_output_port().Eval(sg_context).inspector()
     drawn = {}
     for gid in inspector.GetGeometries(inspector.world_frame_id()):
         if inspector.BelongsToSource(gid, source_id):
             drawn[inspector.GetName(gid)] = gid
+    wanted = _level_meshes(layout, state, params)
+    drawn_level = {}
+    for name in drawn:
+        level, tiles = _tiles_of_name(name)
+        drawn_level.update({t: level for t in tiles})
+    changed = sum(1 for name, (level, tiles) in wanted.items() for t in tiles
+                  if drawn_level.get(t) != level)
+    for name, gid in drawn.items():
+        if name not in wanted:
+            scene_graph.RemoveGeometry(sg_context, source_id, gid)
     world = inspector.world_frame_id()
-    changed = 0
-    for tile, level in enumerate(tile_levels(layout, state, params)):
-        name = _tile_name(tile, int(level))
-        if name in drawn:
-            continue
-        prefix = f"{VISUAL_SOURCE_NAME}/tile_{tile:03d}/"
-        for old_name, gid in list(drawn.items()):
-            if old_name.startswith(prefix):
-                scene_graph.RemoveGeometry(sg_context, source_id, gid)
-                del drawn[old_name]
-        scene_graph.RegisterGeometry(sg_context, source_id, world,
-                                     _tile_instance(layout, params, tile, int(level)))
-        changed += 1
+    for name, (level, tiles) in wanted.items():
+        if name not in drawn:
+            scene_graph.RegisterGeometry(sg_context, source_id, world,
+                                         _level_instance(layout, params, name, level, tiles))
     return changed
 
 
