@@ -22,6 +22,15 @@ Sections (each measurement repeated ``--reps`` times; medians reported):
                dataset) through PolicySystem and the temporal ensemble, with the chunk
                latency measured in the loop; with torch's threads as set and with 1
   data         dataset sampler windows/s on a synthetic dataset (dipcom_drake.data.bench)
+  shipped      (only when named) real-time factor of every task in closed loop with its
+               shipped DIPCOM checkpoint, run as `simulate --policy dipcom` runs it (cameras
+               render what the policy reads)
+
+``--baseline DIR`` (sim and shipped): also run the same measurements from another checkout
+(e.g. ``git worktree add --detach DIR COMMIT``) in subprocesses that alternate with this one's,
+and report both and their ratio (the machine's load cancels in the ratio). ``--profile`` (sim):
+add a per-system cost table of every task (Python systems timed in their callbacks; the rest
+is Drake's C++: the plant step and rendering).
 
 Output: ``--out DIR`` writes DIR/benchmark.json and DIR/benchmark.md; ``--out FILE.json`` writes
 FILE.json and FILE.md. ``--quick`` runs every section at its smallest size (a smoke test; its
@@ -46,6 +55,8 @@ from pathlib import Path
 import numpy as np
 
 SECTIONS = ("sim", "controller", "policy", "train", "closed-loop", "data")
+# Sections run only when named (not part of "all").
+EXTRA_SECTIONS = ("shipped",)
 
 
 @dataclass(frozen=True)
@@ -178,7 +189,7 @@ def machine_info() -> dict:
 # Rollouts (sim and closed-loop).
 
 
-def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool):
+def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool, on_start=None):
     """(wall-clock seconds, EpisodeLog) of `duration` simulated seconds of `cell`, stepped at the
     action rate as rollout.run_episode does (observations read, task visuals updated, images
     read when `cameras_read`), timed after Initialize and one read of every camera (the first
@@ -199,11 +210,144 @@ def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool):
     recorder = StepRecorder(cell, record_images=cameras_read)
     period = 1.0 / scenario.controller.action_rate
     steps = max(1, int(round(duration / period)))
+    if on_start is not None:
+        on_start()
     start = time.perf_counter()
     record_steps(simulator, cell, recorder, steps)
     simulator.AdvanceTo(steps * period)
     wall = time.perf_counter() - start
     return wall, recorder.log(simulator.get_context(), style=0, seed=seed, wall_time=wall)
+
+
+class SystemTimers:
+    """Wall time spent in each Python system's callbacks (outputs, cache entries, events),
+    exclusive of the nested callbacks of other systems, for a per-system cost table.
+
+    Use as a context manager around building the diagram: while active, every callback that a
+    ``LeafSystem`` declares is wrapped by a timer keyed by the system's name (looked up when it
+    runs). What the timers do not see is Drake's own C++ work: the plant's step (contact
+    geometry, the SAP solve), rendering, the diagram's event dispatch."""
+
+    _DECLARATIONS = ("DeclareVectorOutputPort", "DeclareAbstractOutputPort",
+                     "DeclarePeriodicDiscreteUpdateEvent", "DeclarePeriodicUnrestrictedUpdateEvent",
+                     "DeclareInitializationDiscreteUpdateEvent",
+                     "DeclareInitializationUnrestrictedUpdateEvent",
+                     "DeclarePeriodicPublishEvent", "DeclareForcedPublishEvent",
+                     "DeclareForcedDiscreteUpdateEvent", "DeclareForcedUnrestrictedUpdateEvent",
+                     "DeclareCacheEntry")
+
+    def __init__(self):
+        self.seconds = {}
+        self.calls = {}
+        self._stack = []  # [name, start, child seconds]
+        self._saved = {}
+
+    def _wrap(self, system, fn):
+        timers = self
+
+        def timed(*args):
+            name = system.get_name() or type(system).__name__
+            start = time.perf_counter()
+            timers._stack.append([name, start, 0.0])
+            try:
+                return fn(*args)
+            finally:
+                _, _, child = timers._stack.pop()
+                elapsed = time.perf_counter() - start
+                timers.seconds[name] = timers.seconds.get(name, 0.0) + elapsed - child
+                timers.calls[name] = timers.calls.get(name, 0) + 1
+                if timers._stack:
+                    timers._stack[-1][2] += elapsed
+        return timed
+
+    def __enter__(self):
+        from pydrake.systems.framework import LeafSystem, ValueProducer
+
+        timers = self
+
+        def patch(method_name):
+            original = getattr(LeafSystem, method_name)
+            self._saved[method_name] = original
+
+            def declare(system, *args, **kwargs):
+                args = list(args)
+                for i, a in enumerate(args):
+                    if isinstance(a, ValueProducer):
+                        continue
+                    if callable(a) and not isinstance(a, type):
+                        args[i] = timers._wrap(system, a)
+                for key in ("calc", "update", "publish"):
+                    if key in kwargs and callable(kwargs[key]):
+                        kwargs[key] = timers._wrap(system, kwargs[key])
+                return original(system, *args, **kwargs)
+            setattr(LeafSystem, method_name, declare)
+
+        for method_name in self._DECLARATIONS:
+            patch(method_name)
+        self._saved["ValueProducer"] = ValueProducer.__init__
+        original_vp = ValueProducer.__init__
+
+        def value_producer(vp, *args, **kwargs):
+            # A cache entry's calc: timed under the system it is a bound method of.
+            calc = kwargs.get("calc")
+            owner = getattr(calc, "__self__", None)
+            if calc is not None and owner is not None and hasattr(owner, "get_name"):
+                kwargs["calc"] = timers._wrap(owner, calc)
+            return original_vp(vp, *args, **kwargs)
+        ValueProducer.__init__ = value_producer
+        return self
+
+    def __exit__(self, *exc):
+        from pydrake.systems.framework import LeafSystem, ValueProducer
+
+        ValueProducer.__init__ = self._saved.pop("ValueProducer")
+        for name, original in self._saved.items():
+            setattr(LeafSystem, name, original)
+        self._saved.clear()
+        return False
+
+    def reset(self) -> None:
+        self.seconds.clear()
+        self.calls.clear()
+
+
+def profile_sim(task: str, duration: float, seed: int = 0) -> dict:
+    """Per-system cost of `duration` s of the task's scripted demonstrator with its cameras at
+    their frame rate: {"rows": [{system, ms_per_sim_s, calls_per_sim_s, fraction}], ...}, the
+    rest ("Drake C++: plant step, rendering, dispatch") being the loop's wall time minus the
+    Python systems' (and the recorder's) time. A second run without cameras splits rendering
+    off the rest."""
+    from dipcom_drake.cell import build_cell
+    from dipcom_drake.rollout import expert_action_source
+    from dipcom_drake.scenario import load_scenario
+
+    out = {}
+    for cameras in (True, False):
+        scenario = load_scenario(task)
+        timers = SystemTimers()
+        with timers:
+            cell = build_cell(scenario, cameras=cameras,
+                              action_source=expert_action_source(scenario, 0, seed))
+        timers.reset()
+        wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras,
+                                 on_start=timers.reset)
+        out[cameras] = (wall, dict(timers.seconds), dict(timers.calls))
+    wall, seconds, calls = out[True]
+    wall_nc, seconds_nc, _ = out[False]
+    python = sum(seconds.values())
+    rest_nc = wall_nc - sum(seconds_nc.values())
+    rows = [{"system": name, "ms_per_sim_s": 1e3 * t / duration,
+             "calls_per_sim_s": calls[name] / duration, "fraction": t / wall}
+            for name, t in sorted(seconds.items(), key=lambda kv: -kv[1])]
+    rest = wall - python
+    rows.append({"system": "Drake C++ without cameras (plant step: contact geometry + SAP; "
+                           "dispatch)", "ms_per_sim_s": 1e3 * min(rest, rest_nc) / duration,
+                 "calls_per_sim_s": None, "fraction": min(rest, rest_nc) / wall})
+    rows.append({"system": "rendering (the run with cameras minus the one without)",
+                 "ms_per_sim_s": 1e3 * max(0.0, rest - rest_nc) / duration,
+                 "calls_per_sim_s": None, "fraction": max(0.0, rest - rest_nc) / wall})
+    return {"task": task, "sim_s": duration, "wall_s": wall, "real_time_factor": duration / wall,
+            "rows": rows}
 
 
 def bench_sim(sizes: Sizes, reps: int, tasks=None) -> dict:
@@ -228,6 +372,81 @@ def bench_sim(sizes: Sizes, reps: int, tasks=None) -> dict:
                      "arms": len(scenario.active_arms), "sim_s": sizes.sim_duration,
                      "build_s": build_s, "real_time_factor": _stats(rtf)})
     return {"rows": rows}
+
+
+def _subprocess_json(command, tree: Path, out: Path) -> dict:
+    """Runs `command` (a list, after the python executable) in `tree` with only that tree's
+    package importable; returns the JSON it wrote to `out`."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    subprocess.run([sys.executable, *command], cwd=str(tree), env=env, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    return json.loads(out.read_text())
+
+
+def _trees(baseline: str | None) -> list[tuple[str, Path]]:
+    here = Path(__file__).resolve().parents[1]
+    trees = [("current", here)]
+    if baseline is not None:
+        trees.insert(0, ("baseline", Path(baseline).resolve()))
+    return trees
+
+
+def bench_sim_side_by_side(sizes: Sizes, reps: int, tasks, baseline: str) -> dict:
+    """The sim section of the baseline checkout and of this one, each repetition run as one
+    subprocess per tree, alternating (baseline, current, baseline, ...), so that both see the
+    same machine load; rows carry both real-time factors and their ratio."""
+    tasks = tuple(tasks or sizes.sim_tasks)
+    values = {}
+    with tempfile.TemporaryDirectory() as folder:
+        for rep in _progress(range(reps), "sim side by side"):
+            for label, tree in _trees(baseline):
+                out = Path(folder) / f"{label}_{rep}.json"
+                report = _subprocess_json(
+                    ["-m", "dipcom_drake.benchmark", "sim", "--reps", "1", "--tasks",
+                     ",".join(tasks), "--duration", str(sizes.sim_duration), "--out", str(out)],
+                    tree, out)
+                for row in report["sections"]["sim"]["rows"]:
+                    key = (row["task"], row["cameras"])
+                    values.setdefault(key, {}).setdefault(label, []).append(
+                        row["real_time_factor"]["median"])
+    return {"baseline": str(Path(baseline).resolve()), "rows": _side_by_side_rows(values, sizes.sim_duration, "scripted")}
+
+
+def _side_by_side_rows(values: dict, sim_s: float, policy: str) -> list[dict]:
+    rows = []
+    for (task, cameras), by_tree in values.items():
+        base, cur = by_tree.get("baseline", []), by_tree.get("current", [])
+        rows.append({"task": task, "policy": policy, "cameras": cameras, "sim_s": sim_s,
+                     "baseline_real_time_factor": _stats(base) if base else None,
+                     "real_time_factor": _stats(cur),
+                     "ratio": (float(np.median(cur)) / float(np.median(base))) if base else None})
+    return rows
+
+
+def bench_shipped(sizes: Sizes, reps: int, tasks=None, baseline: str | None = None) -> dict:
+    """Real-time factor of every task in closed loop with its shipped DIPCOM checkpoint, as a
+    user runs it (``python -m dipcom_drake.simulate --task T --policy dipcom --no-meshcat``:
+    cameras render the frames the policy reads, safety layer on), in a subprocess per run;
+    with a baseline checkout, alternating with it run by run. Tasks without a shipped
+    checkpoint are left out. The factor is simulate's own (timed after the build; it includes
+    the first camera render, about 1 s)."""
+    here = Path(__file__).resolve().parents[1]
+    tasks = [t for t in (tasks or sizes.sim_tasks)
+             if (here / "models" / "policies" / f"{t}_dipcom").is_dir()]
+    values = {}
+    with tempfile.TemporaryDirectory() as folder:
+        jobs = [(rep, task) for rep in range(reps) for task in tasks]
+        for rep, task in _progress(jobs, "shipped"):
+            for label, tree in _trees(baseline):
+                out = Path(folder) / f"{label}_{task}_{rep}.json"
+                result = _subprocess_json(
+                    ["-m", "dipcom_drake.simulate", "--task", task, "--policy", "dipcom",
+                     "--no-meshcat", "--duration", str(sizes.closed_loop_duration), "--seed",
+                     str(1000 + rep), "--json", str(out)], tree, out)
+                values.setdefault((task, "as read"), {}).setdefault(label, []).append(
+                    result["real_time_factor"])
+    return {"baseline": str(Path(baseline).resolve()) if baseline else None,
+            "rows": _side_by_side_rows(values, sizes.closed_loop_duration, "dipcom (shipped)")}
 
 
 def _closed_loop_policy(scenario, preset: str, folder: str):
@@ -506,7 +725,27 @@ def markdown(report: dict) -> str:
     for name, section in s.items():
         if "error" in section:
             lines += [f"## {name}", "", f"FAILED: `{section['error']}`", ""]
-    if "rows" in s.get("sim", {}):
+    for name, title in (("sim", "Simulation, scripted demonstrator, side by side with the "
+                                 "baseline: real-time factor"),
+                        ("shipped", "Closed loop with the shipped DIPCOM, side by side with the "
+                                    "baseline: real-time factor")):
+        rows = s.get(name, {}).get("rows") or []
+        if rows and "ratio" in rows[0]:
+            lines.append(f"Baseline: `{s[name].get('baseline')}`")
+            lines.append("")
+            table(title, ["task", "policy", "cameras", "episode [s]", "baseline",
+                          "this checkout", "ratio"],
+                  [[r["task"], r["policy"], str(r["cameras"]), _fmt(r["sim_s"]),
+                    _range(r["baseline_real_time_factor"]) if r["baseline_real_time_factor"]
+                    else "-", _range(r["real_time_factor"]), _fmt(r["ratio"], 3)]
+                   for r in rows])
+    for prof in s.get("sim", {}).get("profile", []):
+        table(f"Where the time goes: {prof['task']}, scripted, cameras on "
+              f"(real-time factor {_fmt(prof['real_time_factor'])} in this run)",
+              ["system", "ms per simulated s", "calls per simulated s", "share of wall time"],
+              [[r["system"], _fmt(r["ms_per_sim_s"]), _fmt(r["calls_per_sim_s"]),
+                f"{100 * r['fraction']:.1f} %"] for r in prof["rows"]])
+    if "rows" in s.get("sim", {}) and s["sim"]["rows"] and "ratio" not in s["sim"]["rows"][0]:
         table("Simulation, scripted demonstrator: real-time factor",
               ["task", "arms", "cameras rendered", "episode [s]", "real-time factor",
                "build [s]"],
@@ -611,6 +850,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--threads", type=_positive_int, default=None,
                         help="torch intra-op threads (torch.set_num_threads) of the torch "
                              "sections; default torch's (the closed-loop section also runs 1)")
+    parser.add_argument("--baseline", default=None, metavar="DIR",
+                        help="sim and shipped sections: run them side by side with the checkout "
+                             "in DIR (alternating subprocesses) and report the ratio")
+    parser.add_argument("--profile", action="store_true",
+                        help="sim section: add a per-system cost table of every task")
     parser.add_argument("--device", default="cpu",
                         help="torch device of the policy and train sections: cpu or cuda[:N]")
     return parser
@@ -621,11 +865,15 @@ def _check_args(parser, args) -> list[str]:
     for s in args.sections:
         if s == "all":
             sections.extend(SECTIONS)
-        elif s in SECTIONS:
+        elif s in SECTIONS or s in EXTRA_SECTIONS:
             sections.append(s)
         else:
-            parser.error(f"unknown section {s!r}; choose all or any of {', '.join(SECTIONS)}")
-    sections = [s for s in SECTIONS if s in sections]  # canonical order, no repeats
+            parser.error(f"unknown section {s!r}; choose all or any of "
+                         f"{', '.join(SECTIONS + EXTRA_SECTIONS)}")
+    sections = [s for s in SECTIONS + EXTRA_SECTIONS if s in sections]  # canonical order
+    if args.baseline is not None and not (Path(args.baseline) / "dipcom_drake").is_dir():
+        parser.error(f"--baseline {args.baseline}: not a checkout of this project (no "
+                     "dipcom_drake/ in it)")
     device = args.device
     if device != "cpu":
         if not (device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit())):
@@ -649,10 +897,23 @@ def _check_args(parser, args) -> list[str]:
     return sections
 
 
-def run(sections, sizes: Sizes, reps: int, tasks=None, device: str = "cpu") -> dict:
+def _sim_section(sizes: Sizes, reps: int, tasks, baseline, profile: bool) -> dict:
+    if baseline is not None:
+        result = bench_sim_side_by_side(sizes, reps, tasks, baseline)
+    else:
+        result = bench_sim(sizes, reps, tasks)
+    if profile:
+        result["profile"] = [profile_sim(task, sizes.sim_duration)
+                             for task in _progress(tuple(tasks or sizes.sim_tasks), "profile")]
+    return result
+
+
+def run(sections, sizes: Sizes, reps: int, tasks=None, device: str = "cpu",
+        baseline: str | None = None, profile: bool = False) -> dict:
     """Runs the sections; a section that fails records its error (the others still run)."""
     functions = {
-        "sim": lambda: bench_sim(sizes, reps, tasks),
+        "sim": lambda: _sim_section(sizes, reps, tasks, baseline, profile),
+        "shipped": lambda: bench_shipped(sizes, reps, tasks, baseline),
         "controller": lambda: bench_controller(sizes, reps),
         "policy": lambda: bench_policy(sizes, reps, device),
         "train": lambda: bench_train(sizes, reps, device),
@@ -691,7 +952,8 @@ def main(argv=None) -> int:
     try:
         machine = machine_info()
         start = time.perf_counter()
-        results = run(sections, sizes, reps, tasks=args.tasks, device=args.device)
+        results = run(sections, sizes, reps, tasks=args.tasks, device=args.device,
+                      baseline=args.baseline, profile=args.profile)
     finally:
         torch.set_num_threads(threads_before)
     machine["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
