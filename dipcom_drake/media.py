@@ -38,3 +38,25 @@ def save_recording(meshcat, path: Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(meshcat.StaticHtml())
+
+
+def work_area(scenario) -> np.ndarray:
+    """Centre of the task's work area in the world: the mean of the fixed parts' positions
+    and the active arms' start tcp positions."""
+    points = [np.asarray(scenario.arm(name).initial_tcp_position, float)
+              for name in scenario.active_arms]
+    points += [np.asarray(obj.position, float) for obj in scenario.objects.values()
+               if obj.mounting == "fixed"]
+    return np.mean(points, axis=0)
+
+
+# The default Meshcat view: from the front of the cell (+x, where the front camera stands),
+# a little above, this far from the work area [m] (tool, part and grippers fill the page).
+MESHCAT_VIEW_OFFSET = (0.42, 0.0, 0.22)
+
+
+def aim_meshcat_at_task(meshcat, scenario) -> None:
+    """Points Meshcat's camera (live and in recordings) at the task's work area from the
+    front, close; a user can still orbit away."""
+    target = work_area(scenario)
+    meshcat.SetCameraPose(target + np.asarray(MESHCAT_VIEW_OFFSET), target)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dipcom_drake.media import save_recording, start_recording, write_video
+from dipcom_drake.media import aim_meshcat_at_task, save_recording, start_recording, write_video
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
 
 
@@ -57,7 +57,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-meshcat", action="store_true", help="do not start Meshcat")
     p.add_argument("--no-cameras", action="store_true",
                    help="leave the cameras out (faster; policies that need images refuse this)")
-    p.add_argument("--json", type=Path, default=None, help="write the summary JSON here")
+    p.add_argument("--json", type=Path, default=None,
+                   help="write the full summary record as JSON here (stdout gets a short "
+                        "human-readable summary)")
     p.add_argument("--log", type=Path, default=None,
                    help="write the time series (poses, wrenches, actions, task signals) as .npz")
     p.add_argument("--video", type=Path, default=None, help="write an MP4 of --video-camera")
@@ -75,6 +77,56 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--override", default=None,
                    help="YAML merged over the scenario, e.g. 'controller: {period: 0.002}'")
     return p.parse_args(argv)
+
+
+def progress_with_rtf(bar, action_rate: float, every: int = 10):
+    """A progress callback that advances `bar` one action step and shows the running
+    real-time factor (simulated time over wall time since the first step)."""
+    import time
+
+    start = []
+
+    def progress(k, n):
+        now = time.perf_counter()
+        if not start:
+            start.append((now, k))
+        bar.update(1)
+        t0, k0 = start[0]
+        if (k - k0) % every == 0 and now > t0:
+            bar.set_postfix_str(f"rtf {(k - k0) / action_rate / (now - t0):.2f}", refresh=False)
+
+    return progress
+
+
+def _number(x) -> str:
+    if isinstance(x, float):
+        return f"{x:.3g}" if x == x else "nan"
+    return str(x)
+
+
+def format_summary(result: dict) -> str:
+    """A few lines for people: task, policy, the task's metrics, contact force, controller
+    events, policy latency and the real-time factor (--json keeps the full record)."""
+    lines = [f"task      {result['task']}   policy {result['policy']}   style {result['style']}"
+             f"   seed {result['seed']}"]
+    metrics = ", ".join(f"{k} {_number(v)}" for k, v in result["metrics"].items())
+    lines.append(f"metrics   {metrics or '-'}")
+    for key, f in (result.get("force") or {}).items():
+        arm = key.split(".")[0]
+        lines.append(f"force     {arm}: mean {f['mean_in_contact_N']:.1f} N in contact "
+                     f"({100 * f['fraction_in_contact']:.0f} % of the time), max "
+                     f"{f['max_N']:.1f} N")
+    events = {k: v for k, v in (result.get("controller_events") or {}).items() if v}
+    lines.append("events    " + (", ".join(f"{k} {v}" for k, v in events.items()) or "none"))
+    latency = result.get("policy_latency")
+    if latency:
+        lines.append(f"policy    {latency['chunks']} chunks, median {latency['median_ms']:.0f} ms,"
+                     f" p95 {latency['p95_ms']:.0f} ms")
+    rtf = result.get("real_time_factor")
+    lines.append(f"time      {result['sim_time_s']:.1f} s simulated in "
+                 f"{result['wall_time_s']:.1f} s: real-time factor "
+                 f"{rtf:.2f}" if rtf is not None else "time      -")
+    return "\n".join(lines)
 
 
 def resolve_default_policy(policy: str, task: str) -> str:
@@ -150,6 +202,7 @@ def main(argv=None) -> int:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
+        aim_meshcat_at_task(meshcat, scenario)
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     if meshcat is not None and args.record_html is not None:
         start_recording(meshcat)
@@ -163,13 +216,14 @@ def main(argv=None) -> int:
     log = run_episode(scenario, make_action_source(args.policy, scenario, args.style, seed, faults),
                       duration=duration, cameras=not args.no_cameras,
                       record_images=args.video is not None, meshcat=meshcat,
-                      progress=(lambda k, n: bar.update(1)) if bar else None,
+                      progress=progress_with_rtf(bar, scenario.controller.action_rate)
+                      if bar else None,
                       style=args.style, seed=seed, policy_name=args.policy, safety=safety,
                       frame_hold=needs_frame_hold(learned, args.video is not None))
     if bar:
         bar.close()
     result = summary(log)
-    print(json.dumps(result, indent=2, default=float))
+    print(format_summary(result))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2, default=float))
