@@ -6,7 +6,7 @@
 task: eraser
 random_seed: 0
 plant:
-  time_step: 0.001
+  time_step: 0.002
   contact_model: hydroelastic_with_fallback
   discrete_contact_approximation: lagged
   gravity: [0.0, 0.0, -9.81]

@@ -4,7 +4,7 @@
 task: peg_cuboid
 random_seed: 0
 plant:
-  time_step: 0.001
+  time_step: 0.002
   contact_model: hydroelastic_with_fallback
   discrete_contact_approximation: lagged
   gravity: [0.0, 0.0, -9.81]
@@ -57,7 +57,7 @@ objects:
     grasp_position: [-0.025, 0.0, 0.0]
     grasp_rpy_deg: [-90.0, 0.0, 90.0]
     grasp_width: 0.06
-    grasp: friction
+    grasp: weld
 cameras:
   - name: r1_wrist
     parent: r1.gripper
