@@ -98,7 +98,8 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
                 f"{n}.impedance_controller",
                 CartesianImpedanceController(model, scenario.controller, info.initial_q[n],
                                              a0[16 * i:16 * i + 9],
-                                             a0[16 * i + 10:16 * i + 16]))
+                                             a0[16 * i + 10:16 * i + 16],
+                                             plant_time_step=scenario.plant.time_step))
             builder.Connect(targets[f"{n}.target_pose"], controller.target_input)
             builder.Connect(targets[f"{n}.stiffness"], controller.stiffness_input)
             builder.Connect(state, controller.state_input)

@@ -42,7 +42,11 @@ class CartesianImpedanceController(LeafSystem):
     ```
 
     Control law, evaluated every ``period`` seconds (1 kHz default) in a discrete update whose
-    result is held until the next update (as on hardware):
+    result is held until the next update (as on hardware). With ``plant_time_step`` longer
+    than the period (a multiple of it), only the update just before each plant step runs
+    (period = the plant step, offset = one control period less): the others would see the
+    same plant state and their output would never reach the plant. The physics is that of the
+    1 kHz controller; the rates and the V_d filter use the actual update period.
 
         e   = [ p_d - p ;  log(R_d R^T) ]             pose error, world axes   (6)
         V   = J v                                       tcp twist, [v ; w]        (6)
@@ -79,10 +83,22 @@ class CartesianImpedanceController(LeafSystem):
     """
 
     def __init__(self, control_model, config, q_rest, initial_pose9, initial_stiffness,
-                 target_twist_time_constant: float = TARGET_TWIST_TIME_CONSTANT):
+                 target_twist_time_constant: float = TARGET_TWIST_TIME_CONSTANT,
+                 plant_time_step: float | None = None):
         super().__init__()
         self._model = control_model
         self._period = float(config.period)
+        offset = 0.0
+        if plant_time_step is not None and plant_time_step > self._period * (1 + 1e-9):
+            # The plant reads the actuation only at its own steps and its state changes only
+            # there: of the updates between two plant steps only the last one reaches it
+            # (computed from the newest state, with the newest target). Run just that one.
+            steps = plant_time_step / self._period
+            if abs(steps - round(steps)) > 1e-6:
+                raise ValueError(f"plant time step {plant_time_step} is not a multiple of the "
+                                 f"control period {self._period}")
+            offset = plant_time_step - self._period
+            self._period = float(plant_time_step)
         self._zeta = float(config.damping_ratio)
         self._k_min = np.array([config.min_translational_stiffness] * 3
                                + [config.min_rotational_stiffness] * 3)
@@ -119,7 +135,7 @@ class CartesianImpedanceController(LeafSystem):
         x0[_SLICES["stiffness"]] = initial_stiffness
         x0[_SLICES["lambda"]] = -1.0  # not computed yet
         self.DeclareDiscreteState(x0)
-        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self.Update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._period, offset, self.Update)
         self.DeclareInitializationDiscreteUpdateEvent(self.Update)
 
         self.actuation_output = self._declare_state_slice_output("actuation", "tau")
