@@ -1,0 +1,115 @@
+"""Issue 13 (real time): the pieces that make the cell faster keep their behaviour, and the
+tools that report the speed work."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from dipcom_drake.cell import build_cell, initial_action
+from dipcom_drake.kinematics import make_arm_control_model
+from dipcom_drake.scenario import load_scenario
+from dipcom_drake.systems.impedance_controller import _SLICES, CartesianImpedanceController
+
+
+def test_controller_runs_once_per_plant_step_just_before_it():
+    scenario = load_scenario("grinding")
+    assert scenario.controller.period == pytest.approx(0.001)
+    model = make_arm_control_model(scenario, "r1")
+    a0 = initial_action(scenario)
+    from dipcom_drake.station import make_station
+
+    _, info = make_station(scenario, cameras=False)
+    q0 = info.initial_q["r1"]
+    controller = CartesianImpedanceController(model, scenario.controller, q0, a0[:9],
+                                              a0[10:16], plant_time_step=0.002)
+    context = controller.CreateDefaultContext()
+    controller.target_input.FixValue(context, a0[:9])
+    controller.stiffness_input.FixValue(context, a0[10:16])
+    controller.state_input.FixValue(context, np.concatenate([q0, np.zeros(6)]))
+    simulator = Simulator(controller, context)
+    simulator.Initialize()
+    steps = []
+    for t in (0.0005, 0.0015, 0.0025, 0.0035, 0.0105):
+        simulator.AdvanceTo(t)
+        steps.append(simulator.get_context().get_discrete_state_vector().value()[
+            _SLICES["step"]][0])
+    # Initialization at 0, then updates at 1, 3, 5, ... ms (the last 1 ms before each step).
+    assert steps == [1, 2, 2, 3, 6]
+    with pytest.raises(ValueError, match="not a multiple"):
+        CartesianImpedanceController(model, scenario.controller, q0, a0[:9], a0[10:16],
+                                     plant_time_step=0.0025)
+
+
+def test_task_visuals_are_one_geometry_per_level():
+    from pydrake.geometry import Role
+
+    from dipcom_drake.tasks import pencil, powder
+
+    for task, source in (("eraser", pencil.VISUAL_SOURCE_NAME),
+                         ("grinding", powder.VISUAL_SOURCE_NAME)):
+        cell = build_cell(load_scenario(task), cameras=False)
+        inspector = cell.info.scene_graph.model_inspector()
+        names = [inspector.GetName(g) for g in inspector.GetAllGeometryIds(Role.kPerception)
+                 if inspector.GetName(g).startswith(source + "/")]
+        levels = {name.split("/")[1] for name in names}
+        assert 0 < len(names) == len(levels) <= 17, task
+
+
+def test_simulate_summary_is_short_and_names_the_numbers():
+    from dipcom_drake.simulate import format_summary
+
+    result = {"task": "peg", "policy": "scripted", "style": 1, "seed": 3, "sim_time_s": 10.0,
+              "wall_time_s": 8.0, "real_time_factor": 1.25,
+              "metrics": {"success": 1.0, "max_insertion_depth_mm": 38.0},
+              "force": {"r1.contact_normal_force": {"mean_in_contact_N": 1.0, "max_N": 2.5,
+                                                    "fraction_in_contact": 0.5}},
+              "controller_events": {"wrench_saturated": 0, "torque_clamped": 2},
+              "policy_latency": None}
+    text = format_summary(result)
+    assert len(text.splitlines()) <= 8
+    for part in ("peg", "scripted", "success 1", "max_insertion_depth_mm 38", "2.5 N",
+                 "torque_clamped 2", "real-time factor 1.25"):
+        assert part in text, part
+    assert "wrench_saturated" not in text
+
+
+def test_progress_bar_shows_the_running_real_time_factor():
+    from dipcom_drake.simulate import progress_with_rtf
+
+    class Bar:
+        n, postfix = 0, ""
+
+        def update(self, k):
+            self.n += k
+
+        def set_postfix_str(self, text, refresh=True):
+            self.postfix = text
+
+    bar = Bar()
+    progress = progress_with_rtf(bar, action_rate=30.0, every=1)
+    for k in range(3):
+        progress(k, 3)
+    assert bar.n == 3 and bar.postfix.startswith("rtf ")
+
+
+def test_meshcat_opens_on_the_work_area_from_the_front():
+    from dipcom_drake.media import MESHCAT_VIEW_OFFSET, work_area
+
+    for task in ("grinding", "eraser", "peg", "peg_cuboid"):
+        scenario = load_scenario(task)
+        centre = work_area(scenario)
+        assert 0.3 < centre[0] < 0.7 and abs(centre[1]) < 0.3 and 0.0 <= centre[2] < 0.3
+    offset = np.asarray(MESHCAT_VIEW_OFFSET)
+    assert offset[0] > 0 and 0.3 < np.linalg.norm(offset) < 0.6  # front (+x), close
+
+
+def test_profile_table_names_the_systems_and_the_rest():
+    from dipcom_drake.benchmark import profile_sim
+
+    report = profile_sim("peg", 0.1)
+    names = [r["system"] for r in report["rows"]]
+    assert {"r1.impedance_controller", "r2.impedance_controller",
+            "action_interpolator"} <= set(names)
+    assert any(n.startswith("Drake C++") for n in names)
+    assert any(n.startswith("rendering") for n in names)
+    assert sum(r["fraction"] for r in report["rows"]) == pytest.approx(1.0, abs=0.2)
