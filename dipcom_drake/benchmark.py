@@ -391,25 +391,57 @@ def _trees(baseline: str | None) -> list[tuple[str, Path]]:
     return trees
 
 
+# Run in the other checkout's interpreter: the sim section's measurement with that checkout's
+# own code (build_cell, the task's demonstrator, benchmark._timed_rollout), timing both the
+# wall clock and the process's CPU time (all its threads: the renderer's too).
+_SIM_PROBE = """
+import json, sys, time
+from dipcom_drake.benchmark import _timed_rollout
+from dipcom_drake.cell import build_cell
+from dipcom_drake.rollout import expert_action_source
+from dipcom_drake.scenario import load_scenario
+tasks, duration, seed, out = sys.argv[1].split(","), float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+rows = []
+for task in tasks:
+    for cameras in (False, True):
+        scenario = load_scenario(task)
+        cell = build_cell(scenario, cameras=cameras,
+                          action_source=expert_action_source(scenario, 0, seed))
+        cpu = time.process_time()
+        wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras)
+        cpu = time.process_time() - cpu
+        rows.append({"task": task, "cameras": len(scenario.cameras) if cameras else 0,
+                     "rtf": duration / wall, "cpu_rtf": duration / cpu})
+open(out, "w").write(json.dumps(rows))
+"""
+
+
 def bench_sim_side_by_side(sizes: Sizes, reps: int, tasks, baseline: str) -> dict:
-    """The sim section of the baseline checkout and of this one, each repetition run as one
-    subprocess per tree, alternating (baseline, current, baseline, ...), so that both see the
-    same machine load; rows carry both real-time factors and their ratio."""
+    """The sim section's measurement with the baseline checkout's code and with this one's,
+    each repetition one subprocess per checkout, alternating (baseline, current, baseline,
+    ...), so that both see the same machine load; rows carry both real-time factors (wall
+    clock, and CPU time of the process, which a loaded machine disturbs less) and the ratios.
+    The CPU-time factor is timed from the rollout's start, like the wall-clock one; it
+    includes the renderer's threads."""
     tasks = tuple(tasks or sizes.sim_tasks)
-    values = {}
+    values, cpu_values = {}, {}
     with tempfile.TemporaryDirectory() as folder:
         for rep in _progress(range(reps), "sim side by side"):
             for label, tree in _trees(baseline):
                 out = Path(folder) / f"{label}_{rep}.json"
-                report = _subprocess_json(
-                    ["-m", "dipcom_drake.benchmark", "sim", "--reps", "1", "--tasks",
-                     ",".join(tasks), "--duration", str(sizes.sim_duration), "--out", str(out)],
-                    tree, out)
-                for row in report["sections"]["sim"]["rows"]:
+                rows = _subprocess_json(["-c", _SIM_PROBE, ",".join(tasks),
+                                         str(sizes.sim_duration), str(rep), str(out)], tree, out)
+                for row in rows:
                     key = (row["task"], row["cameras"])
-                    values.setdefault(key, {}).setdefault(label, []).append(
-                        row["real_time_factor"]["median"])
-    return {"baseline": str(Path(baseline).resolve()), "rows": _side_by_side_rows(values, sizes.sim_duration, "scripted")}
+                    values.setdefault(key, {}).setdefault(label, []).append(row["rtf"])
+                    cpu_values.setdefault(key, {}).setdefault(label, []).append(row["cpu_rtf"])
+    rows = _side_by_side_rows(values, sizes.sim_duration, "scripted")
+    for row, cpu_row in zip(rows, _side_by_side_rows(cpu_values, sizes.sim_duration,
+                                                      "scripted")):
+        row["cpu_baseline_real_time_factor"] = cpu_row["baseline_real_time_factor"]
+        row["cpu_real_time_factor"] = cpu_row["real_time_factor"]
+        row["cpu_ratio"] = cpu_row["ratio"]
+    return {"baseline": str(Path(baseline).resolve()), "rows": rows}
 
 
 def _side_by_side_rows(values: dict, sim_s: float, policy: str) -> list[dict]:
@@ -733,11 +765,16 @@ def markdown(report: dict) -> str:
         if rows and "ratio" in rows[0]:
             lines.append(f"Baseline: `{s[name].get('baseline')}`")
             lines.append("")
+            cpu = "cpu_ratio" in rows[0]
             table(title, ["task", "policy", "cameras", "episode [s]", "baseline",
-                          "this checkout", "ratio"],
+                          "this checkout", "ratio"]
+                  + (["baseline (CPU time)", "this checkout (CPU time)", "ratio (CPU time)"]
+                     if cpu else []),
                   [[r["task"], r["policy"], str(r["cameras"]), _fmt(r["sim_s"]),
                     _range(r["baseline_real_time_factor"]) if r["baseline_real_time_factor"]
                     else "-", _range(r["real_time_factor"]), _fmt(r["ratio"], 3)]
+                   + ([_range(r["cpu_baseline_real_time_factor"]),
+                       _range(r["cpu_real_time_factor"]), _fmt(r["cpu_ratio"], 3)] if cpu else [])
                    for r in rows])
     for prof in s.get("sim", {}).get("profile", []):
         table(f"Where the time goes: {prof['task']}, scripted, cameras on "
