@@ -65,7 +65,7 @@ def test_misspelled_nested_key_names_its_path(tmp_path):
 
 def test_wrong_type_names_key(tmp_path):
     path = tmp_path / "bad.yaml"
-    path.write_text(_peg_text_with("time_step: 0.001", "time_step: fast"))
+    path.write_text(_peg_text_with("time_step: 0.002", "time_step: fast"))
     with pytest.raises(ScenarioError, match=r"bad\.yaml.*plant\.time_step must be float"):
         load_scenario(path)
 
