@@ -65,7 +65,8 @@ PRESETS: dict[str, dict] = {
         lr=1e-3, weight_decay=0.0, warmup_steps=10, batch_size=8, train_steps=200, ema_decay=0.9,
         num_inference_steps=5,
     ),
-    # A useful policy on 2 CPU cores in about an hour (10k steps of 64 at ~180 samples/s).
+    # 2 CPU cores: 10k steps of 64 in about 30 min (in-memory batches, --bf16: 388 windows/s,
+    # benchmarks/train_pipeline; with --set noise_draws=4, 267 windows/s and 4 draws each).
     "cpu": dict(
         horizons=Horizons(To=2, Tp=48, Ta=24),
         backbone="small_cnn", resize_shape=(72, 72), crop_shape=(64, 64), small_cnn_activation="silu",
