@@ -9,9 +9,8 @@ from pydrake.geometry import (Box, GeometryInstance, IllustrationProperties, InM
 from pydrake.math import RigidTransform
 
 
-def colored_box(X_WB, size, name: str, rgb) -> GeometryInstance:
-    """A box with illustration and perception roles only, in colour `rgb`."""
-    instance = GeometryInstance(X_WB, Box(*size), name)
+def _visual(instance: GeometryInstance, rgb) -> GeometryInstance:
+    """`instance` with illustration and perception roles only, in colour `rgb`."""
     color = Rgba(*rgb, 1.0)
     perception = PerceptionProperties()
     perception.AddProperty("phong", "diffuse", color)
@@ -20,6 +19,11 @@ def colored_box(X_WB, size, name: str, rgb) -> GeometryInstance:
     illustration.AddProperty("phong", "diffuse", color)
     instance.set_illustration_properties(illustration)
     return instance
+
+
+def colored_box(X_WB, size, name: str, rgb) -> GeometryInstance:
+    """A box with illustration and perception roles only, in colour `rgb`."""
+    return _visual(GeometryInstance(X_WB, Box(*size), name), rgb)
 
 
 # The 6 faces of a unit box as corner indices (corner bit 0: +x, bit 1: +y, bit 2: +z) with
@@ -66,12 +70,4 @@ def colored_boxes(boxes, name: str, rgb) -> GeometryInstance:
     A renderer pays per geometry: 264 pencil-mark boxes took the 96x96 front camera about
     20 ms per frame, the same boxes as one mesh per grey level a few ms."""
     mesh = Mesh(InMemoryMesh(mesh_file=MemoryFile(boxes_obj(boxes), ".obj", name)))
-    instance = GeometryInstance(RigidTransform(), mesh, name)
-    color = Rgba(*rgb, 1.0)
-    perception = PerceptionProperties()
-    perception.AddProperty("phong", "diffuse", color)
-    instance.set_perception_properties(perception)
-    illustration = IllustrationProperties()
-    illustration.AddProperty("phong", "diffuse", color)
-    instance.set_illustration_properties(illustration)
-    return instance
+    return _visual(GeometryInstance(RigidTransform(), mesh, name), rgb)
