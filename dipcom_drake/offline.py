@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-ACTION_DIM_PER_ARM = 16
+from dipcom_drake.policies.config import ACTION_DIM_PER_ARM
 
 
 def rotation_error_deg(r6_pred: np.ndarray, r6_demo: np.ndarray) -> np.ndarray:
@@ -65,16 +65,14 @@ def executed_predictions(policy, dataset, position: int, replan: int, batch_size
     import torch
 
     length = dataset.episode_lengths[position]
-    start = int(dataset._starts[position])
     queries = np.arange(0, length, replan)
     predicted, demonstrated, steps = [], [], []
     generator = torch.Generator().manual_seed(seed)
     for lo in range(0, len(queries), batch_size):
         t = queries[lo:lo + batch_size]
-        batch = dataset.get_batch(start + t)
+        batch = dataset.get_batch(dataset.sample_index(position, t))
         obs = {k: v for k, v in batch.items() if k.startswith("observation.")}
-        kwargs = {"generator": generator} if policy.name == "dipcom" else {}
-        chunk = policy.predict_action_chunk(obs, **kwargs).cpu().numpy()
+        chunk = policy.predict_action_chunk(obs, generator=generator).cpu().numpy()
         for i, t0 in enumerate(t):
             n = min(replan, length - t0)
             predicted.append(chunk[i, :n])

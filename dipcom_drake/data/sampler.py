@@ -122,6 +122,11 @@ class WindowDataset(torch.utils.data.Dataset):
         position, t = self._locate(index)
         return self.episode_ids[position], t
 
+    def sample_index(self, position: int, t):
+        """The sample index (or indices, for an array `t`) of step t of the episode at
+        `position` in episode_ids: the inverse of locate."""
+        return int(self._starts[position]) + t
+
     def _locate(self, index: int) -> tuple[int, int]:
         if not 0 <= index < len(self):
             raise IndexError(f"sample {index} out of range [0, {len(self)})")
