@@ -41,6 +41,7 @@ from torch.utils.data import BatchSampler, DataLoader, DistributedSampler, Rando
 
 from dipcom_drake.policies import POLICY_REGISTRY, PRESETS, PolicySpec, TorchPolicy, make_config
 from dipcom_drake.policies import checkpoint as ckpt
+from dipcom_drake.policies.base import saved_config_dict
 from dipcom_drake.policies.ema import EMA
 
 TRAIN_STATE_DIR = "train_state"
@@ -355,9 +356,8 @@ def main(argv: list[str] | None = None) -> int:
         meta = ckpt.read_json(last / ckpt.CONFIG_FILE)
         if meta["policy"] != args.policy:
             raise SystemExit(f"--resume: {last / ckpt.CONFIG_FILE} holds policy {meta['policy']!r}, not {args.policy!r}")
-        # A run started before the normalization floors keeps plain min-max (as its checkpoints load).
-        cfg = POLICY_REGISTRY[args.policy].config_class.from_dict(
-            {"norm_range_floors": None, **meta["config"]})
+        # A run started before a config field keeps its value, as its checkpoints load.
+        cfg = POLICY_REGISTRY[args.policy].config_class.from_dict(saved_config_dict(meta["config"]))
         preset = meta.get("preset")
         ignored = [f for f in ("lr", "weight_decay", "warmup_steps", "grad_clip", "batch")
                    if getattr(args, f) is not None] + (["--set"] if args.overrides else [])

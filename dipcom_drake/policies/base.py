@@ -319,13 +319,8 @@ class TorchPolicy(nn.Module, Policy):
                    for k, v in wanted.items() if _tuple(have[k]) != _tuple(v)]
             if bad:
                 raise ckpt.CheckpointMismatchError(f"{config_path}: field {'; field '.join(bad)}")
-        config_dict = dict(meta["config"])
-        # Checkpoints from before these fields keep what they were made and measured with:
-        # plain min-max normalization and ACT's per-step ensemble.
-        config_dict.setdefault("norm_range_floors", None)
-        config_dict.setdefault("temporal_ensemble", "step")
         try:
-            config = klass.config_class.from_dict(config_dict)
+            config = klass.config_class.from_dict(saved_config_dict(meta["config"]))
         except (TypeError, ValueError) as e:
             raise ckpt.CheckpointError(f"{config_path}: field 'config' is invalid: {e}") from e
         stats = MinMaxNormalizer.stats_from_tensors(ckpt.read_tensors(directory / ckpt.NORMALIZER_FILE))
@@ -335,6 +330,17 @@ class TorchPolicy(nn.Module, Policy):
         if device is not None:
             policy.to(device)
         return policy
+
+
+# Fields added after checkpoints were shipped, with the value those checkpoints were made and
+# measured with (plain min-max normalization, ACT's per-step ensemble), not today's default.
+LEGACY_CONFIG_VALUES = {"norm_range_floors": None, "temporal_ensemble": "step"}
+
+
+def saved_config_dict(config: Mapping[str, Any]) -> dict:
+    """A checkpoint's saved config dict, with LEGACY_CONFIG_VALUES for the fields it predates
+    (checkpoint loading and ``train --resume`` read saved configs through this)."""
+    return {**LEGACY_CONFIG_VALUES, **config}
 
 
 def _is_uint8(value) -> bool:
