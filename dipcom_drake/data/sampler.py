@@ -42,6 +42,12 @@ from dipcom_drake.data.schema import DatasetError, DatasetSpec, episode_group_na
 IMAGE_KEY_PREFIX = "observation.images."
 
 
+def _to_unit_float(frames: np.ndarray) -> np.ndarray:
+    """uint8 frames -> float32 in [0, 1] (numpy, not torch: torch's elementwise kernels on a
+    few threads stall here)."""
+    return np.divide(frames, np.float32(255.0), dtype=np.float32)
+
+
 class WindowDataset(torch.utils.data.Dataset):
     """One sample per step of the selected episodes; see the module docstring for the layout.
 
@@ -149,10 +155,8 @@ class WindowDataset(torch.utils.data.Dataset):
         obs_steps, action_steps, is_pad = self.window_indices(self.episode_lengths[position], t)
         sample = {}
         for camera in self.spec.cameras:
-            frames = self._frames(k, camera, obs_steps)  # (To, H, W, 3) uint8
-            # numpy, not torch: torch's elementwise kernels on a few threads stall here.
             sample[IMAGE_KEY_PREFIX + camera] = torch.from_numpy(
-                np.divide(frames.transpose(0, 3, 1, 2), np.float32(255.0), dtype=np.float32))
+                _to_unit_float(self._window_frames(position, camera, obs_steps)))
         sample["observation.state"] = torch.from_numpy(self._state[position][obs_steps])
         sample["observation.wrench"] = torch.from_numpy(self._wrench[position][obs_steps])
         sample["observation.prev_action"] = torch.from_numpy(
@@ -183,7 +187,9 @@ class WindowDataset(torch.utils.data.Dataset):
             if self._images is not None:
                 batch[key] = torch.from_numpy(self._images[camera][obs_rows])
             else:
-                batch[key] = torch.stack([self[int(i)][key] for i in index])
+                batch[key] = torch.from_numpy(_to_unit_float(np.stack([
+                    self._window_frames(p, camera, rows - start_p) for p, rows, start_p
+                    in zip(position, obs_rows, start)])))
         batch["observation.state"] = torch.from_numpy(self._flat["observation.state"][obs_rows])
         batch["observation.wrench"] = torch.from_numpy(self._flat["observation.wrench"][obs_rows])
         batch["observation.prev_action"] = torch.from_numpy(self._flat["action"][prev_rows])
@@ -192,6 +198,14 @@ class WindowDataset(torch.utils.data.Dataset):
         batch["episode_index"] = torch.as_tensor(np.asarray(self.episode_ids)[position], dtype=torch.int64)
         batch["frame_index"] = torch.from_numpy(t.astype(np.int64))
         return batch
+
+    def _window_frames(self, position: int, camera: str, steps: np.ndarray) -> np.ndarray:
+        """uint8 (len(steps), 3, H, W) frames of `camera` at `steps` of the episode at
+        `position`: from the in-memory array, else read from the file."""
+        if self._images is not None:
+            return self._images[camera][int(self._starts[position]) + steps]
+        frames = self._frames(self.episode_ids[position], camera, steps)  # (T, H, W, 3)
+        return frames.transpose(0, 3, 1, 2)
 
     # Lazy images ------------------------------------------------------------------------------
     def _frames(self, k: int, camera: str, steps: np.ndarray) -> np.ndarray:
