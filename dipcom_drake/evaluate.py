@@ -227,6 +227,7 @@ def run_rollout(job: RolloutJob) -> dict:
     the caller to write, so a rollout on another machine writes nothing there."""
     from dipcom_drake.rollout import (chunk_latencies, expert_action_source, needs_frame_hold,
                                       run_episode)
+    from dipcom_drake.tasks import TASKS
 
     scenario = rollout_scenario(job.task, job.policy, job.seed, job.video_camera)
     faults = None
@@ -285,7 +286,7 @@ def run_rollout(job: RolloutJob) -> dict:
         "style": job.style if job.policy.kind == "scripted" else None,
         "metrics": {k: float(v) if np.isfinite(v) else None for k, v in log.metrics.items()},
         "force": log.contact_force_summary(), "forces": forces, "paths": paths,
-        "path_stats": path_stats(task_path_rule(job.task), paths, forces,
+        "path_stats": path_stats(TASKS[job.task].path_stats, paths, forces,
                                  scenario.controller.action_rate),
         "controller_events": dict(log.events), "policy_latency_s": latency.tolist(),
         "sim_time_s": sim_time, "wall_time_s": log.wall_time,
@@ -294,15 +295,10 @@ def run_rollout(job: RolloutJob) -> dict:
     }
 
 
-def task_path_rule(task: str) -> str | None:
-    """Which per-rollout path statistics a task reports: grinding's circles and lifts, the
-    eraser's lifts; the spread across rollouts is reported for every task."""
-    return {"grinding": "circles", "eraser": "lifts"}.get(task)
-
-
 def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict:
-    """Per-rollout tool-path numbers of the first arm (dipcom_drake.paths): for "circles" the
-    circle radius while pressed [mm] and the lifts, for "lifts" the lifts."""
+    """Per-rollout tool-path numbers of the first arm (dipcom_drake.paths) for a task's
+    ``Task.path_stats`` rule: "circles", the circle radius while pressed [mm] and the lifts;
+    "lifts", the lifts; None, nothing."""
     from dipcom_drake.paths import circle_radius, count_lifts
 
     if rule is None or "r1" not in paths or "r1.contact_normal_force" not in forces:

@@ -46,7 +46,8 @@ def test_plot_paths(tmp_path):
 
 
 def test_evaluate_path_stats_per_task_rule():
-    from dipcom_drake.evaluate import path_stats, path_summary, task_path_rule
+    from dipcom_drake.evaluate import path_stats, path_summary
+    from dipcom_drake.tasks import TASKS
 
     rate = 30.0
     t = np.arange(300) / rate
@@ -55,10 +56,10 @@ def test_evaluate_path_stats_per_task_rule():
     contact[120:150] = False
     path = np.hstack([xy, np.where(contact, 0.04, 0.10)[:, None]])
     forces = {"r1.contact_normal_force": np.where(contact, 15.0, 0.0)}
-    stats = path_stats(task_path_rule("grinding"), {"r1": path}, forces, rate)
+    stats = path_stats(TASKS["grinding"].path_stats, {"r1": path}, forces, rate)
     assert stats["lifts"] == 1 and stats["circle_radius_mm"] == pytest.approx(12.0, rel=0.03)
-    assert set(path_stats(task_path_rule("eraser"), {"r1": path}, forces, rate)) == {"lifts"}
-    assert path_stats(task_path_rule("peg"), {"r1": path}, forces, rate) == {}
+    assert set(path_stats(TASKS["eraser"].path_stats, {"r1": path}, forces, rate)) == {"lifts"}
+    assert path_stats(TASKS["peg"].path_stats, {"r1": path}, forces, rate) == {}
     summary = path_summary([{"paths": {"r1": path}, "path_stats": stats},
                             {"paths": {"r1": path + [0, 0.002, 0]}, "path_stats": stats}])
     assert summary["spread_mm"]["r1"] == pytest.approx(2.0) and summary["lifts"] == 1.0

@@ -219,4 +219,4 @@ class EraserExpert(ScriptedExpert):
 TASK = Task(name="eraser", add_systems=add_systems, metrics=metrics,
             make_expert=EraserExpert.for_scenario, task_observation_size=8,
             primary_metric="percent_erased",
-            between_steps=visual_updater("pencil_marks", VISUAL_UPDATE_PERIOD))
+            path_stats="lifts", between_steps=visual_updater("pencil_marks", VISUAL_UPDATE_PERIOD))

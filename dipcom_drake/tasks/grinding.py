@@ -208,4 +208,4 @@ class GrindingExpert(ScriptedExpert):
 TASK = Task(name="grinding", add_systems=add_systems, metrics=metrics,
             make_expert=GrindingExpert.for_scenario, task_observation_size=4,
             primary_metric="percent_fine",
-            between_steps=visual_updater("powder_bed", VISUAL_UPDATE_PERIOD))
+            path_stats="circles", between_steps=visual_updater("powder_bed", VISUAL_UPDATE_PERIOD))
