@@ -91,6 +91,8 @@ controller:
   # Damp the deviation from the moving target, not the tcp's own motion: a soft (300 N/m) arm
   # then drives the pressed pestle on its circles (README "Controller", tasks/powder.py).
   damping_reference: error
+  # V_d is low-passed with this time constant [s], so policy jitter does not reach the arm.
+  target_twist_time_constant: 0.05
   inertia_refresh_steps: 5
   max_force: 60.0
   max_torque: 10.0

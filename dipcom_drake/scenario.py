@@ -178,6 +178,9 @@ class ControllerConfig:
     # "error" only: the target twist is clipped to these speeds [m/s], [rad/s].
     max_target_speed: float = 0.5
     max_target_angular_speed: float = 2.0
+    # "error" only: time constant of the first-order low-pass on the target twist V_d [s]
+    # (0: the raw clipped finite difference), so action-to-action jitter is not passed on.
+    target_twist_time_constant: float = 0.05
     # The task-space inertia (for damping) is refreshed every this many control steps.
     inertia_refresh_steps: int = 5
     # Saturation of the commanded wrench: force [N], torque [N m].
@@ -367,6 +370,9 @@ def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
              f"controller.damping_reference must be 'twist' or 'error', got {c.damping_reference!r}")
     _require(c.max_target_speed > 0 and c.max_target_angular_speed > 0, where,
              "controller.max_target_speed and max_target_angular_speed must be > 0")
+    _require(math.isfinite(c.target_twist_time_constant) and 0 <= c.target_twist_time_constant <= 1,
+             where, "controller.target_twist_time_constant must be in [0, 1] s, got "
+             f"{c.target_twist_time_constant!r}")
     _require(s.task_config.episode_duration > 0, where, "task_config.episode_duration must be > 0")
     _check_task_params(s.task, s.task_config.params, where)
     ws = s.wrench_sensor

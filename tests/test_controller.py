@@ -213,15 +213,18 @@ def test_target_twist_is_the_targets_motion_clipped():
     assert np.linalg.norm(twist[3:]) == pytest.approx(scenario.controller.max_target_speed)
 
 
-def test_error_damping_passes_a_steady_target_motion_but_not_action_jitter():
+@pytest.mark.parametrize("time_constant", [0.05, 0.0])
+def test_error_damping_passes_a_steady_target_motion_but_not_action_jitter(time_constant):
     """Issue 12 item 4: under "error" damping the target's twist V_d is low-passed, so a target
     that jumps back and forth from one 30 Hz action to the next (a learned policy's jitter)
     reaches the arm as a much smaller damping force than its raw finite difference, while a
     steady motion passes. V_d is read from the commanded wrench: with the arm at rest the
-    "error" law commands K e + D V_d and the "twist" law K e."""
+    "error" law commands K e + D V_d and the "twist" law K e. The time constant is the
+    scenario's ``controller.target_twist_time_constant``: 0 passes the jitter at its raw speed."""
     from dipcom_drake.systems.impedance_controller import _SLICES
 
     _, q0, action, scenario = _controller_alone()
+    scenario.controller.target_twist_time_constant = time_constant
     period = scenario.controller.period
     segment = 1.0 / scenario.controller.action_rate
     loops = {}
@@ -265,7 +268,10 @@ def test_error_damping_passes_a_steady_target_motion_but_not_action_jitter():
         return amplitude * (2.0 * phase - 1.0 if phase < 1.0 else 3.0 - 2.0 * phase)
 
     vd = run(jitter, 0.0, 1.0)
-    assert np.abs(vd[500:]).max() < 0.4 * raw_speed
+    if time_constant > 0:
+        assert np.abs(vd[500:]).max() < 0.4 * raw_speed
+    else:
+        assert np.abs(vd[500:]).max() == pytest.approx(raw_speed, rel=0.05)
     # A steady motion at 5 cm/s passes at its speed once the filter has settled.
     vd = run(lambda t: 0.05 * (t - 1.0), 1.0, 0.5)
     assert vd[-1] == pytest.approx(0.05, rel=0.02)

@@ -92,3 +92,13 @@ def test_missing_file_and_bad_yaml(tmp_path):
 def test_override_merges():
     scenario = load_scenario("peg", overrides="random_seed: 7\nplant: {time_step: 0.002}")
     assert scenario.random_seed == 7 and scenario.plant.time_step == 0.002
+
+
+@pytest.mark.parametrize("value", ["-0.01", ".nan", "5.0"])
+def test_target_twist_time_constant_out_of_range_is_refused(tmp_path, value):
+    path = tmp_path / "bad.yaml"
+    text = resolve_scenario_path("peg").read_text()
+    text = text.replace("controller:\n", f"controller:\n  target_twist_time_constant: {value}\n", 1)
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=r"bad\.yaml.*target_twist_time_constant"):
+        load_scenario(path)

@@ -67,7 +67,8 @@ class CartesianImpedanceController(LeafSystem):
       V_d is the change of the (interpolated) target over the last control period, clipped to
       ``max_target_speed`` / ``max_target_angular_speed`` (0 on a step whose target was
       rejected), then low-passed (first order, time constant
-      ``target_twist_time_constant``, default 50 ms; kept in the state). The filter passes
+      ``controller.target_twist_time_constant`` of the scenario, default 50 ms; the constructor
+      argument overrides it; kept in the state). The filter passes
       a steady motion (a circle at 1 Hz keeps 95 % of its speed) and damps action-to-action
       jitter: a target that jumps back and forth every 33 ms action step moves its raw
       finite difference by the full jump speed, and a learned policy's jitter then reaches
@@ -83,7 +84,7 @@ class CartesianImpedanceController(LeafSystem):
     """
 
     def __init__(self, control_model, config, q_rest, initial_pose9, initial_stiffness,
-                 target_twist_time_constant: float = TARGET_TWIST_TIME_CONSTANT,
+                 target_twist_time_constant: float | None = None,
                  plant_time_step: float | None = None):
         super().__init__()
         self._model = control_model
@@ -115,6 +116,9 @@ class CartesianImpedanceController(LeafSystem):
         self._track_target = config.damping_reference == "error"
         self._v_max = float(config.max_target_speed)
         self._w_max = float(config.max_target_angular_speed)
+        if target_twist_time_constant is None:  # the scenario's value (older configs: default)
+            target_twist_time_constant = getattr(config, "target_twist_time_constant",
+                                                 TARGET_TWIST_TIME_CONSTANT)
         tc = float(target_twist_time_constant)
         if not tc >= 0.0:
             raise ValueError(f"target_twist_time_constant must be >= 0, got {tc}")
