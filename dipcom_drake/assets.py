@@ -939,11 +939,6 @@ def generate_all() -> dict[str, str]:
     }
 
 
-def model_path(key: str, models_dir: str | Path | None = None) -> Path:
-    """Absolute path of a model file by its MODEL_FILES key."""
-    return Path(models_dir or MODELS_DIR) / MODEL_FILES[key]
-
-
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m dipcom_drake.assets",

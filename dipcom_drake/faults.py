@@ -28,7 +28,6 @@ reproducible and independent of evaluation order.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import dataclasses
 import difflib
@@ -127,12 +126,6 @@ FAULT_KEYS = {
     "nan": "nan_chunks",
     "garbage": "garbage_chunks",
 }
-FAULTS_HELP = ("comma-separated KEY=VALUE faults: noise (force noise std, N), tnoise (torque "
-               "noise std, N m), bias (force bias along sensor z, N), drop (camera frame drop "
-               "probability), freeze (time the cameras freeze, s), freeze_for (freeze length, "
-               "s), delay (inference delay, s), jitter (extra delay per chunk, uniform in "
-               "[0, jitter], s), nan (fraction of NaN chunks), garbage (fraction of garbage "
-               "chunks); e.g. noise=2,bias=5,drop=0.1,delay=0.033; 'none' for no faults")
 
 
 def parse_faults(text: str | None) -> FaultConfig:
@@ -173,22 +166,6 @@ def parse_faults(text: str | None) -> FaultConfig:
         return FaultConfig(**values)
     except ValueError as e:
         raise ValueError(f"faults: {text!r}: {e}") from None
-
-
-def faults_argument(text: str) -> FaultConfig:
-    """argparse ``type=`` for a --faults flag (the error names the bad key or value)."""
-    try:
-        return parse_faults(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def format_faults(config: FaultConfig) -> str:
-    """The command-line form of a FaultConfig (only the faults that are on); 'none' if none."""
-    default = FaultConfig()
-    parts = [f"{key}={getattr(config, name):g}" for key, name in FAULT_KEYS.items()
-             if getattr(config, name) != getattr(default, name)]
-    return ",".join(parts) or "none"
 
 
 # ------------------------------------------------------------------------------------------------

@@ -97,12 +97,6 @@ class ArmControlModel:
         g = -plant.CalcGravityGeneralizedForces(ctx)[self._v_select]
         return X.rotation().matrix(), X.translation(), J, M, g
 
-    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        self.set_arm_state(q)
-        M = self.plant.CalcMassMatrix(self.context)
-        return M[np.ix_(self.v_indices, self.v_indices)]
-
-
 def make_arm_control_model(scenario: Scenario, arm_name: str,
                            include_payload: bool = True) -> ArmControlModel:
     arm = scenario.arm(arm_name)

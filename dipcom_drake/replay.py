@@ -14,7 +14,7 @@ a large error means the recording does not determine the episode.
 Timing of a recorded action: ``run_episode`` stores at row k the action its driver computed at
 t_k = k / rate from the observation of row k; the action interpolator (a discrete update, which
 Drake runs after the drivers' unrestricted updates at the same time) sampled that same action at
-t_k. The playback therefore presents row k + RECORDED_ACTION_LAG (= 0) at sample time t_k.
+t_k. The playback therefore presents row k at sample time t_k.
 """
 
 from __future__ import annotations
@@ -26,12 +26,8 @@ import sys
 
 import numpy as np
 
-# Rows by which a recorded action trails the sample time it was executed at (see the docstring).
-RECORDED_ACTION_LAG = 0
-
-
-def playback_trajectory(actions: np.ndarray, period: float, lag: int = RECORDED_ACTION_LAG):
-    """A zero-order hold that presents row min(k + lag, T - 1) of `actions` around t = k period.
+def playback_trajectory(actions: np.ndarray, period: float):
+    """A zero-order hold that presents row k of `actions` around t = k period.
 
     Each value holds over [t_k - period / 2, t_k + period / 2), so the interpolator's sample at
     exactly t_k never falls on a break, and the last value holds afterwards.
@@ -39,21 +35,18 @@ def playback_trajectory(actions: np.ndarray, period: float, lag: int = RECORDED_
     from pydrake.trajectories import PiecewisePolynomial
 
     actions = np.asarray(actions, dtype=float)
-    T = len(actions)
-    rows = np.minimum(np.arange(T) + lag, T - 1)
-    samples = actions[rows]
-    breaks = (np.arange(T + 1) - 0.5) * period
+    breaks = (np.arange(len(actions) + 1) - 0.5) * period
     # ZeroOrderHold uses samples[:, i] on [breaks[i], breaks[i + 1]); the last column is only
     # the value at the final break.
-    samples = np.vstack([samples, samples[-1:]]).T
+    samples = np.vstack([actions, actions[-1:]]).T
     return PiecewisePolynomial.ZeroOrderHold(breaks, samples)
 
 
-def playback_action_source(actions: np.ndarray, period: float, lag: int = RECORDED_ACTION_LAG):
+def playback_action_source(actions: np.ndarray, period: float):
     """An action source (see dipcom_drake.cell) that plays `actions` (T, 16 n) back."""
     from pydrake.systems.primitives import TrajectorySource
 
-    trajectory = playback_trajectory(actions, period, lag)
+    trajectory = playback_trajectory(actions, period)
 
     def source(builder, cell):
         system = builder.AddNamedSystem("recorded_actions", TrajectorySource(trajectory))
@@ -77,7 +70,7 @@ def tracking_errors(recorded_obs: dict, replayed_obs: dict, arms) -> dict:
 
 
 def replay_episode(path: str, episode: int, out: str | None = None,
-                   lag: int = RECORDED_ACTION_LAG, quiet: bool = False) -> dict:
+                   quiet: bool = False) -> dict:
     """Replays episode `episode` of the dataset at `path`; prints and returns the report.
 
     `out`: a .json path, or a folder (created) that receives replay_<episode>.json.
@@ -103,7 +96,7 @@ def replay_episode(path: str, episode: int, out: str | None = None,
                                  f"not the dataset's {list(spec.arms)}")
     period = 1.0 / scenario.controller.action_rate
     actions = recorded["actions"]
-    log = run_episode(scenario, playback_action_source(actions, period, lag),
+    log = run_episode(scenario, playback_action_source(actions, period),
                       duration=len(actions) * period, cameras=False, record_images=False,
                       style=attrs.style, seed=attrs.seed, policy_name="replay")
     task = TASKS[scenario.task]

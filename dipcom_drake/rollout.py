@@ -17,7 +17,7 @@ from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import Simulator
 
 from dipcom_drake.cell import Cell, build_cell
-from dipcom_drake.scenario import Scenario, scenario_to_yaml
+from dipcom_drake.scenario import Scenario
 from dipcom_drake.systems.expert_system import ScriptedExpertSystem
 from dipcom_drake.systems.impedance_controller import EVENT_NAMES
 from dipcom_drake.systems.safety import SafetyConfig, safety_event_counts
@@ -290,6 +290,3 @@ def summary(log: EpisodeLog) -> dict:
         "policy_latency": latency_summary(log),
     }
 
-
-def resolved_scenario_yaml(log: EpisodeLog) -> str:
-    return scenario_to_yaml(log.scenario)

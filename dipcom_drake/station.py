@@ -59,7 +59,6 @@ from dipcom_drake.systems.sensors import (
 
 TABLE_SDF = MODELS_DIR / "scene" / "table.sdf"
 RENDERER_NAME = "vtk"
-FINGER_JOINTS = ("left_finger_joint", "right_finger_joint")
 FINGER_PD = PdControllerGains(p=1e4, d=40.0)
 
 

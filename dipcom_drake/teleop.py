@@ -45,9 +45,6 @@ from dipcom_drake.station import squeeze_width
 from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.tasks import TASKS
 
-STIFFNESS_MODES = ("low", "high")
-
-
 class TeleopCommand:
     """What the operator commands now, per active arm: tcp pose, gripper width, stiffness mode.
 

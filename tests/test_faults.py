@@ -1,6 +1,5 @@
 """Fault injection: each fault does what it says; broken policies never reach the plant."""
 
-import argparse
 import dataclasses
 import inspect
 
@@ -16,8 +15,7 @@ from pydrake.systems.sensors import ImageRgba8U
 from dipcom_drake.cell import initial_action
 from dipcom_drake.faults import (
     FAULT_KEYS, CameraFaults, ChunkJitter, FaultConfig, FaultyPolicy, apply_policy_faults,
-    apply_sensor_faults, faults_argument, format_faults, garbage_chunk, parse_faults,
-    policy_run_options,
+    apply_sensor_faults, garbage_chunk, parse_faults, policy_run_options,
 )
 from dipcom_drake.kinematics import make_arm_control_model, r6_to_matrix, rpy_deg_transform, solve_ik
 from dipcom_drake.policies.config import Horizons
@@ -46,9 +44,6 @@ def test_parse_the_documented_example():
     assert parse_faults("wrench_noise=1").wrench_noise == 1.0  # field names work too
     for empty in ("", "none", "None", None):
         assert parse_faults(empty) == FaultConfig() and not parse_faults(empty).active
-    f = parse_faults("noise=2,drop=0.25,garbage=0.5")
-    assert parse_faults(format_faults(f)) == f
-    assert format_faults(FaultConfig()) == "none"
     assert set(FAULT_KEYS.values()) == {f.name for f in dataclasses.fields(FaultConfig)}
 
 
@@ -67,8 +62,6 @@ def test_parse_the_documented_example():
 def test_parse_errors_name_the_bad_key_or_value(text, message):
     with pytest.raises(ValueError, match=message):
         parse_faults(text)
-    with pytest.raises(argparse.ArgumentTypeError, match=message):
-        faults_argument(text)
 
 
 # ------------------------------------------------------------------------------------------------

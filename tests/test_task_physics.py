@@ -27,7 +27,7 @@ from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from dipcom_drake.tasks import pencil, powder
 from dipcom_drake.tasks.contact import (
-    ContactPatches, GridSamples, PlanarGrid, advance_with_visual_updates, contact_patches,
+    ContactPatches, GridSamples, PlanarGrid, contact_patches,
     geometry_body_map, sample_patches_on_grid,
 )
 
@@ -527,11 +527,3 @@ def test_pencil_visuals_fade_when_erased():
     dark_before = np.count_nonzero(before.mean(axis=2) < 128)
     dark_after = np.count_nonzero(after.mean(axis=2) < 128)
     assert dark_before > 20 and dark_after == 0
-
-
-def test_advance_with_visual_updates_calls_back():
-    scene = build_scene(box_xy=(0.12, 0.0), task="powder")
-    simulator = Simulator(scene["diagram"], scene["context"])
-    times = []
-    advance_with_visual_updates(simulator, 0.5, lambda c: times.append(c.get_time()), 0.2)
-    np.testing.assert_allclose(times, [0.0, 0.2, 0.4, 0.5])

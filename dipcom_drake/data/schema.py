@@ -193,10 +193,6 @@ class DatasetSpec:
         """'<arm>.pose' / '<arm>.gripper_width' -> slice of observation.state."""
         return _layout(self.arms, (("pose", POSE_DIM), ("gripper_width", GRIPPER_DIM)))
 
-    def wrench_layout(self) -> dict[str, slice]:
-        """'<arm>.wrench' -> slice of observation.wrench."""
-        return _layout(self.arms, (("wrench", WRENCH_DIM),))
-
     def action_names(self) -> list[str]:
         """One label per action dimension, e.g. 'r1.pose.x', 'r1.stiffness.rz'."""
         return [f"{arm}.{n}" for arm in self.arms for n in

@@ -35,7 +35,6 @@ from typing import Any
 STATE_DIM_PER_ARM = 10  # position 3, rotation 6-D 6, gripper width 1
 WRENCH_DIM_PER_ARM = 6  # force 3 (N), torque 3 (N m)
 ACTION_DIM_PER_ARM = 16  # target position 3, rotation 6-D 6, gripper width 1, stiffness 6
-ROT6D_SLICE_IN_STATE = slice(3, 9)  # within one arm's block
 ROT6D_SLICE_IN_ACTION = slice(3, 9)  # within one arm's block
 
 
@@ -145,16 +144,6 @@ class PolicySpec:
     @classmethod
     def from_dict(cls, d: dict) -> "PolicySpec":
         return config_from_dict(cls, d)
-
-    def mismatches(self, other: "PolicySpec") -> list[str]:
-        """Names and values of the fields that differ, e.g. ["cameras: ('a',) != ('b',)"]."""
-        out = []
-        for f in dataclasses.fields(self):
-            a, b = getattr(self, f.name), getattr(other, f.name)
-            if a != b:
-                out.append(f"{f.name}: {a!r} != {b!r}")
-        return out
-
 
 @dataclass
 class PolicyConfig:

@@ -11,11 +11,6 @@ from dipcom_drake.kinematics import matrix_to_r6, r6_to_matrix, rotation_exp, ro
 ACTION_DIM_PER_ARM = 16  # target pose 9 (position 3, rotation 6-D 6), gripper 1, stiffness 6
 
 
-def split_arm_action(action: np.ndarray):
-    """(pose9, gripper width, stiffness6) of one arm's 16-D action."""
-    return action[:9], action[9], action[10:16]
-
-
 def slerp_matrix(R0: np.ndarray, R1: np.ndarray, s: float) -> np.ndarray:
     """Geodesic interpolation between rotation matrices, s in [0, 1]."""
     return R0 @ rotation_exp(s * rotation_log(R0.T @ R1))

@@ -460,24 +460,6 @@ def sample_patches_on_grid(patches: ContactPatches, grid: PlanarGrid, supersampl
     return GridSamples(cell.astype(np.int64), pressure, np.linalg.norm(slip, axis=1), weight)
 
 
-def advance_with_visual_updates(simulator, end_time: float, update_visuals,
-                                period: float = 0.2) -> None:
-    """``simulator.AdvanceTo(end_time)`` in steps of ``period`` [s], calling
-    ``update_visuals(root_context)`` after each step (and once before the first), so that the
-    task-state visuals registered in the SceneGraph follow the task state. ``update_visuals`` is
-    one callable or a list of them, e.g. ``[bed.UpdateVisuals]``."""
-    callables = update_visuals if isinstance(update_visuals, (list, tuple)) else [update_visuals]
-    context = simulator.get_mutable_context()
-    for f in callables:
-        f(context)
-    t = context.get_time()
-    while t < end_time - 1e-12:
-        t = min(end_time, t + period)
-        simulator.AdvanceTo(t)
-        for f in callables:
-            f(context)
-
-
 def params_from_dict(cls, params: dict | None, strict: bool = False):
     """A params dataclass `cls` (all float fields) with its defaults overridden by the keys of
     ``params`` that name a field; with ``strict`` any other key is an error (task params may

@@ -75,8 +75,8 @@ drawn) merged into one box, and boxes of identical runs in consecutive rows merg
 cells are drawn brown. The boxes of one level are registered as ONE geometry (an in-memory
 mesh): a renderer pays per geometry, and 260 separate boxes cost the 96x96 front camera about
 20 ms a frame. The simulation loop redraws them between ``AdvanceTo`` steps with
-:meth:`PencilMarks.UpdateVisuals` (or
-:func:`dipcom_drake.tasks.contact.advance_with_visual_updates`): the levels whose boxes
+:meth:`PencilMarks.UpdateVisuals` (the eraser task calls it through
+:func:`dipcom_drake.tasks.base.visual_updater`): the levels whose boxes
 changed are removed from the SceneGraph context and registered again; each level mesh's name
 holds its level and a digest of its rectangles, so the update keeps no state.
 """

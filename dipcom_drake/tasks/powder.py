@@ -89,7 +89,7 @@ so the simulation loop refreshes the tiles between ``AdvanceTo`` steps::
     ...
     simulator.AdvanceTo(t); bed.UpdateVisuals(simulator.get_mutable_context())
 
-or :func:`dipcom_drake.tasks.contact.advance_with_visual_updates` (every 0.2 s = 5 Hz). The
+or through :func:`dipcom_drake.tasks.base.visual_updater` (every 0.2 s = 5 Hz). The
 update re-registers the colour levels whose set of tiles changed
 (``SceneGraph.RemoveGeometry`` / ``RegisterGeometry`` on the context; ``AssignRole`` with
 ``kReplace`` does not reach the renderer). The tiles of one level are ONE geometry (an
