@@ -572,6 +572,7 @@ def _controller_diagram(which: str):
 
     from dipcom_drake.cell import initial_action
     from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform, solve_ik
+    from dipcom_drake.layout import ACTION_TARGETS, POSE, POSITION, STIFFNESS, arm_block
     from dipcom_drake.scenario import load_scenario
     from dipcom_drake.systems.impedance_controller import CartesianImpedanceController
     from dipcom_drake.systems.safety import SafetyLayer, safety_config_for
@@ -581,7 +582,7 @@ def _controller_diagram(which: str):
     a0 = initial_action(scenario)
     target = a0.copy()
     for i in range(len(arms)):
-        target[16 * i:16 * i + 3] += [0.01, -0.005, 0.005]  # a pose error, as while moving
+        arm_block(target, i)[POSITION] += [0.01, -0.005, 0.005]  # a pose error, as while moving
     models = {a: make_arm_control_model(scenario, a) for a in arms}
     q0 = {}
     for a in arms:
@@ -594,23 +595,22 @@ def _controller_diagram(which: str):
         return builder.AddSystem(ConstantVectorSource(np.asarray(value, float))).get_output_port()
 
     states = {a: constant(np.concatenate([q0[a], 0.01 * np.ones(6)])) for a in arms}
-    targets = {f"{a}.{name}": constant(target[16 * i + o:16 * i + o + n])
-               for i, a in enumerate(arms)
-               for name, o, n in (("target_pose", 0, 9), ("stiffness", 10, 6))}
+    targets = {f"{a}.{name}": constant(arm_block(target, i)[ACTION_TARGETS[name]])
+               for i, a in enumerate(arms) for name in ("target_pose", "stiffness")}
     if which in ("safety", "both"):
         layer = builder.AddSystem(SafetyLayer(arms, models, safety_config_for(scenario), a0))
         builder.Connect(constant(target), layer.action_input)
         for i, a in enumerate(arms):
             builder.Connect(states[a], layer.inputs[f"{a}.state_estimated"])
-            builder.Connect(constant(a0[16 * i:16 * i + 9]), layer.inputs[f"{a}.pose_measured"])
+            builder.Connect(constant(arm_block(a0, i)[POSE]), layer.inputs[f"{a}.pose_measured"])
             builder.Connect(constant([0.0, 0.0, 5.0, 0.0, 0.0, 0.0]),
                             layer.inputs[f"{a}.wrench_measured"])
         targets = layer.ports
     if which in ("controller", "both"):
         for i, a in enumerate(arms):
             controller = builder.AddSystem(CartesianImpedanceController(
-                models[a], scenario.controller, q0[a], a0[16 * i:16 * i + 9],
-                a0[16 * i + 10:16 * i + 16]))
+                models[a], scenario.controller, q0[a], arm_block(a0, i)[POSE],
+                arm_block(a0, i)[STIFFNESS]))
             builder.Connect(targets[f"{a}.target_pose"], controller.target_input)
             builder.Connect(targets[f"{a}.stiffness"], controller.stiffness_input)
             builder.Connect(states[a], controller.state_input)

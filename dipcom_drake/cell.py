@@ -9,7 +9,7 @@
 ```
 
 An *action source* is a function ``(builder, station, info, scenario) -> OutputPort`` giving the
-16-D action of every active arm (see :mod:`dipcom_drake.systems.action_interpolator`). With none,
+16-D action of every active arm (laid out as :mod:`dipcom_drake.layout` says). With none,
 the active arms hold their start pose at their high stiffness mode. The task's own systems (task
 state, metrics, visuals) are added by its :class:`dipcom_drake.tasks.Task`.
 """
@@ -24,6 +24,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform
+from dipcom_drake.layout import arm_block, pack_action, pack_arm_action, unpack_arm_action
 from dipcom_drake.scenario import Scenario
 from dipcom_drake.station import StationInfo, make_station, squeeze_width
 from dipcom_drake.systems.action_interpolator import ActionInterpolator
@@ -51,9 +52,9 @@ def initial_action(scenario: Scenario) -> np.ndarray:
     for name in scenario.active_arms:
         arm = scenario.arm(name)
         X = rpy_deg_transform(arm.initial_tcp_rpy_deg, arm.initial_tcp_position)
-        parts.append(np.concatenate([pose_to_vector9(X), [squeeze_width(scenario, name)],
-                                     arm.stiffness_high.diagonal()]))
-    return np.concatenate(parts)
+        parts.append(pack_arm_action(pose_to_vector9(X), squeeze_width(scenario, name),
+                                     arm.stiffness_high.diagonal()))
+    return pack_action(parts)
 
 
 def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool = True,
@@ -93,12 +94,11 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
         model = make_arm_control_model(scenario, n)
         state = station.GetOutputPort(f"{n}.state_estimated")
         if n in active:
-            i = active.index(n)
+            pose0, _, stiffness0 = unpack_arm_action(arm_block(a0, active.index(n)))
             controller = builder.AddNamedSystem(
                 f"{n}.impedance_controller",
                 CartesianImpedanceController(model, scenario.controller, info.initial_q[n],
-                                             a0[16 * i:16 * i + 9],
-                                             a0[16 * i + 10:16 * i + 16],
+                                             pose0, stiffness0,
                                              plant_time_step=scenario.plant.time_step))
             builder.Connect(targets[f"{n}.target_pose"], controller.target_input)
             builder.Connect(targets[f"{n}.stiffness"], controller.stiffness_input)

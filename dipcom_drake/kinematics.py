@@ -165,41 +165,7 @@ def solve_ik(model: ArmControlModel, X_WT: RigidTransform, q_seed,
 
 
 # ------------------------------------------------------------------------------------------------
-# Single-pose fast paths for the 1 kHz loop (the batched numpy/torch versions live in
-# dipcom_drake.policies.rotation; tests check that both agree).
-
-
-def r6_to_matrix(r6) -> np.ndarray:
-    """One 6-D rotation [column 1, column 2] -> 3x3 matrix by Gram-Schmidt."""
-    # Scalar arithmetic: for one rotation it is several times faster than small numpy ops.
-    a1x, a1y, a1z, a2x, a2y, a2z = (float(x) for x in r6[0:6])
-    n1 = math.sqrt(a1x * a1x + a1y * a1y + a1z * a1z)
-    if n1 > 0.0 and math.isfinite(n1):
-        b1x, b1y, b1z = a1x / n1, a1y / n1, a1z / n1
-        dot = b1x * a2x + b1y * a2y + b1z * a2z
-        b2x, b2y, b2z = a2x - dot * b1x, a2y - dot * b1y, a2z - dot * b1z
-        n2 = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z)
-        if n2 > 0.0 and math.isfinite(n2):
-            b2x, b2y, b2z = b2x / n2, b2y / n2, b2z / n2
-            return np.array([[b1x, b2x, b1y * b2z - b1z * b2y],
-                             [b1y, b2y, b1z * b2x - b1x * b2z],
-                             [b1z, b2z, b1x * b2y - b1y * b2x]])
-    return _r6_to_matrix_numpy(r6)  # degenerate or non-finite: numpy's nan/inf semantics
-
-
-def _r6_to_matrix_numpy(r6) -> np.ndarray:
-    a1 = np.asarray(r6[0:3], dtype=float)
-    a2 = np.asarray(r6[3:6], dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        b1 = a1 / math.sqrt(a1 @ a1)
-        b2 = a2 - (b1 @ a2) * b1
-        b2 = b2 / math.sqrt(b2 @ b2) if b2 @ b2 > 0 else b2 / 0.0
-    b3 = np.cross(b1, b2)
-    return np.column_stack((b1, b2, b3))
-
-
-def matrix_to_r6(R: np.ndarray) -> np.ndarray:
-    return np.concatenate((R[:, 0], R[:, 1]))
+# Rotation vectors, one at a time (the 6-D rotation is in dipcom_drake.layout).
 
 
 def rotation_log(R: np.ndarray) -> np.ndarray:

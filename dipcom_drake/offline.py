@@ -31,13 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
-from dipcom_drake.policies.config import ACTION_DIM_PER_ARM
+from dipcom_drake.layout import (
+    ACTION_DIM_PER_ARM, GRIPPER, POSITION, ROT6D, STIFFNESS, rotation_6d_to_matrix,
+)
 
 
 def rotation_error_deg(r6_pred: np.ndarray, r6_demo: np.ndarray) -> np.ndarray:
     """Angle [deg] between the rotations of (..., 6) 6-D representations (first two columns)."""
-    from dipcom_drake.policies.rotation import rotation_6d_to_matrix
-
     R_pred = np.asarray(rotation_6d_to_matrix(np.asarray(r6_pred, dtype=np.float64)))
     R_demo = np.asarray(rotation_6d_to_matrix(np.asarray(r6_demo, dtype=np.float64)))
     trace = np.einsum("...ji,...ji->...", R_pred, R_demo)  # trace(R_pred^T R_demo)
@@ -49,12 +49,14 @@ def action_errors(pred: np.ndarray, demo: np.ndarray) -> dict[str, np.ndarray]:
     values stacked over arms: (N * n,))."""
     pred = np.asarray(pred, dtype=np.float64).reshape(len(pred), -1, ACTION_DIM_PER_ARM)
     demo = np.asarray(demo, dtype=np.float64).reshape(len(demo), -1, ACTION_DIM_PER_ARM)
+    k_pred, k_demo = pred[..., STIFFNESS], demo[..., STIFFNESS]  # translational 3, rotational 3
     return {
-        "position_mm": 1000.0 * np.linalg.norm(pred[..., :3] - demo[..., :3], axis=-1).ravel(),
-        "rotation_deg": rotation_error_deg(pred[..., 3:9], demo[..., 3:9]).ravel(),
-        "gripper_mm": 1000.0 * np.abs(pred[..., 9] - demo[..., 9]).ravel(),
-        "stiffness_translation": np.abs(pred[..., 10:13] - demo[..., 10:13]).mean(-1).ravel(),
-        "stiffness_rotation": np.abs(pred[..., 13:16] - demo[..., 13:16]).mean(-1).ravel(),
+        "position_mm": 1000.0 * np.linalg.norm(pred[..., POSITION] - demo[..., POSITION],
+                                               axis=-1).ravel(),
+        "rotation_deg": rotation_error_deg(pred[..., ROT6D], demo[..., ROT6D]).ravel(),
+        "gripper_mm": 1000.0 * np.abs(pred[..., GRIPPER] - demo[..., GRIPPER]).ravel(),
+        "stiffness_translation": np.abs(k_pred[..., :3] - k_demo[..., :3]).mean(-1).ravel(),
+        "stiffness_rotation": np.abs(k_pred[..., 3:] - k_demo[..., 3:]).mean(-1).ravel(),
     }
 
 

@@ -17,6 +17,7 @@ from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import Simulator
 
 from dipcom_drake.cell import Cell, build_cell
+from dipcom_drake.layout import ACTION_DIM_PER_ARM
 from dipcom_drake.scenario import Scenario
 from dipcom_drake.systems.expert_system import ScriptedExpertSystem
 from dipcom_drake.systems.impedance_controller import EVENT_NAMES
@@ -39,7 +40,7 @@ class EpisodeLog:
     # "<arm>.pose" (T, 9), "<arm>.wrench" (T, 6), "<arm>.gripper_width" (T, 1),
     # "<camera>.rgb" (T, H, W, 3) uint8.
     obs: dict
-    actions: np.ndarray  # (T, 16 * active arms)
+    actions: np.ndarray  # (T, 16 * active arms): see dipcom_drake.layout
     # Task signals by port name, each (T, n): metrics, contact forces, phases.
     signals: dict
     events: dict  # controller event counts at the end, summed over arms
@@ -182,7 +183,7 @@ class StepRecorder:
         scenario = self._cell.scenario
         end = self.events(context)
         start = self._events_at_start or {}
-        n_act = 16 * len(scenario.active_arms)
+        n_act = ACTION_DIM_PER_ARM * len(scenario.active_arms)
         log = EpisodeLog(
             scenario=scenario, times=np.asarray(self.times, dtype=float),
             obs={k: np.stack(v) if v else np.zeros((0,)) for k, v in self.obs.items()},

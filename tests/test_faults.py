@@ -17,7 +17,8 @@ from dipcom_drake.faults import (
     FAULT_KEYS, CameraFaults, ChunkJitter, FaultConfig, FaultyPolicy, apply_policy_faults,
     apply_sensor_faults, garbage_chunk, parse_faults, policy_run_options,
 )
-from dipcom_drake.kinematics import make_arm_control_model, r6_to_matrix, rpy_deg_transform, solve_ik
+from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform, solve_ik
+from dipcom_drake.layout import r6_to_matrix
 from dipcom_drake.policies.config import Horizons
 from dipcom_drake.scenario import load_scenario
 from dipcom_drake.systems.action_interpolator import ActionInterpolator

@@ -683,10 +683,10 @@ def test_bench_smoke():
 
 
 def test_the_controllers_and_the_policies_6d_rotation_agree():
-    """kinematics.r6_to_matrix / matrix_to_r6 (numpy fast paths of the controller side) and
+    """layout.r6_to_matrix / matrix_to_r6 (numpy fast paths of the controller side) and
     policies.rotation (numpy / torch, the policies' side) are one convention: Zhou et al.'s
     first two columns, Gram-Schmidt back."""
-    from dipcom_drake.kinematics import matrix_to_r6, r6_to_matrix
+    from dipcom_drake.layout import matrix_to_r6, r6_to_matrix
     from dipcom_drake.policies.rotation import matrix_to_rotation_6d, rotation_6d_to_matrix
     from pydrake.math import RollPitchYaw
 

@@ -8,12 +8,11 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from dipcom_drake.cell import initial_action
-from dipcom_drake.kinematics import (
-    make_arm_control_model, matrix_to_r6, rotation_log, rpy_deg_transform, solve_ik,
-)
+from dipcom_drake.kinematics import make_arm_control_model, rotation_log, rpy_deg_transform, solve_ik
+from dipcom_drake.layout import matrix_to_r6, robust_r6_to_matrix
 from dipcom_drake.scenario import TASK_NAMES, load_scenario
 from dipcom_drake.systems.safety import (
-    EVENT_NAMES, SafetyConfig, SafetyLayer, WorkspaceBox, robust_r6_to_matrix, safety_config_for,
+    EVENT_NAMES, SafetyConfig, SafetyLayer, WorkspaceBox, safety_config_for,
 )
 
 PERIOD = 1e-3

@@ -25,7 +25,8 @@ tool), expressed in the sensor frame.
 
 One action row is, per arm in `DatasetSpec.arms` order:
 [target pose 9 (position 3, rotation 6-D) | gripper width 1 | stiffness diagonal 6
-(translational xyz in N/m, rotational xyz in N m/rad)], so 16 values per arm.
+(translational xyz in N/m, rotational xyz in N m/rad)], so 16 values per arm; the per-arm
+layout and the 6-D rotation are :mod:`dipcom_drake.layout`'s.
 
 Nothing here imports pydrake: the training side reads datasets with numpy, h5py and torch.
 """
@@ -42,15 +43,19 @@ from typing import Any, Mapping
 import h5py
 import numpy as np
 
+from dipcom_drake.layout import (
+    ACTION_DIM_PER_ARM,
+    ACTION_PARTS,
+    GRIPPER_DIM,
+    POSE_DIM,
+    STATE_DIM_PER_ARM,
+    STATE_PARTS,
+    WRENCH_DIM,
+    named_slices,
+)
+
 FORMAT_NAME = "dipcom_drake.dataset"
 FORMAT_VERSION = 1
-
-POSE_DIM = 9  # position 3 + rotation 6-D
-GRIPPER_DIM = 1  # gripper opening width (m)
-STIFFNESS_DIM = 6  # diagonal of the Cartesian stiffness matrix
-WRENCH_DIM = 6  # force 3 + torque 3
-ACTION_DIM_PER_ARM = POSE_DIM + GRIPPER_DIM + STIFFNESS_DIM  # 16
-STATE_DIM_PER_ARM = POSE_DIM + GRIPPER_DIM  # 10
 
 # Observation fields per arm and per camera: name -> (shape of one step, dtype).
 ARM_OBS_FIELDS: dict[str, tuple[tuple[int, ...], np.dtype]] = {
@@ -186,12 +191,11 @@ class DatasetSpec:
     # Layouts of the flat vectors ----------------------------------------------------------
     def action_layout(self) -> dict[str, slice]:
         """'<arm>.pose' / '<arm>.gripper_width' / '<arm>.stiffness' -> slice of an action row."""
-        return _layout(self.arms, (("pose", POSE_DIM), ("gripper_width", GRIPPER_DIM),
-                                   ("stiffness", STIFFNESS_DIM)))
+        return named_slices(self.arms, ACTION_PARTS)
 
     def state_layout(self) -> dict[str, slice]:
         """'<arm>.pose' / '<arm>.gripper_width' -> slice of observation.state."""
-        return _layout(self.arms, (("pose", POSE_DIM), ("gripper_width", GRIPPER_DIM)))
+        return named_slices(self.arms, STATE_PARTS)
 
     def action_names(self) -> list[str]:
         """One label per action dimension, e.g. 'r1.pose.x', 'r1.stiffness.rz'."""
@@ -268,15 +272,6 @@ _WRENCH_NAMES = ["fx", "fy", "fz", "tx", "ty", "tz"]
 
 def _pose_names(prefix: str) -> list[str]:
     return [f"{prefix}.{c}" for c in _POSE_COMPONENTS]
-
-
-def _layout(arms, parts) -> dict[str, slice]:
-    layout, start = {}, 0
-    for arm in arms:
-        for name, dim in parts:
-            layout[f"{arm}.{name}"] = slice(start, start + dim)
-            start += dim
-    return layout
 
 
 @dataclass(frozen=True)

@@ -29,14 +29,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from dipcom_drake.layout import ACTION_DIM_PER_ARM, ROT6D
 from dipcom_drake.policies import checkpoint as ckpt
-from dipcom_drake.policies.config import (
-    ACTION_DIM_PER_ARM,
-    ROT6D_SLICE_IN_ACTION,
-    Horizons,
-    PolicyConfig,
-    PolicySpec,
-)
+from dipcom_drake.policies.config import Horizons, PolicyConfig, PolicySpec
 from dipcom_drake.policies.normalizer import MinMaxNormalizer, floor_ranges
 from dipcom_drake.policies.rotation import orthonormalize_rotation_6d
 from dipcom_drake.policies.vision import ImageEncoder
@@ -121,7 +116,7 @@ def augment_observation(batch: Mapping[str, Any], config: PolicyConfig,
 def orthonormalize_action_rotations(actions: torch.Tensor, n_arms: int) -> torch.Tensor:
     """Re-orthonormalize each arm's 6-D target rotation in (..., 16 n_arms) actions (new tensor)."""
     a = actions.unflatten(-1, (n_arms, ACTION_DIM_PER_ARM))
-    s = ROT6D_SLICE_IN_ACTION
+    s = ROT6D
     r6 = orthonormalize_rotation_6d(a[..., s])
     return torch.cat((a[..., : s.start], r6, a[..., s.stop :]), dim=-1).flatten(-2)
 

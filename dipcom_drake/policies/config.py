@@ -31,11 +31,8 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
-# Per-arm layout of the flat vectors of the data contract (dipcom_drake.data uses the same).
-STATE_DIM_PER_ARM = 10  # position 3, rotation 6-D 6, gripper width 1
-WRENCH_DIM_PER_ARM = 6  # force 3 (N), torque 3 (N m)
-ACTION_DIM_PER_ARM = 16  # target position 3, rotation 6-D 6, gripper width 1, stiffness 6
-ROT6D_SLICE_IN_ACTION = slice(3, 9)  # within one arm's block
+# (The per-arm layout of the flat vectors: state, wrench, action.)
+from dipcom_drake.layout import ACTION_DIM_PER_ARM, STATE_DIM_PER_ARM, WRENCH_DIM_PER_ARM
 
 
 @dataclass(frozen=True)

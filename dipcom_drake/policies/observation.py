@@ -17,13 +17,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dipcom_drake.policies.config import (
-    ACTION_DIM_PER_ARM,
-    STATE_DIM_PER_ARM,
-    WRENCH_DIM_PER_ARM,
-    PolicyConfig,
-    PolicySpec,
-)
+from dipcom_drake.layout import ACTION_DIM_PER_ARM, STATE_DIM_PER_ARM, WRENCH_DIM_PER_ARM
+from dipcom_drake.policies.config import PolicyConfig, PolicySpec
 from dipcom_drake.policies.vision import ImageEncoder
 
 

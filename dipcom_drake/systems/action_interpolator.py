@@ -6,9 +6,10 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from dipcom_drake.kinematics import matrix_to_r6, r6_to_matrix, rotation_exp, rotation_log
-
-ACTION_DIM_PER_ARM = 16  # target pose 9 (position 3, rotation 6-D 6), gripper 1, stiffness 6
+from dipcom_drake.kinematics import rotation_exp, rotation_log
+from dipcom_drake.layout import (
+    ACTION_DIM_PER_ARM, ACTION_TARGETS, ROT6D, arm_slice, matrix_to_r6, r6_to_matrix,
+)
 
 
 def slerp_matrix(R0: np.ndarray, R1: np.ndarray, s: float) -> np.ndarray:
@@ -19,7 +20,7 @@ def slerp_matrix(R0: np.ndarray, R1: np.ndarray, s: float) -> np.ndarray:
 def interpolate_arm_action(a0: np.ndarray, a1: np.ndarray, s: float) -> np.ndarray:
     """Linear in position, gripper and stiffness; slerp in rotation."""
     out = (1.0 - s) * a0 + s * a1
-    out[3:9] = matrix_to_r6(slerp_matrix(r6_to_matrix(a0[3:9]), r6_to_matrix(a1[3:9]), s))
+    out[ROT6D] = matrix_to_r6(slerp_matrix(r6_to_matrix(a0[ROT6D]), r6_to_matrix(a1[ROT6D]), s))
     return out
 
 
@@ -69,15 +70,13 @@ class ActionInterpolator(LeafSystem):
             prerequisites_of_calc={self.time_ticket(), self.xd_ticket()})
         self.ports = {}
         for i, arm in enumerate(self._arms):
-            o = ACTION_DIM_PER_ARM * i
-            self.ports[f"{arm}.target_pose"] = self.DeclareVectorOutputPort(
-                f"{arm}.target_pose", 9, self._slice_calc(o, 9))
-            self.ports[f"{arm}.gripper_width"] = self.DeclareVectorOutputPort(
-                f"{arm}.gripper_width", 1, self._slice_calc(o + 9, 1))
-            self.ports[f"{arm}.stiffness"] = self.DeclareVectorOutputPort(
-                f"{arm}.stiffness", 6, self._slice_calc(o + 10, 6))
+            o = arm_slice(i).start
+            for name, part in ACTION_TARGETS.items():
+                n = part.stop - part.start
+                self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
+                    f"{arm}.{name}", n, self._slice_calc(o + part.start, n))
         self.action_output = self.DeclareVectorOutputPort(
-            "interpolated_action", ACTION_DIM_PER_ARM * self._n, self._slice_calc(0, 16 * self._n))
+            "interpolated_action", size, self._slice_calc(0, size))
         self.rejected_output = self.DeclareStateOutputPort("rejected", self._rejected)
 
     def Sample(self, context, discrete_state):
@@ -99,9 +98,9 @@ class ActionInterpolator(LeafSystem):
         a1 = np.array(context.get_discrete_state(self._next).get_value())
         rotations = []
         for i in range(self._n):
-            o = ACTION_DIM_PER_ARM * i
-            R0 = r6_to_matrix(a0[o + 3:o + 9])
-            w01 = rotation_log(R0.T @ r6_to_matrix(a1[o + 3:o + 9]))
+            o = arm_slice(i).start + ROT6D.start
+            R0 = r6_to_matrix(a0[o:o + 6])
+            w01 = rotation_log(R0.T @ r6_to_matrix(a1[o:o + 6]))
             rotations.append((o, R0, w01))
         value.set_value((a0, a1 - a0, a1, tuple(rotations)))
 
@@ -115,10 +114,10 @@ class ActionInterpolator(LeafSystem):
             return a1.copy()
         s = max(s, 0.0)
         out = a0 + s * delta
-        for o, R0, w01 in rotations:
+        for o, R0, w01 in rotations:  # o: where the arm's 6-D rotation starts
             R = R0 @ rotation_exp(s * w01)
-            out[o + 3:o + 6] = R[:, 0]
-            out[o + 6:o + 9] = R[:, 1]
+            out[o:o + 3] = R[:, 0]
+            out[o + 3:o + 6] = R[:, 1]
         return out
 
     def CalcInterpolated(self, context, value):

@@ -8,6 +8,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
+from dipcom_drake.layout import ACTION_DIM_PER_ARM, POSE_DIM, WRENCH_DIM_PER_ARM
+
 
 class ScriptedExpertSystem(LeafSystem):
     """Runs a scripted expert (see :class:`dipcom_drake.tasks.base.ScriptedExpert`).
@@ -34,9 +36,9 @@ class ScriptedExpertSystem(LeafSystem):
         self.inputs = {}
         for arm in self._arms:
             self.inputs[f"{arm}.pose_measured"] = self.DeclareVectorInputPort(
-                f"{arm}.pose_measured", 9)
+                f"{arm}.pose_measured", POSE_DIM)
             self.inputs[f"{arm}.wrench_measured"] = self.DeclareVectorInputPort(
-                f"{arm}.wrench_measured", 6)
+                f"{arm}.wrench_measured", WRENCH_DIM_PER_ARM)
             self.inputs[f"{arm}.gripper_width_measured"] = self.DeclareVectorInputPort(
                 f"{arm}.gripper_width_measured", 1)
         self.task_observation_input = None
@@ -44,7 +46,7 @@ class ScriptedExpertSystem(LeafSystem):
             self.task_observation_input = self.DeclareVectorInputPort(
                 "task_observation", task_observation_size)
         self._expert_index = self.DeclareAbstractState(AbstractValue.Make(copy.deepcopy(expert)))
-        n = 16 * len(self._arms)
+        n = ACTION_DIM_PER_ARM * len(self._arms)
         self._action_index = self.DeclareDiscreteState(np.asarray(expert.initial_action(), float))
         self._phase_index = self.DeclareDiscreteState(np.zeros(1))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self.Update)

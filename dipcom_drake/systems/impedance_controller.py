@@ -7,7 +7,8 @@ import math
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from dipcom_drake.kinematics import r6_to_matrix, rotation_log
+from dipcom_drake.kinematics import rotation_log
+from dipcom_drake.layout import r6_to_matrix
 
 # Indices of the event counters on the `events` output.
 EVENT_NAMES = ("rejected_target", "rejected_stiffness", "stiffness_clamped", "wrench_saturated",

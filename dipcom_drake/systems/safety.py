@@ -25,7 +25,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dipcom_drake.kinematics import make_arm_control_model, rotation_exp, rotation_log
-from dipcom_drake.systems.action_interpolator import ACTION_DIM_PER_ARM
+from dipcom_drake.layout import (
+    ACTION_DIM_PER_ARM, ACTION_TARGETS, FORCE, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
+    WRENCH_DIM_PER_ARM, arm_slice, is_orthonormal_r6, matrix_to_r6, robust_r6_to_matrix,
+)
 
 # Indices of the event counters on the `events` outputs. Each counts CONTROL PERIODS in which
 # the layer did that (summed over arms on `events`, per arm on `<arm>.events`).
@@ -214,40 +217,6 @@ def safety_config_for(scenario, **overrides) -> SafetyConfig:
 # Small robust helpers (inputs may be garbage).
 
 
-def robust_r6_to_matrix(r6) -> np.ndarray | None:
-    """Gram-Schmidt of a 6-D rotation that survives huge values; None if degenerate."""
-    x1, y1, z1, x2, y2, z2 = np.asarray(r6[0:6], dtype=float).tolist()
-    s1 = max(abs(x1), abs(y1), abs(z1))
-    s2 = max(abs(x2), abs(y2), abs(z2))
-    if not (0.0 < s1 < math.inf and 0.0 < s2 < math.inf):
-        return None
-    x1, y1, z1 = x1 / s1, y1 / s1, z1 / s1
-    x2, y2, z2 = x2 / s2, y2 / s2, z2 / s2
-    n1 = math.sqrt(x1 * x1 + y1 * y1 + z1 * z1)
-    x1, y1, z1 = x1 / n1, y1 / n1, z1 / n1
-    d = x1 * x2 + y1 * y2 + z1 * z2
-    x2, y2, z2 = x2 - d * x1, y2 - d * y1, z2 - d * z1
-    n2 = math.sqrt(x2 * x2 + y2 * y2 + z2 * z2)
-    if n2 < 1e-6:
-        return None
-    x2, y2, z2 = x2 / n2, y2 / n2, z2 / n2
-    return np.array([[x1, x2, y1 * z2 - z1 * y2],
-                     [y1, y2, z1 * x2 - x1 * z2],
-                     [z1, z2, x1 * y2 - y1 * x2]])
-
-
-def _r6(R: np.ndarray) -> np.ndarray:
-    return np.concatenate((R[:, 0], R[:, 1]))
-
-
-def _valid_r6(r6) -> bool:
-    """Whether a finite 6-D rotation is close to orthonormal (a sensor's reading)."""
-    x1, y1, z1, x2, y2, z2 = np.asarray(r6, dtype=float).tolist()
-    return (abs(x1 * x1 + y1 * y1 + z1 * z1 - 1.0) < 1e-3
-            and abs(x2 * x2 + y2 * y2 + z2 * z2 - 1.0) < 1e-3
-            and abs(x1 * x2 + y1 * y2 + z1 * z2) < 1e-3)
-
-
 def _all_finite(x) -> bool:
     return bool(np.isfinite(x).all())
 
@@ -318,7 +287,7 @@ class SafetyLayer(LeafSystem):
         a0 = np.asarray(initial_action, dtype=float)
         if a0.shape != (size,):
             raise ValueError(f"initial_action must have {size} values, got shape {a0.shape}")
-        a0 = np.concatenate([self._clamp_initial(a0[self._slice(i)], i) for i in range(self._n)])
+        a0 = np.concatenate([self._clamp_initial(a0[arm_slice(i)], i) for i in range(self._n)])
         # One discrete state vector: last safe action (16 n), event counts (n x events),
         # remaining back-off time per arm [s].
         self._o_counts = size
@@ -332,7 +301,8 @@ class SafetyLayer(LeafSystem):
         self.action_input = self.DeclareVectorInputPort("action", size)
         self.inputs = {}
         for arm in self._arms:
-            for name, n in (("state_estimated", 12), ("pose_measured", 9), ("wrench_measured", 6)):
+            for name, n in (("state_estimated", 12), ("pose_measured", POSE_DIM),
+                            ("wrench_measured", WRENCH_DIM_PER_ARM)):
                 key = f"{arm}.{name}"
                 self.inputs[key] = self.DeclareVectorInputPort(key, n)
 
@@ -342,11 +312,11 @@ class SafetyLayer(LeafSystem):
             prerequisites_of_calc={self.all_sources_ticket()})
         self.ports = {}
         for i, arm in enumerate(self._arms):
-            o = ACTION_DIM_PER_ARM * i
-            for name, offset, n in (("target_pose", 0, 9), ("gripper_width", 9, 1),
-                                    ("stiffness", 10, 6)):
+            o = arm_slice(i).start
+            for name, part in ACTION_TARGETS.items():
+                n = part.stop - part.start
                 self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
-                    f"{arm}.{name}", n, self._slice_calc(o + offset, n),
+                    f"{arm}.{name}", n, self._slice_calc(o + part.start, n),
                     prerequisites_of_calc={self._cache.ticket()})
         self.action_output = self.DeclareVectorOutputPort(
             "action", size, self._slice_calc(0, size), prerequisites_of_calc={self._cache.ticket()})
@@ -358,10 +328,6 @@ class SafetyLayer(LeafSystem):
             for i, arm in enumerate(self._arms)}
 
     # -- ports ----------------------------------------------------------------------------------
-    @staticmethod
-    def _slice(i: int) -> slice:
-        return slice(ACTION_DIM_PER_ARM * i, ACTION_DIM_PER_ARM * (i + 1))
-
     def _slice_calc(self, offset: int, n: int):
         def calc(context, output: BasicVector):
             output.SetFromVector(self._cache.Eval(context)[0][offset:offset + n])
@@ -396,7 +362,7 @@ class SafetyLayer(LeafSystem):
         flags = np.zeros((self._n, len(EVENT_NAMES)))
         backoff = np.array(x[self._o_backoff:])
         for i, arm in enumerate(self._arms):
-            sl = self._slice(i)
+            sl = arm_slice(i)
             state = self.inputs[f"{arm}.state_estimated"].Eval(context)
             pose = self.inputs[f"{arm}.pose_measured"].Eval(context)
             wrench = self.inputs[f"{arm}.wrench_measured"].Eval(context)
@@ -406,15 +372,15 @@ class SafetyLayer(LeafSystem):
 
     def _clamp_initial(self, a: np.ndarray, i: int) -> np.ndarray:
         out = np.array(a, dtype=float)
-        R = robust_r6_to_matrix(out[3:9]) if np.all(np.isfinite(out)) else None
+        R = robust_r6_to_matrix(out[ROT6D]) if np.all(np.isfinite(out)) else None
         if R is None:
             raise ValueError(f"initial action of {self._arms[i]} is not finite or its rotation "
                              "is degenerate")
         lo, hi = self._boxes[i]
-        out[:3] = np.clip(out[:3], lo, hi)
-        out[3:9] = _r6(R)
-        out[9] = np.clip(out[9], *GRIPPER_WIDTH_RANGE)
-        out[10:16] = np.clip(out[10:16], self._k_lo, self._k_hi)
+        out[POSITION] = np.clip(out[POSITION], lo, hi)
+        out[ROT6D] = matrix_to_r6(R)
+        out[GRIPPER] = np.clip(out[GRIPPER], *GRIPPER_WIDTH_RANGE)
+        out[STIFFNESS] = np.clip(out[STIFFNESS], self._k_lo, self._k_hi)
         return out
 
     def safe_arm_action(self, i: int, a, last, state, pose, wrench, backoff: float, flags):
@@ -424,32 +390,32 @@ class SafetyLayer(LeafSystem):
         q = np.asarray(state[:6], dtype=float)
         if not (_all_finite(state) and _all_finite(pose) and _all_finite(wrench)) \
                 or (q < self._q_valid_lo[i]).any() or (q > self._q_valid_hi[i]).any() \
-                or (np.abs(pose[:3]) > GLOBAL_POSITION_BOUND).any() \
-                or not _valid_r6(pose[3:9]):
+                or (np.abs(pose[POSITION]) > GLOBAL_POSITION_BOUND).any() \
+                or not is_orthonormal_r6(pose[ROT6D]):
             flags[_INVALID_MEASUREMENT] = 1
             return np.array(last), backoff
         # 1. Validity.
-        R_last = robust_r6_to_matrix(last[3:9])  # always valid: outputs are orthonormal
+        R_last = robust_r6_to_matrix(last[ROT6D])  # always valid: outputs are orthonormal
         if not _all_finite(a):
             flags[_NON_FINITE_ACTION] = 1
             a = last
-        R_d = robust_r6_to_matrix(a[3:9])
+        R_d = robust_r6_to_matrix(a[ROT6D])
         if R_d is None:
             flags[_INVALID_ROTATION] = 1
             a, R_d = last, R_last
         # (Positions beyond GLOBAL_POSITION_BOUND are garbage; bounding them keeps the arithmetic
         # below finite for an arm without a workspace box.)
-        p_d = np.minimum(np.maximum(a[:3], -GLOBAL_POSITION_BOUND), GLOBAL_POSITION_BOUND)
+        p_d = np.minimum(np.maximum(a[POSITION], -GLOBAL_POSITION_BOUND), GLOBAL_POSITION_BOUND)
         # 2. Stiffness and gripper bounds.
-        k = np.minimum(np.maximum(a[10:16], self._k_lo), self._k_hi)
-        if (k != a[10:16]).any():
+        k = np.minimum(np.maximum(a[STIFFNESS], self._k_lo), self._k_hi)
+        if (k != a[STIFFNESS]).any():
             flags[_STIFFNESS_CLAMPED] = 1
-        width = min(max(float(a[9]), GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
-        if width != a[9]:
+        width = min(max(float(a[GRIPPER]), GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
+        if width != a[GRIPPER]:
             flags[_GRIPPER_CLAMPED] = 1
         # 3. Contact-force limit with a hold time.
-        p_meas = np.array(pose[:3], dtype=float)
-        over = math.hypot(*wrench[:3].tolist()) > self._f_max
+        p_meas = np.array(pose[POSITION], dtype=float)
+        over = math.hypot(*wrench[FORCE].tolist()) > self._f_max
         if over:
             flags[_CONTACT_FORCE_LIMIT] = 1
             backoff = self._config.backoff_duration
@@ -458,7 +424,7 @@ class SafetyLayer(LeafSystem):
         R_meas = None  # (computed when needed)
         if over or backoff > 0:
             k = np.minimum(k, self._k_backoff)
-            R_meas = robust_r6_to_matrix(pose[3:9])
+            R_meas = robust_r6_to_matrix(pose[ROT6D])
             p_d, R_d = p_meas, R_meas
         # 4. Workspace box (also before the joint-limit step, which is linearized).
         lo, hi = self._boxes[i]
@@ -469,16 +435,16 @@ class SafetyLayer(LeafSystem):
         # 5. Joint-limit margin.
         if (q < self._q_lo[i]).any() or (q > self._q_hi[i]).any():
             if R_meas is None:
-                R_meas = robust_r6_to_matrix(pose[3:9])
+                R_meas = robust_r6_to_matrix(pose[ROT6D])
             p_d, R_d, changed = self._joint_limit_target(i, q, p_meas, R_meas, p_d, R_d)
             if changed:
                 flags[_JOINT_LIMIT_MARGIN] = 1
                 p_d = np.minimum(np.maximum(p_d, lo), hi)
         # 6. Rate limits against the last safe target.
-        step = p_d - last[:3]
+        step = p_d - last[POSITION]
         dist = math.sqrt(step @ step)
         if dist > self._max_step:
-            p_d = last[:3] + step * (self._max_step / dist)
+            p_d = last[POSITION] + step * (self._max_step / dist)
             flags[_POSITION_RATE_LIMITED] = 1
         # (cos of the turn from the trace of R_d R_last^T; the log only when it is limited.)
         if 0.5 * (float((R_d * R_last).sum()) - 1.0) < self._cos_max_turn:
@@ -489,11 +455,10 @@ class SafetyLayer(LeafSystem):
                 flags[_ROTATION_RATE_LIMITED] = 1
         out = np.empty(ACTION_DIM_PER_ARM)
         # (The rate-limited step stays in the convex box; the clamp only removes rounding.)
-        out[:3] = np.minimum(np.maximum(p_d, lo), hi)
-        out[3:6] = R_d[:, 0]
-        out[6:9] = R_d[:, 1]
-        out[9] = width
-        out[10:16] = k
+        out[POSITION] = np.minimum(np.maximum(p_d, lo), hi)
+        out[ROT6D] = matrix_to_r6(R_d)
+        out[GRIPPER] = width
+        out[STIFFNESS] = k
         return out, backoff
 
     def _joint_limit_target(self, i, q, p_meas, R_meas, p_d, R_d):

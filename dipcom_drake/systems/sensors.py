@@ -11,12 +11,12 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialForce
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from dipcom_drake.policies.rotation import matrix_to_rotation_6d
+from dipcom_drake.layout import matrix_to_r6
 
 
 def pose_to_vector9(X: RigidTransform) -> np.ndarray:
     """[position 3, rotation 6-D 6]: the 6-D rotation is the first two columns of R."""
-    return np.concatenate([X.translation(), matrix_to_rotation_6d(X.rotation().matrix())])
+    return np.concatenate([X.translation(), matrix_to_r6(X.rotation().matrix())])
 
 
 class WrenchSensor(LeafSystem):

@@ -8,8 +8,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from dipcom_drake.kinematics import matrix_to_r6, r6_to_matrix
-from dipcom_drake.systems.action_interpolator import ACTION_DIM_PER_ARM
+from dipcom_drake.layout import ROT6D, matrix_to_r6, r6_to_matrix, unpack_action
 
 
 @dataclass(frozen=True)
@@ -28,8 +27,8 @@ EMPTY_CHUNK = ActionChunk(start_step=-1, actions=np.zeros((0, 0)))
 def orthonormalize_actions(action: np.ndarray) -> np.ndarray:
     """Re-orthonormalizes each arm's 6-D rotation in a (16 n,) action (a new array)."""
     out = np.array(action, dtype=float)
-    for o in range(0, len(out), ACTION_DIM_PER_ARM):
-        out[o + 3:o + 9] = matrix_to_r6(r6_to_matrix(out[o + 3:o + 9]))
+    for a in unpack_action(out):
+        a[ROT6D] = matrix_to_r6(r6_to_matrix(a[ROT6D]))
     return out
 
 

@@ -10,14 +10,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from dipcom_drake.kinematics import matrix_to_r6, r6_to_matrix, rpy_deg_transform
+from dipcom_drake.kinematics import rpy_deg_transform
+from dipcom_drake.layout import (
+    POSITION, ROT6D, matrix_to_r6, pack_action, pack_arm_action, r6_to_matrix,
+)
 from dipcom_drake.scenario import Scenario
 from dipcom_drake.station import squeeze_width
 
 
 def arm_action(position, R, width, stiffness) -> np.ndarray:
-    return np.concatenate([np.asarray(position, float), matrix_to_r6(np.asarray(R, float)),
-                           [float(width)], np.asarray(stiffness, float)])
+    """One arm's 16-D action (see dipcom_drake.layout) from a tcp position and rotation matrix."""
+    pose = np.concatenate([np.asarray(position, float), matrix_to_r6(np.asarray(R, float))])
+    return pack_arm_action(pose, float(width), stiffness)
 
 
 def tcp_from_tool_tip(p_tip_W, R_WT, grasp_position_T) -> np.ndarray:
@@ -92,10 +96,10 @@ class ScriptedExpert:
         self.phase, self.phase_start = phase, t
 
     def initial_action(self) -> np.ndarray:
-        return np.concatenate([t.action() for t in self.targets.values()])
+        return pack_action([t.action() for t in self.targets.values()])
 
     def action(self) -> np.ndarray:
-        return np.concatenate([t.action() for t in self.targets.values()])
+        return pack_action([t.action() for t in self.targets.values()])
 
     def act(self, t: float, obs: dict) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -108,4 +112,4 @@ def wrist_force(obs: dict, arm: str) -> float:
 
 def pose_from_obs(obs: dict, arm: str):
     x = obs[f"{arm}.pose_measured"]
-    return x[:3], r6_to_matrix(x[3:9])
+    return x[POSITION], r6_to_matrix(x[ROT6D])

@@ -14,7 +14,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from dipcom_drake.assets import PART_DIMENSIONS
-from dipcom_drake.kinematics import r6_to_matrix
+from dipcom_drake.layout import POSITION, ROT6D, r6_to_matrix
 from dipcom_drake.systems.contact_force import ContactForceMonitor
 from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.tasks.base import Task, object_body
@@ -146,7 +146,7 @@ class InsertionExpert(ScriptedExpert):
         dt = self.dt
         r1, r2 = self.targets["r1"], self.targets["r2"]
         task = obs["task_observation"]
-        p_hole, R_hole = task[:3], r6_to_matrix(task[3:9])
+        p_hole, R_hole = task[POSITION], r6_to_matrix(task[ROT6D])
         axis = R_hole[:, 2]  # out of the hole
         p_hole = p_hole + self.aim_error[0] * R_hole[:, 0] + self.aim_error[1] * R_hole[:, 1]
         p_tip = task[9:12]
