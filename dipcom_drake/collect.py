@@ -12,7 +12,7 @@ k % num_styles with seed S + k, from a start that ``TASKS[task].randomize(scenar
 draws, so episode k is the same whether collected fresh, resumed or in another worker. Every
 finished episode is committed through :class:`dipcom_drake.data.DatasetWriter` (crash safe:
 killing the process loses at most the episodes not yet written) with its style, seed, success
-(see ``SUCCESS_RULES``), metrics, flags and the resolved scenario YAML. Episodes whose scripted
+(see ``Task.success``), metrics, flags and the resolved scenario YAML. Episodes whose scripted
 run failed the task are kept, with success = False and the flag ``failed_task``.
 
 Episodes are written in index order, so a file always holds episodes 0..m-1 and ``--resume``
@@ -40,10 +40,6 @@ from dipcom_drake.recording import (
     dataset_spec, episode_attrs, episode_from_log, episode_scenario, with_image_size,
 )
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
-
-# The paper's demonstration counts (Table "Task conditions"): grinding 40, eraser 60, and 60 for
-# each insertion task.
-DEFAULT_EPISODES = {"grinding": 40, "eraser": 60, "peg": 60, "peg_cuboid": 60}
 
 # One episode (runs in the parent or in a worker process) ---------------------------------------
 
@@ -192,8 +188,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True, choices=TASK_NAMES, help="task to demonstrate")
     p.add_argument("--episodes", type=int, default=None,
-                   help="episodes the file holds at the end (default: the paper's count: "
-                        + ", ".join(f"{t} {n}" for t, n in DEFAULT_EPISODES.items()) + ")")
+                   help="episodes the file holds at the end (default: the paper's count for the "
+                        "task, Task.demonstrations: grinding 40, the others 60)")
     p.add_argument("--out", required=True, help="dataset file to write (.h5)")
     p.add_argument("--workers", type=int, default=1,
                    help="local engine: episodes simulated in parallel, each in its own process "
@@ -213,7 +209,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="leave the cameras out (faster; a dataset without images)")
     args = p.parse_args(argv)
     if args.episodes is None:
-        args.episodes = DEFAULT_EPISODES[args.task]
+        from dipcom_drake.tasks import TASKS
+
+        args.episodes = TASKS[args.task].demonstrations
     if args.episodes < 0 or args.workers < 1:
         p.error("--episodes must be >= 0 and --workers >= 1")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):

@@ -71,27 +71,15 @@ LEARNED_FAMILIES = ("dipcom", "compact")
 DISPLAY_NAMES = {"scripted": "Demonstrations (scripted)", "hold": "Hold (no motion)",
                  "dipcom": "DIPCOM", "compact": "Comp-ACT"}
 
-# The paper's results (Tables "A - Powder grinding results", "B - Pencil eraser task results",
-# "Success rate for bimanual insertion tasks"), in percent; keyed by policy family. Grinding's
-# demonstrations were people (76.67 %), ours are the scripted demonstrator.
-PAPER_RESULTS: dict[str, dict[str, dict[str, float]]] = {
-    "grinding": {"scripted": {"mean": 76.67, "sd": 8.4},
-                 "dipcom": {"mean": 55.88, "sd": 13.54},
-                 "compact": {"mean": 9.96, "sd": 1.39}},
-    "eraser": {"dipcom": {"mean": 77.32, "sd": 19.48, "success": 52.3},
-               "compact": {"mean": 26.0, "sd": 16.6, "success": 0.0}},
-    "peg": {"dipcom": {"success": 100.0}, "compact": {"success": 100.0}},
-    "peg_cuboid": {"dipcom": {"success": 95.0}, "compact": {"success": 95.0}},
-}
-PAPER_NOTES = {
-    "grinding": "paper: human demonstrations; percentage of fine powder after sifting",
-    "eraser": "paper: 20 rollouts per policy; success = marks completely erased",
-    "peg": "paper: success = peg inserted and released (2 mm tolerance)",
-    "peg_cuboid": "paper: success = peg inserted and released (2 mm tolerance)",
-}
-TASK_TITLES = {"grinding": "A - Powder grinding", "eraser": "B - Pencil eraser",
-               "peg": "C - Bimanual round peg insertion",
-               "peg_cuboid": "D - Bimanual cuboid peg insertion"}
+# The paper's results, its notes and each task's title are facts of the task (Task.paper_results,
+# Task.paper_note, Task.title in dipcom_drake.tasks).
+
+
+def _task(name: str):
+    """The registered Task `name` (imported on first use: --help needs no pydrake)."""
+    from dipcom_drake.tasks import TASKS
+
+    return TASKS[name]
 
 
 class EvaluationError(ValueError):
@@ -433,16 +421,16 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 def paper_table(task: str, policies: list[dict]) -> str:
     """The paper's table of `task` (ours beside the paper's); `policies` are results.json's
     policy entries in order."""
-    paper = PAPER_RESULTS.get(task, {})
+    paper, table = _task(task).paper_results, _task(task).paper_table
     rows = []
     for p in policies:
         ours, ref = p["summary"], paper.get(p["family"], {})
         n = ours["rollouts"]
-        if task == "grinding":
+        if table == "fine_powder":
             m = ours["metrics"].get("percent_fine")
             rows.append([p["display"], n, _pct(m and m["mean"]), _pct(m and m["sd"]),
                          _pct(ref.get("mean")), _pct(ref.get("sd"))])
-        elif task == "eraser":
+        elif table == "erased":
             paper_erased = _mean_sd(ref) if "mean" in ref else "–"
             rows.append([p["display"], n, _mean_sd(ours["metrics"].get("percent_erased")),
                          _pct(ours["success_rate_percent"], 1), paper_erased,
@@ -450,9 +438,9 @@ def paper_table(task: str, policies: list[dict]) -> str:
         else:
             rows.append([p["display"], n, _pct(ours["success_rate_percent"], 1),
                          _pct(ref.get("success"), 1)])
-    if task == "grinding":
+    if table == "fine_powder":
         header = ["Method", "n", "fine powder, mean", "SD", "paper: mean", "paper: SD"]
-    elif task == "eraser":
+    elif table == "erased":
         header = ["Method", "n", "erased, mean (SD)", "success rate", "paper: erased, mean (SD)",
                   "paper: success rate"]
     else:
@@ -494,12 +482,12 @@ def machine_line(machine: dict) -> str:
 def task_markdown(results: dict) -> str:
     task = results["task"]
     policies = list(results["policies"].values())
-    lines = [f"# Evaluation: {TASK_TITLES.get(task, task)}", "",
+    lines = [f"# Evaluation: {_task(task).title}", "",
              f"{results['rollouts']} rollouts per policy, seeds {results['seed']}.."
              f"{results['seed'] + results['rollouts'] - 1}, {results['duration_s']:g} s each; "
              f"written {results['created']}.", "",
              "## Results beside the paper's", "", paper_table(task, policies), "",
-             f"SD is the sample standard deviation over rollouts. {PAPER_NOTES.get(task, '')}. "
+             f"SD is the sample standard deviation over rollouts. {_task(task).paper_note}. "
              "Our demonstrations are the scripted demonstrator (styles cycling 0, 1, 2), not "
              "people.", "",
              *fault_section(policies, results.get("primary_metric")),
@@ -562,13 +550,14 @@ def fault_section(policies: list[dict], primary: str | None) -> list[str]:
 
 def combined_markdown(all_results: dict[str, dict], command: str, machine: dict) -> str:
     lines = ["# Evaluation of every task", ""]
+    # The tasks whose table is a success rate share one, as the paper's insertion tasks do.
+    insertion = [t for t in TASK_NAMES if t in all_results and _task(t).paper_table == "success"]
     for task, results in all_results.items():
-        if task in ("peg", "peg_cuboid"):
+        if task in insertion:
             continue
-        lines += [f"## {TASK_TITLES[task]}", "",
+        lines += [f"## {_task(task).title}", "",
                   paper_table(task, list(results["policies"].values())), "",
                   f"Details: [{task}/results.md]({task}/results.md)", ""]
-    insertion = [t for t in ("peg", "peg_cuboid") if t in all_results]
     if insertion:
         families = []
         for t in insertion:
@@ -578,13 +567,13 @@ def combined_markdown(all_results: dict[str, dict], command: str, machine: dict)
         rows = []
         for t in insertion:
             entries = {p["label"]: p for p in all_results[t]["policies"].values()}
-            row = [TASK_TITLES[t]]
+            row = [_task(t).title]
             for label in families:
                 p = entries.get(label)
                 if p is None:
                     row += ["–", "–"]
                     continue
-                ref = PAPER_RESULTS[t].get(p["family"], {})
+                ref = _task(t).paper_results.get(p["family"], {})
                 row += [_pct(p["summary"]["success_rate_percent"], 1), _pct(ref.get("success"), 1)]
             rows.append(row)
         header = ["Task"]
@@ -780,7 +769,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
         arm = key.split(".")[0]
         name = "force_profile.png" if arm == "r1" else f"force_profile_{arm}.png"
         plot_force_profiles(profiles, out / name,
-                            title=f"{TASK_TITLES.get(task, task)}: {arm} normal contact force, "
+                            title=f"{_task(task).title}: {arm} normal contact force, "
                                   f"mean and SD over rollouts",
                             families={r.display: r.family for r in refs})
         figures.append(name)
@@ -793,7 +782,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
     plot_paths(out / "paths.png", {ref.display: [r["paths"]["r1"] for r in records
                                                  if r["policy"] == ref.label and "r1" in r["paths"]]
                                    for ref in refs},
-               title=f"{TASK_TITLES.get(task, task)}: r1 tcp paths of every rollout")
+               title=f"{_task(task).title}: r1 tcp paths of every rollout")
 
     policies = {}
     for ref in refs:
@@ -801,7 +790,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
         policies[ref.label] = {
             "label": ref.label, "display": ref.display, "family": ref.family, "kind": ref.kind,
             "faults": ref.faults,
-            "source": ref.path or ref.name, "paper": PAPER_RESULTS.get(task, {}).get(ref.family),
+            "source": ref.path or ref.name, "paper": _task(task).paper_results.get(ref.family),
             "summary": {**aggregate(own), "paths": path_summary(own)},
             "rollouts": [{k: v for k, v in r.items() if k not in ("forces", "paths")} for r in own],
         }
@@ -815,7 +804,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
         "created": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "wall_time_s": time.perf_counter() - started,
         "command": command, "machine": machine,
-        "policies": policies, "paper": PAPER_RESULTS.get(task),
+        "policies": policies, "paper": _task(task).paper_results,
         "files": {"force_profile": figures, "videos": videos, "html": html,
                   "csv": "results.csv", "markdown": "results.md", "forces": "forces.npz",
                   "paths": "paths.png", "path_series": "paths.npz",

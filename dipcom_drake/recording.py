@@ -1,4 +1,4 @@
-"""From episode logs to dataset episodes: success rules, dataset specs, episode records.
+"""From episode logs to dataset episodes: success verdicts, dataset specs, episode records.
 
 Library code shared by collect, teleop, replay and evaluate (no entry point imports another).
 """
@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -20,31 +20,11 @@ from dipcom_drake.scenario import (
 HUMAN_STYLE = -1
 
 
-def _metric_equals_one(name: str) -> Callable[[Mapping], bool]:
-    def rule(metrics: Mapping) -> bool:
-        if name not in metrics:
-            raise KeyError(f"the task's metrics have no {name!r} (metrics: {sorted(metrics)}); "
-                           f"give the task a success rule in dipcom_drake.recording.SUCCESS_RULES")
-        return bool(metrics[name] == 1)
-    return rule
-
-
-# The per-task verdict on an episode's metrics, defined here only. Insertion: the peg went in to
-# 90 % of the depth, was released and stayed in for 1 s (dipcom_drake.tasks.insertion). Eraser:
-# the marks are completely erased and the paper is not damaged, as in the paper. Grinding (the
-# paper has no pass/fail): the episode reached the demonstrators' target of fine powder
-# (dipcom_drake.tasks.grinding.SUCCESS_PERCENT_FINE).
-SUCCESS_RULES: dict[str, Callable[[Mapping], bool]] = {
-    "peg": _metric_equals_one("success"),
-    "peg_cuboid": _metric_equals_one("success"),
-    "grinding": _metric_equals_one("success"),
-    "eraser": _metric_equals_one("success"),
-}
-
-
 def episode_success(task: str, metrics: Mapping) -> bool:
-    """The task's success verdict for an episode with these metrics."""
-    return SUCCESS_RULES[task](metrics)
+    """The task's success verdict for an episode with these metrics (its ``Task.success``)."""
+    from dipcom_drake.tasks import TASKS
+
+    return TASKS[task].success(metrics)
 
 
 # Scenario and dataset spec ---------------------------------------------------------------------
@@ -119,7 +99,7 @@ def episode_from_log(log, spec: DatasetSpec) -> dict:
 
 
 def episode_attrs(log, style: int, seed: int, extra_flags=()) -> EpisodeAttrs:
-    """Style, seed, success (SUCCESS_RULES), flags (controller events too), metrics, scenario."""
+    """Style, seed, success (Task.success), flags (controller events too), metrics, scenario."""
     flags = list(extra_flags)
     flags += [f"controller_{name}" for name, count in sorted(log.events.items()) if count > 0
               and name in ("rejected_target", "rejected_stiffness")]

@@ -30,6 +30,8 @@ REPO_ROOT = PACKAGE_ROOT.parent
 DIAGRAMS_DIR = REPO_ROOT / "diagrams"
 MODELS_DIR = REPO_ROOT / "models"
 
+# The named scenarios diagrams/<task>.yaml: the keys of dipcom_drake.tasks.TASKS, in its order
+# (written out so that a command line can list them without importing the tasks; a test checks).
 TASK_NAMES = ("grinding", "eraser", "peg", "peg_cuboid")
 ARM_NAMES = ("r1", "r2")
 
@@ -377,14 +379,13 @@ def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
 
 
 def task_param_names(task: str) -> tuple[str, ...]:
-    """The keys ``task_config.params`` may hold for `task`: the fields of its task model's
-    parameters (the powder bed of grinding, the pencil marks of the eraser; the insertion tasks
-    take none)."""
-    if task == "grinding":
-        from dipcom_drake.tasks.powder import PowderParams as params_class
-    elif task == "eraser":
-        from dipcom_drake.tasks.pencil import PencilParams as params_class
-    else:
+    """The keys ``task_config.params`` may hold for `task`: the fields of its
+    ``Task.params_class`` (the powder bed of grinding, the pencil marks of the eraser; the
+    insertion tasks take none)."""
+    from dipcom_drake.tasks import TASKS
+
+    params_class = TASKS[task].params_class
+    if params_class is None:
         return ()
     return tuple(f.name for f in dataclasses.fields(params_class))
 

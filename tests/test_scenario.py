@@ -20,6 +20,37 @@ def test_every_task_scenario_loads(task):
     assert scenario.active_arms == expected_arms
 
 
+def test_the_task_registry_holds_the_named_scenarios_and_their_facts():
+    """scenario.TASK_NAMES (written out for the command lines) is the registry's order, and each
+    Task holds the facts the safety layer, recording, collect and evaluate read from it."""
+    from dipcom_drake.recording import episode_success
+    from dipcom_drake.scenario import task_param_names
+    from dipcom_drake.tasks import TASKS
+    from dipcom_drake.tasks.pencil import PencilParams
+    from dipcom_drake.tasks.powder import PowderParams
+
+    assert tuple(TASKS) == TASK_NAMES
+    assert {t: TASKS[t].demonstrations for t in TASK_NAMES} == {
+        "grinding": 40, "eraser": 60, "peg": 60, "peg_cuboid": 60}
+    assert TASKS["grinding"].params_class is PowderParams
+    assert TASKS["eraser"].params_class is PencilParams
+    assert task_param_names("peg") == () and "grind_rate" in task_param_names("grinding")
+    assert [TASKS[t].paper_table for t in TASK_NAMES] == [
+        "fine_powder", "erased", "success", "success"]
+    for name in TASK_NAMES:
+        task = TASKS[name]
+        assert task.title and task.paper_note and task.paper_results
+        scenario = load_scenario(name)
+        assert sorted(task.workspace) == sorted(scenario.active_arms)
+        for anchor, lower, upper in task.workspace.values():
+            assert anchor == "start" or anchor in scenario.objects
+            assert all(lo < hi for lo, hi in zip(lower, upper))
+        assert episode_success(name, {"success": 1.0})
+        assert not episode_success(name, {"success": 0.0})
+        with pytest.raises(KeyError, match="Task.success"):
+            episode_success(name, {"percent_fine": 80.0})
+
+
 @pytest.mark.parametrize("task,arm,low,high", [
     ("grinding", "r1", [300, 100], [800, 150]),
     ("eraser", "r1", [800, 150], [1200, 300]),

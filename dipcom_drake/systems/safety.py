@@ -10,8 +10,9 @@ of every active arm) and the Cartesian impedance controllers:
 ```
 
 ``safety_config_for(scenario)`` gives the task's :class:`SafetyConfig` (workspace boxes from
-the scenario's geometry, stiffness bounds from its controller); ``add_safety_layer`` adds the
-layer to a builder and connects its measured inputs to the station.
+the task's ``Task.workspace`` placed in the scenario's geometry, stiffness bounds from its
+controller); ``add_safety_layer`` adds the layer to a builder and connects its measured inputs
+to the station.
 """
 
 from __future__ import annotations
@@ -157,31 +158,23 @@ class SafetyConfig:
 
 # ------------------------------------------------------------------------------------------------
 # Per-task workspace boxes.
-#
-# Offsets [m] of each active arm's box from the task's anchor (the fixed part the tool works on:
-# the mortar, the notepad; for the peg tasks, the arm's own start position), (anchor, lower,
-# upper). The box bounds the TARGET, which a soft press puts below the contact surface by F/K
-# (grinding at 300 N/m and 20 N: 7 cm), so its floor is below the surfaces. The boxes cover every
-# target of the scripted demonstrators (grinding down to z = 0.05, eraser to 0.006, peg r1 to
-# 0.23) with at least 4 cm to spare (tests/test_safety.py checks the start poses and these
-# numbers; the contact-force limit, not the box, bounds how hard a tool presses).
-_TASK_BOXES = {
-    # Pestle tcp above the mortar (the pestle reaches 0.085 m below the tcp).
-    "grinding": {"r1": ("mortar", (-0.12, -0.12, 0.0), (0.12, 0.12, 0.40))},
-    # Eraser strokes over the notepad; the tcp is about 1.5 cm above the paper.
-    "eraser": {"r1": ("notepad", (-0.15, -0.15, -0.04), (0.15, 0.15, 0.35))},
-    # Bimanual insertion: R1 brings the peg over R2's mating part and pushes it in; R2 moves
-    # the part toward R1. Boxes around each arm's start tcp.
-    "peg": {"r1": ("start", (-0.15, -0.15, -0.17), (0.15, 0.15, 0.15)),
-            "r2": ("start", (-0.15, -0.15, -0.10), (0.15, 0.15, 0.15))},
-}
-_TASK_BOXES["peg_cuboid"] = _TASK_BOXES["peg"]
 
 
 def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
-    """Boxes of the active arms' target tcp positions for the scenario's task."""
+    """Boxes of the active arms' target tcp positions for the scenario's task: its
+    ``Task.workspace`` offsets (dipcom_drake.tasks) added to the anchors of this scenario.
+
+    The box bounds the TARGET, which a soft press puts below the contact surface by F/K
+    (grinding at 300 N/m and 20 N: 7 cm), so its floor is below the surfaces. The tasks' boxes
+    cover every target of the scripted demonstrators (grinding down to z = 0.05, eraser to
+    0.006, peg r1 to 0.23) with at least 4 cm to spare (tests/test_safety.py checks the start
+    poses and these numbers; the contact-force limit, not the box, bounds how hard a tool
+    presses)."""
+    from dipcom_drake.tasks import TASKS  # (tasks use systems; this one reads a task's fact)
+
+    task = TASKS.get(scenario.task)
     boxes = {}
-    for arm, (anchor, lower, upper) in _TASK_BOXES.get(scenario.task, {}).items():
+    for arm, (anchor, lower, upper) in (task.workspace if task else {}).items():
         if arm not in scenario.active_arms:
             continue
         if anchor == "start":

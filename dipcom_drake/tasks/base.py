@@ -1,9 +1,12 @@
-"""What a task adds to the cell: its systems, its metrics and its scripted demonstrator."""
+"""What a task adds to the cell: its systems, its metrics and its scripted demonstrator, and
+the facts the other parts read about it: its success rule, the safety layer's workspace boxes,
+its parameters, its demonstration count and the paper's results."""
 
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -21,6 +24,16 @@ def randomize_start(scenario, seed: int, position_range: float = 0.015):
                                         np.asarray(arm.initial_tcp_position) + offset]
     out.random_seed = int(seed)
     return out
+
+
+def metric_equals_one(name: str) -> Callable[[Mapping], bool]:
+    """A Task.success rule: the episode succeeded when its metric `name` is 1."""
+    def rule(metrics: Mapping) -> bool:
+        if name not in metrics:
+            raise KeyError(f"the task's metrics have no {name!r} (metrics: {sorted(metrics)}); "
+                           f"give the task a success rule (Task.success)")
+        return bool(metrics[name] == 1)
+    return rule
 
 
 def object_body(cell, name: str):
@@ -77,3 +90,24 @@ class Task:
     # Per-rollout tool-path numbers evaluate reports (dipcom_drake.paths): "circles" (circle
     # radius while pressed and lifts), "lifts", or None (only the spread across rollouts).
     path_stats: str | None = None
+    # (metrics) -> bool: the verdict on an episode (the dataset's `success`, evaluation rates).
+    success: Callable[[Mapping], bool] = metric_equals_one("success")
+    # Safety-layer boxes of the active arms' target tcp positions: {arm: (anchor, lower,
+    # upper)}, the corners [m] as offsets from the anchor, which is a scenario object's
+    # position or "start" (the arm's start tcp). An arm without a box is unbounded in position.
+    workspace: Mapping[str, tuple] = field(default_factory=dict)
+    # Dataclass of the keys `task_config.params` may hold (all floats), or None: takes none.
+    params_class: type | None = None
+    # Demonstrations `collect` records by default (the paper's Table "Task conditions").
+    demonstrations: int = 60
+    # Title of the task in evaluation reports (the paper's letter and name).
+    title: str = ""
+    # The paper's results, percent, per policy family, e.g. {"dipcom": {"success": 100.0}}.
+    paper_results: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    # How the paper measured them (one sentence for the report).
+    paper_note: str = ""
+    # Columns of the evaluation's table beside the paper's: "fine_powder" (percent_fine mean,
+    # SD), "erased" (percent_erased mean (SD), success rate) or "success" (success rate; the
+    # tasks with this table share one table in the combined report, as the paper's insertion
+    # tasks do).
+    paper_table: str = "success"

@@ -20,12 +20,14 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from dipcom_drake.assets import PART_DIMENSIONS
 from dipcom_drake.kinematics import rpy_deg_transform
 from dipcom_drake.systems.contact_force import ContactForceMonitor
-from dipcom_drake.tasks.base import Task, connect_contact_inputs, object_body, visual_updater
+from dipcom_drake.tasks.base import (
+    Task, connect_contact_inputs, metric_equals_one, object_body, visual_updater,
+)
 from dipcom_drake.tasks.expert import (
     ScriptedExpert, pose_from_obs, tcp_from_tool_tip, wrist_force,
 )
 from dipcom_drake.tasks.pencil import (
-    PencilMarks, percent_erased_from_images, render_top_down, initial_marks_state,
+    PencilMarks, PencilParams, percent_erased_from_images, render_top_down, initial_marks_state,
 )
 
 PAPER_SIZE = PART_DIMENSIONS["notepad_size"][:2]
@@ -219,4 +221,14 @@ class EraserExpert(ScriptedExpert):
 TASK = Task(name="eraser", add_systems=add_systems, metrics=metrics,
             make_expert=EraserExpert.for_scenario, task_observation_size=8,
             primary_metric="percent_erased",
-            path_stats="lifts", between_steps=visual_updater("pencil_marks", VISUAL_UPDATE_PERIOD))
+            path_stats="lifts", between_steps=visual_updater("pencil_marks", VISUAL_UPDATE_PERIOD),
+            # The marks completely erased and the paper not damaged, as in the paper.
+            success=metric_equals_one("success"),
+            # Eraser strokes over the notepad; the tcp is about 1.5 cm above the paper.
+            workspace={"r1": ("notepad", (-0.15, -0.15, -0.04), (0.15, 0.15, 0.35))},
+            params_class=PencilParams, demonstrations=60, title="B - Pencil eraser",
+            # The paper's Table "B - Pencil eraser task results".
+            paper_results={"dipcom": {"mean": 77.32, "sd": 19.48, "success": 52.3},
+                           "compact": {"mean": 26.0, "sd": 16.6, "success": 0.0}},
+            paper_note="paper: 20 rollouts per policy; success = marks completely erased",
+            paper_table="erased")

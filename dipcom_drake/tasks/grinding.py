@@ -18,11 +18,13 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from dipcom_drake.assets import PART_DIMENSIONS
 from dipcom_drake.kinematics import rpy_deg_transform
 from dipcom_drake.systems.contact_force import ContactForceMonitor
-from dipcom_drake.tasks.base import Task, connect_contact_inputs, object_body, visual_updater
+from dipcom_drake.tasks.base import (
+    Task, connect_contact_inputs, metric_equals_one, object_body, visual_updater,
+)
 from dipcom_drake.tasks.expert import (
     ScriptedExpert, pose_from_obs, tcp_from_tool_tip, wrist_force,
 )
-from dipcom_drake.tasks.powder import PowderBed
+from dipcom_drake.tasks.powder import PowderBed, PowderParams
 
 FLOOR = PART_DIMENSIONS["mortar_inner_floor_height"]
 BOWL_R = PART_DIMENSIONS["mortar_inner_radius"]
@@ -208,4 +210,17 @@ class GrindingExpert(ScriptedExpert):
 TASK = Task(name="grinding", add_systems=add_systems, metrics=metrics,
             make_expert=GrindingExpert.for_scenario, task_observation_size=4,
             primary_metric="percent_fine",
-            path_stats="circles", between_steps=visual_updater("powder_bed", VISUAL_UPDATE_PERIOD))
+            path_stats="circles", between_steps=visual_updater("powder_bed", VISUAL_UPDATE_PERIOD),
+            # The demonstrators' target of fine powder reached (metrics()'s "success":
+            # SUCCESS_PERCENT_FINE; the paper has no pass/fail for grinding).
+            success=metric_equals_one("success"),
+            # The pestle tcp above the mortar (the pestle reaches 0.085 m below the tcp).
+            workspace={"r1": ("mortar", (-0.12, -0.12, 0.0), (0.12, 0.12, 0.40))},
+            params_class=PowderParams, demonstrations=40, title="A - Powder grinding",
+            # The paper's Table "A - Powder grinding results"; its demonstrations were people
+            # (76.67 %), ours are the scripted demonstrator.
+            paper_results={"scripted": {"mean": 76.67, "sd": 8.4},
+                           "dipcom": {"mean": 55.88, "sd": 13.54},
+                           "compact": {"mean": 9.96, "sd": 1.39}},
+            paper_note="paper: human demonstrations; percentage of fine powder after sifting",
+            paper_table="fine_powder")

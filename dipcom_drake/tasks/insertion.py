@@ -17,7 +17,7 @@ from dipcom_drake.assets import PART_DIMENSIONS
 from dipcom_drake.layout import POSITION, ROT6D, r6_to_matrix
 from dipcom_drake.systems.contact_force import ContactForceMonitor
 from dipcom_drake.systems.sensors import pose_to_vector9
-from dipcom_drake.tasks.base import Task, object_body
+from dipcom_drake.tasks.base import Task, metric_equals_one, object_body
 from dipcom_drake.tasks.expert import ScriptedExpert, tcp_from_tool_tip
 
 HOLE_DEPTH = PART_DIMENSIONS["hole_depth"]
@@ -224,9 +224,25 @@ def metrics(log) -> dict:
                              lateral=log.signals["lateral_error"][:, 0])
 
 
+# Success: the peg went in to 90 % of the depth, was released and stayed in for 1 s
+# (insertion_success).
+SUCCESS = metric_equals_one("success")
+# R1 brings the peg over R2's mating part and pushes it in; R2 moves the part toward R1: boxes
+# around each arm's start tcp.
+WORKSPACE = {"r1": ("start", (-0.15, -0.15, -0.17), (0.15, 0.15, 0.15)),
+             "r2": ("start", (-0.15, -0.15, -0.10), (0.15, 0.15, 0.15))}
+# The paper's note for both insertion tasks (Table "Success rate for bimanual insertion tasks").
+PAPER_NOTE = "paper: success = peg inserted and released (2 mm tolerance)"
+
 TASK_ROUND = Task(name="peg", add_systems=add_systems, metrics=metrics,
                   make_expert=InsertionExpert.for_scenario, task_observation_size=18,
-                  primary_metric="success")
+                  primary_metric="success", success=SUCCESS, workspace=WORKSPACE,
+                  demonstrations=60, title="C - Bimanual round peg insertion",
+                  paper_results={"dipcom": {"success": 100.0}, "compact": {"success": 100.0}},
+                  paper_note=PAPER_NOTE, paper_table="success")
 TASK_CUBOID = Task(name="peg_cuboid", add_systems=add_systems, metrics=metrics,
                    make_expert=InsertionExpert.for_scenario, task_observation_size=18,
-                   primary_metric="success")
+                   primary_metric="success", success=SUCCESS, workspace=WORKSPACE,
+                   demonstrations=60, title="D - Bimanual cuboid peg insertion",
+                   paper_results={"dipcom": {"success": 95.0}, "compact": {"success": 95.0}},
+                   paper_note=PAPER_NOTE, paper_table="success")
