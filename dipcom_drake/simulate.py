@@ -3,7 +3,8 @@
     python -m dipcom_drake.simulate --task peg
     python -m dipcom_drake.simulate --task grinding --policy scripted --style 1 --seed 3
     python -m dipcom_drake.simulate --task eraser --duration 5 --no-meshcat --json out.json
-    python -m dipcom_drake.simulate --task peg --graphviz diagrams/peg.svg
+    python -m dipcom_drake.simulate --task peg --policy scripted --graphviz diagrams/peg.svg
+    python -m dipcom_drake.simulate --task peg --policy dipcom --graphviz diagrams/peg_dipcom.svg
 
 Policies: `scripted` (the task's scripted demonstrator), `hold` (arms hold their start pose), or
 a checkpoint directory / registered policy name (see README).
@@ -222,16 +223,19 @@ def main(argv=None) -> int:
         safety = safety_config_for(scenario)
     scenario.random_seed = seed
 
-    if args.graphviz is not None:
+    from dipcom_drake.rollout import needs_frame_hold, run_episode, summary
+
+    if args.graphviz is not None:  # the cell that the run would simulate (run_episode's build)
         from dipcom_drake.cell import build_cell
 
         cell = build_cell(scenario, cameras=not args.no_cameras,
-                          action_source=make_action_source(args.policy, scenario, args.style, seed))
+                          action_source=make_action_source(args.policy, scenario, args.style,
+                                                           seed, faults, loaded),
+                          safety=safety,
+                          frame_hold=needs_frame_hold(learned, args.video is not None))
         write_graphviz(cell.diagram, args.graphviz)
         print(f"wrote {args.graphviz}")
         return 0
-
-    from dipcom_drake.rollout import needs_frame_hold, run_episode, summary
 
     meshcat = None
     if not args.no_meshcat or args.record_html is not None:

@@ -83,3 +83,24 @@ def test_every_task_diagram_builds_with_its_demonstrator_and_draws(task):
     dot = cell.diagram.GetGraphvizString(max_depth=1)
     for name in ("station", "action_interpolator", "scripted_expert", "r1.impedance_controller"):
         assert name in dot
+
+
+def test_the_graphviz_picture_draws_the_cell_that_runs(tmp_path):
+    """`simulate --graphviz` of a learned policy draws policy -> ensemble -> interpolator ->
+    safety layer -> controllers (the loop of diagrams/<task>_dipcom.svg); of the scripted
+    demonstrator, no safety layer."""
+    import re
+
+    from dipcom_drake import simulate
+
+    names = {}
+    for policy in ("dipcom", "scripted"):
+        path = tmp_path / f"{policy}.dot"
+        assert simulate.main(["--task", "peg", "--policy", policy, "--graphviz", str(path),
+                              "--no-meshcat"]) == 0
+        names[policy] = set(re.findall(r"name=([A-Za-z0-9_.]+)", path.read_text()))
+    for name in ("policy", "temporal_ensemble", "action_interpolator", "safety_layer",
+                 "r1.impedance_controller", "r2.impedance_controller"):
+        assert name in names["dipcom"], name
+    assert "scripted_expert" in names["scripted"]
+    assert "safety_layer" not in names["scripted"] and "policy" not in names["scripted"]
