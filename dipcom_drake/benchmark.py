@@ -317,8 +317,7 @@ def profile_sim(task: str, duration: float, seed: int = 0) -> dict:
     rest ("Drake C++: plant step, rendering, dispatch") being the loop's wall time minus the
     Python systems' (and the recorder's) time. A second run without cameras splits rendering
     off the rest."""
-    from dipcom_drake.cell import build_cell
-    from dipcom_drake.rollout import expert_action_source
+    from dipcom_drake.cell import build_cell, expert_action_source
     from dipcom_drake.scenario import load_scenario
 
     out = {}
@@ -351,8 +350,7 @@ def profile_sim(task: str, duration: float, seed: int = 0) -> dict:
 
 
 def bench_sim(sizes: Sizes, reps: int, tasks=None) -> dict:
-    from dipcom_drake.cell import build_cell
-    from dipcom_drake.rollout import expert_action_source
+    from dipcom_drake.cell import build_cell, expert_action_source
     from dipcom_drake.scenario import load_scenario
 
     tasks = tuple(tasks or sizes.sim_tasks)
@@ -397,8 +395,7 @@ def _trees(baseline: str | None) -> list[tuple[str, Path]]:
 _SIM_PROBE = """
 import json, sys, time
 from dipcom_drake.benchmark import _timed_rollout
-from dipcom_drake.cell import build_cell
-from dipcom_drake.rollout import expert_action_source
+from dipcom_drake.cell import build_cell, expert_action_source
 from dipcom_drake.scenario import load_scenario
 tasks, duration, seed, out = sys.argv[1].split(","), float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 rows = []
@@ -513,7 +510,6 @@ def bench_closed_loop(sizes: Sizes, reps: int, task: str = "peg") -> dict:
 
     from dipcom_drake.cell import build_cell
     from dipcom_drake.policies.bench import synthetic_batch
-    from dipcom_drake.policy_runner import PolicyRunOptions, learned_action_source
     from dipcom_drake.rollout import latency_summary
     from dipcom_drake.scenario import load_scenario
 
@@ -525,10 +521,10 @@ def bench_closed_loop(sizes: Sizes, reps: int, task: str = "peg") -> dict:
     with torch.no_grad():
         policy.predict_action_chunk(obs)  # warm-up (first call allocates)
     threads_as_set = torch.get_num_threads()
-    # (num_threads=None: the source leaves torch's threads alone; this loop sets them.)
-    source = learned_action_source(policy, scenario, PolicyRunOptions(num_threads=None))
+    # (num_threads None: the driver leaves torch's threads alone; this loop sets them.)
+    scenario.driver.kind, scenario.driver.num_threads = "policy", None
     # As simulate and evaluate run a learned policy: cameras render only the frames it reads.
-    cell = build_cell(scenario, cameras=True, action_source=source, frame_hold=False)
+    cell = build_cell(scenario, cameras=True, frame_hold=False, policy=policy)
     horizons = policy.horizons
     rows = []
     variants = sorted({threads_as_set, 1}, reverse=True)

@@ -12,7 +12,8 @@ k % num_styles with seed S + k, from a start that ``TASKS[task].randomize(scenar
 draws, so episode k is the same whether collected fresh, resumed or in another worker. Every
 finished episode is committed through :class:`dipcom_drake.data.DatasetWriter` (crash safe:
 killing the process loses at most the episodes not yet written) with its style, seed, success
-(see ``Task.success``), metrics, flags and the resolved scenario YAML. Episodes whose scripted
+(see ``Task.success``), metrics, flags and the resolved scenario YAML (its driver: the
+scripted demonstrator in the episode's style). Episodes whose scripted
 run failed the task are kept, with success = False and the flag ``failed_task``.
 
 Episodes are written in index order, so a file always holds episodes 0..m-1 and ``--resume``
@@ -65,15 +66,15 @@ def job_for(task: str, index: int, base_seed: int, duration, image_size, images)
 
 def run_job(job: EpisodeJob) -> dict:
     """Simulates one episode; returns {"index", "episode", "attrs", "summary"} (picklable)."""
-    from dipcom_drake.rollout import expert_action_source, run_episode
+    from dipcom_drake.rollout import run_episode
     from dipcom_drake.tasks import TASKS
 
     start = time.perf_counter()
     scenario = episode_scenario(job.task, job.seed, job.image_size)
+    scenario.driver.kind, scenario.driver.style = "scripted", job.style
     spec = dataset_spec(scenario, job.images)
-    log = run_episode(scenario, expert_action_source(scenario, job.style, job.seed),
-                      duration=job.duration, cameras=job.images, record_images=job.images,
-                      style=job.style, seed=job.seed)
+    log = run_episode(scenario, duration=job.duration, cameras=job.images,
+                      record_images=job.images)
     attrs = episode_attrs(log, job.style, job.seed)
     primary = TASKS[job.task].primary_metric
     summary = {"episode": job.index, "style": job.style, "seed": job.seed,

@@ -41,6 +41,8 @@ and DIR/results.json over all tasks):
     rollout.html        a Meshcat recording of rollout 0 of the first learned policy
                         (--no-html: none); open it in a browser, no server needed
     scenario.yaml       the task's scenario before randomization
+    scenarios/<policy>.yaml  the resolved scenario of rollout 0 of each policy (and fault
+                        condition): its driver, safety layer and faults, what ran
 """
 
 from __future__ import annotations
@@ -64,7 +66,9 @@ from dipcom_drake.engine import (
     EngineError, EngineOptions, add_engine_arguments, engine_session, run_jobs,
 )
 from dipcom_drake.media import save_recording, start_recording, write_video
-from dipcom_drake.scenario import TASK_NAMES, Scenario, ScenarioError, load_scenario
+from dipcom_drake.scenario import (
+    TASK_NAMES, Scenario, ScenarioError, load_scenario, scenario_to_yaml,
+)
 
 SPECIAL_POLICIES = ("scripted", "hold")
 LEARNED_FAMILIES = ("dipcom", "compact")
@@ -207,49 +211,48 @@ class RolloutJob:
     html_path: str | None = None  # save a Meshcat recording here
     device: str | None = None
     faults: str | None = None  # fault spec (dipcom_drake.faults.parse_faults), None: clean
+    scenario_path: str | None = None  # save the resolved scenario of the rollout here
+
+
+def job_scenario(job: RolloutJob) -> Scenario:
+    """The scenario of a rollout: its start and seed (rollout_scenario), the policy as its
+    driver (a learned one's sampling noise seeded with the rollout's seed; learned policies
+    drive the arms through the safety layer, the scenario's default), the job's faults."""
+    scenario = rollout_scenario(job.task, job.policy, job.seed, job.video_camera)
+    driver = scenario.driver
+    driver.kind = {"learned": "policy"}.get(job.policy.kind, job.policy.kind)
+    driver.style = job.style
+    if job.policy.kind == "learned":
+        from dipcom_drake.policy_runner import checkpoint_name
+
+        driver.checkpoint = checkpoint_name(job.policy.path)
+        driver.noise_seed = job.seed
+        driver.device = job.device
+    if job.faults:
+        from dipcom_drake.faults import parse_faults
+
+        scenario.faults = parse_faults(job.faults)
+    return scenario
 
 
 def run_rollout(job: RolloutJob) -> dict:
     """Simulates one rollout; returns a picklable record (metrics, forces, events, timing).
     The video and the Meshcat recording come back in the record ("files": {path: bytes}) for
     the caller to write, so a rollout on another machine writes nothing there."""
-    from dipcom_drake.rollout import (chunk_latencies, expert_action_source, needs_frame_hold,
-                                      run_episode)
+    from dipcom_drake.recording import plain_scenario
+    from dipcom_drake.rollout import chunk_latencies, needs_frame_hold, run_episode
     from dipcom_drake.tasks import TASKS
 
-    scenario = rollout_scenario(job.task, job.policy, job.seed, job.video_camera)
-    faults = None
-    if job.faults:
-        from dipcom_drake.faults import apply_sensor_faults, parse_faults
-
-        faults = parse_faults(job.faults)
-        scenario = apply_sensor_faults(scenario, faults)
-    safety = None
-    if job.policy.kind == "scripted":
-        source = expert_action_source(scenario, job.style, job.seed)
-    elif job.policy.kind == "hold":
-        source = None
-    else:
-        from dipcom_drake.policy_runner import (PolicyRunOptions, learned_action_source,
-                                                load_policy_for)
-
-        policy, _ = load_policy_for(scenario, job.policy.path, device=job.device)
-        source = learned_action_source(policy, scenario, PolicyRunOptions(noise_seed=job.seed),
-                                       faults=faults, fault_seed=job.seed)
-        # Learned policies drive the arms through the safety layer.
-        from dipcom_drake.systems.safety import safety_config_for
-
-        safety = safety_config_for(scenario)
+    scenario = job_scenario(job)
     meshcat = None
     if job.html_path is not None:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
         start_recording(meshcat)
-    log = run_episode(scenario, source, duration=job.duration, cameras=bool(scenario.cameras),
+    log = run_episode(scenario, duration=job.duration, cameras=bool(scenario.cameras),
                       record_images=job.video_path is not None, meshcat=meshcat,
-                      style=job.style, seed=job.seed, policy_name=job.policy.label,
-                      safety=safety,
+                      style=job.style, policy_name=job.policy.label,
                       frame_hold=needs_frame_hold(job.policy.kind == "learned",
                                                   job.video_path is not None))
     files = {}
@@ -261,6 +264,8 @@ def run_rollout(job: RolloutJob) -> dict:
         if meshcat is not None:
             save_recording(meshcat, Path(tmp) / "rollout.html")
             files[job.html_path] = (Path(tmp) / "rollout.html").read_bytes()
+    if job.scenario_path is not None:
+        files[job.scenario_path] = scenario_to_yaml(plain_scenario(log.scenario)).encode()
     forces = {k: np.asarray(v[:, 0], np.float32) for k, v in log.signals.items()
               if k.endswith("contact_normal_force")}
     # The tcp path of every active arm (m, at the action rate): path spread, circles, lifts.
@@ -657,7 +662,8 @@ def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
                 video_camera=video_camera if record_video else None,
                 video_path=str(out / "videos" / f"{ref.label}.mp4") if record_video else None,
                 html_path=str(out / "rollout.html") if ref is html_owner and i == 0 else None,
-                device=options.device, faults=ref.faults))
+                device=options.device, faults=ref.faults,
+                scenario_path=str(out / "scenarios" / f"{ref.label}.yaml") if i == 0 else None))
     return jobs
 
 
@@ -707,7 +713,6 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
     """Runs every rollout of `refs` on `task`, writes the files under `out`, returns
     results.json's content."""
     from dipcom_drake.plots import force_profile, plot_force_profiles
-    from dipcom_drake.scenario import scenario_to_yaml
 
     scenario = load_scenario(task)
     duration = options.duration or scenario.task_config.episode_duration
@@ -797,6 +802,8 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
     videos = {ref.display: os.path.relpath(j.video_path, out) for ref in refs for j in jobs
               if j.policy is ref and j.video_path}
     html = next((os.path.relpath(j.html_path, out) for j in jobs if j.html_path), None)
+    scenarios = {j.policy.label: os.path.relpath(j.scenario_path, out) for j in jobs
+                 if j.scenario_path}
     results = {
         "task": task, "primary_metric": primary, "rollouts": options.rollouts,
         "seed": options.seed, "duration_s": duration, "workers": options.workers,
@@ -808,7 +815,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
         "files": {"force_profile": figures, "videos": videos, "html": html,
                   "csv": "results.csv", "markdown": "results.md", "forces": "forces.npz",
                   "paths": "paths.png", "path_series": "paths.npz",
-                  "scenario": "scenario.yaml"},
+                  "scenario": "scenario.yaml", "scenarios": scenarios},
     }
     (out / "results.json").write_text(json.dumps(results, indent=2, default=_json_default))
     write_csv(out / "results.csv", task, records)

@@ -1,32 +1,30 @@
 """Fault injection: noisy sensors, lost camera frames, slow and broken policies.
 
-A :class:`FaultConfig` names every fault; ``parse_faults("noise=2,bias=5,drop=0.1,delay=0.033")``
-reads the command-line form. The pieces that inject them:
+A :class:`FaultConfig` names every fault; it is the ``faults`` section of a
+:class:`dipcom_drake.scenario.Scenario`, and ``parse_faults("noise=2,bias=5,drop=0.1,delay=0.033")``
+reads the command-line form. ``dipcom_drake.cell.build_cell`` inserts them:
 
 ```
  station ─ <arm>.wrench_measured ───────────────► PolicySystem ─► ChunkJitter ─► TemporalEnsemble
-   (noise, bias: apply_sensor_faults)              (delay: PolicyRunOptions; (jitter)
- station ─ <camera>.rgb_image ─► CameraFaults ──►  NaN / garbage chunks:
-                                 (drop, freeze)    FaultyPolicy)
+   (noise, bias: apply_sensor_faults)              (delay: its     (jitter)
+ station ─ <camera>.rgb_image ─► CameraFaults ──►  release delay;
+                                 (drop, freeze)    NaN / garbage chunks: FaultyPolicy)
 ```
 
-* wrench noise and bias: scenario overrides of ``scenario.wrench_sensor`` (the station's own
-  noise, seeded through the Context by ``diagram.SetRandomContext``): ``apply_sensor_faults``;
-* camera frame drops and freezes: :class:`CameraFaults`, between a camera's image port and
+* wrench noise and bias: ``apply_sensor_faults`` gives the station a scenario whose
+  ``wrench_sensor`` has them (the station's own noise, seeded through the Context by
+  ``diagram.SetRandomContext``);
+* camera frame drops and freezes: ``systems/camera_faults.py``, between a camera's image port and
   the policy system;
-* inference delay: ``PolicyRunOptions.delay`` (``policy_run_options``); jitter, a random extra
-  delay per chunk: :class:`ChunkJitter` between the policy system and the temporal ensemble;
+* inference delay: added to the driver's ``delay``; jitter, a random extra delay per chunk:
+  ``systems/chunk_jitter.py`` between the policy system and the temporal ensemble;
 * NaN and garbage chunks: :class:`FaultyPolicy` around any policy.
 
-``connect_policy(builder, station, policy_system, ensemble, faults, ...)`` makes all the
-connections of a policy system with (or, for ``faults=None``, without) the fault systems.
-
-Randomness only from seeds: every random decision is drawn from
-``numpy.random.default_rng([seed, stream, index])`` (index = call, frame or chunk), so a run is
-reproducible and independent of evaluation order.
+This module is numpy only (the scenario loads it without pydrake). Randomness only from seeds:
+every random decision is drawn from ``numpy.random.default_rng([seed, stream, index])``
+(index = call, frame or chunk), so a run is reproducible and independent of evaluation order.
 """
 
-from __future__ import annotations
 
 import copy
 import dataclasses
@@ -35,14 +33,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
-from pydrake.systems.sensors import ImageRgba8U
 
-from dipcom_drake.systems.temporal_ensemble import EMPTY_CHUNK, ActionChunk
-
-# Stream ids of the random decisions (the second entry of each generator's seed).
-_STREAM_POLICY, _STREAM_JITTER, _STREAM_CAMERA = 1, 2, 100
+# Stream ids of the random decisions (the second entry of each generator's seed): the chunk
+# faults here, ChunkJitter and CameraFaults (camera i uses STREAM_CAMERA + i) in systems/.
+STREAM_POLICY, STREAM_JITTER, STREAM_CAMERA = 1, 2, 100
 
 
 @dataclass
@@ -169,7 +163,7 @@ def parse_faults(text: str | None) -> FaultConfig:
 
 
 # ------------------------------------------------------------------------------------------------
-# Sensors and run options.
+# Sensors.
 
 
 def apply_sensor_faults(scenario, config: FaultConfig):
@@ -183,15 +177,6 @@ def apply_sensor_faults(scenario, config: FaultConfig):
     bias[2] += config.wrench_bias
     ws.force_bias = bias
     return out
-
-
-def policy_run_options(config: FaultConfig, base=None):
-    """PolicyRunOptions with the fault's inference delay added to `base`'s (a new object)."""
-    from dipcom_drake.policy_runner import PolicyRunOptions
-
-    options = dataclasses.replace(base) if base is not None else PolicyRunOptions()
-    options.delay = options.delay + config.delay
-    return options
 
 
 # ------------------------------------------------------------------------------------------------
@@ -246,7 +231,7 @@ class FaultyPolicy:
 
     def chunk_kind(self, index: int) -> str:
         """'nan', 'garbage' or 'ok' for call `index`."""
-        u = np.random.default_rng([self._seed, _STREAM_POLICY, index]).random()
+        u = np.random.default_rng([self._seed, STREAM_POLICY, index]).random()
         if u < self._config.nan_chunks:
             return "nan"
         if u < self._config.nan_chunks + self._config.garbage_chunks:
@@ -265,213 +250,10 @@ class FaultyPolicy:
         if kind == "nan":
             broken = np.full(shape, np.nan)
         else:
-            broken = garbage_chunk(shape, np.random.default_rng([self._seed, _STREAM_POLICY,
+            broken = garbage_chunk(shape, np.random.default_rng([self._seed, STREAM_POLICY,
                                                                  index, 1]))
         if hasattr(chunk, "detach"):  # a torch tensor: answer in kind
             import torch
 
             return torch.as_tensor(broken, dtype=chunk.dtype, device=chunk.device)
         return broken.astype(np.asarray(chunk).dtype)
-
-
-# ------------------------------------------------------------------------------------------------
-# Camera frames.
-
-
-class CameraFaults(LeafSystem):
-    """Drops and freezes the frames of one camera.
-
-    ```
-                           ┌──────────────┐
-    rgb_image (ImageRgba8U)►│ CameraFaults ├─► rgb_image (ImageRgba8U)
-                           └──────────────┘─► faulty_frames (1) frames dropped or frozen
-    ```
-
-    Frame k covers [k T + offset, (k + 1) T + offset), T = 1 / fps (the camera's rate), offset
-    the reader's phase (the cell's PolicySystem reads one plant step after each action tick, when
-    the camera holds its first frame: give it the same offset). Frame k is dropped when
-    ``default_rng([seed, stream, k]).random() < frame_drop``, and frozen while ``freeze_at <= t <
-    freeze_at + freeze_duration``; a dropped or frozen frame delivers the last delivered image
-    again (the first frame is always delivered). Otherwise the input passes straight through
-    (direct feedthrough: no delay). The last delivered image and the count are discrete and
-    abstract state, stored by a periodic update at every frame.
-    """
-
-    def __init__(self, config: FaultConfig, fps: float, seed: int = 0, stream: int = 0,
-                 offset: float = 0.0):
-        super().__init__()
-        if not fps > 0:
-            raise ValueError(f"fps must be > 0, got {fps}")
-        self._config = config
-        self._period = 1.0 / float(fps)
-        self._offset = float(offset)
-        if not 0.0 <= self._offset < self._period:
-            raise ValueError(f"offset must be in [0, 1 / fps), got {offset}")
-        self._seed = int(seed)
-        self._stream = _STREAM_CAMERA + int(stream)
-        self.image_input = self.DeclareAbstractInputPort(
-            "rgb_image", AbstractValue.Make(ImageRgba8U(1, 1)))
-        self._held = self.DeclareAbstractState(AbstractValue.Make(ImageRgba8U(1, 1)))
-        # [frames delivered so far (0: none yet), faulty frames]
-        self._counts = self.DeclareDiscreteState(np.zeros(2))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, self._offset, self.Update)
-        self.image_output = self.DeclareAbstractOutputPort(
-            "rgb_image", lambda: AbstractValue.Make(ImageRgba8U(1, 1)), self.CalcImage)
-        self.faulty_output = self.DeclareVectorOutputPort(
-            "faulty_frames", 1, self.CalcFaulty, prerequisites_of_calc={self.xd_ticket()})
-
-    def frame_index(self, t: float) -> int:
-        return int(math.floor((t - self._offset) / self._period + 1e-9))
-
-    def frame_is_faulty(self, t: float) -> bool:
-        """Whether the frame at time t is dropped or frozen."""
-        if self._config.cameras_frozen(t):
-            return True
-        if self._config.frame_drop <= 0:
-            return False
-        k = self.frame_index(t)
-        return bool(np.random.default_rng([self._seed, self._stream, k]).random()
-                    < self._config.frame_drop)
-
-    def _delivered(self, context) -> tuple[ImageRgba8U, bool]:
-        delivered = context.get_discrete_state(self._counts).get_value()[0]
-        t = context.get_time()
-        if delivered > 0 and self.frame_is_faulty(t):
-            return context.get_abstract_state(self._held).get_value(), True
-        return self.image_input.Eval(context), False
-
-    def CalcImage(self, context, output):
-        image, _ = self._delivered(context)
-        output.set_value(image)
-
-    def CalcFaulty(self, context, output):
-        output.SetFromVector([context.get_discrete_state(self._counts).get_value()[1]])
-
-    def Update(self, context, state):
-        image, faulty = self._delivered(context)
-        counts = context.get_discrete_state(self._counts).get_value()
-        state.get_mutable_abstract_state(self._held).set_value(image)
-        state.get_mutable_discrete_state(self._counts).set_value(
-            [counts[0] + 1, counts[1] + (1 if faulty else 0)])
-
-
-# ------------------------------------------------------------------------------------------------
-# Chunk timing.
-
-
-@dataclass(frozen=True)
-class _Pending:
-    """Chunks that arrived and wait for their release step, and what was released last."""
-
-    waiting: tuple = ()  # (release_step, ActionChunk)
-    released: ActionChunk = EMPTY_CHUNK
-    last_seen_start: int = -1
-
-
-class ChunkJitter(LeafSystem):
-    """Holds each arriving chunk back by a random number of action steps.
-
-    ```
-                  ┌─────────────┐
-    chunk_in     ─►│ ChunkJitter ├─► chunk (ActionChunk)
-    (ActionChunk)  └─────────────┘
-    ```
-
-    A chunk (new when its start step is larger than any seen) arriving at action step n is
-    released at step n + ceil(u jitter / T), u = ``default_rng([seed, 2, start_step]).random()``,
-    T the action period; the output is the released chunk with the newest start step (so a
-    chunk overtaken by a newer one is never shown). With zero extra delay the chunk passes
-    straight through in the same step (direct feedthrough): ``jitter = 0`` changes nothing.
-    The waiting chunks live in abstract state, stored by a periodic update every T.
-    """
-
-    def __init__(self, jitter: float, action_period: float, seed: int = 0):
-        super().__init__()
-        if not (jitter >= 0 and math.isfinite(jitter)):
-            raise ValueError(f"jitter must be finite and >= 0, got {jitter}")
-        self._jitter = float(jitter)
-        self._period = float(action_period)
-        self._seed = int(seed)
-        self.chunk_input = self.DeclareAbstractInputPort("chunk_in",
-                                                         AbstractValue.Make(EMPTY_CHUNK))
-        self._pending = self.DeclareAbstractState(AbstractValue.Make(_Pending()))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self.Update)
-        self.chunk_output = self.DeclareAbstractOutputPort(
-            "chunk", lambda: AbstractValue.Make(EMPTY_CHUNK), self.CalcChunk)
-
-    def extra_steps(self, start_step: int) -> int:
-        """The extra delay [action steps] of the chunk that starts at `start_step`."""
-        if self._jitter <= 0:
-            return 0
-        u = np.random.default_rng([self._seed, _STREAM_JITTER, int(start_step)]).random()
-        return int(math.ceil(u * self._jitter / self._period - 1e-9))
-
-    def _advance(self, context) -> _Pending:
-        step = int(round(context.get_time() / self._period))
-        pending: _Pending = context.get_abstract_state(self._pending).get_value()
-        waiting = list(pending.waiting)
-        last_seen = pending.last_seen_start
-        new = self.chunk_input.Eval(context) if self.chunk_input.HasValue(context) else EMPTY_CHUNK
-        if new.start_step > last_seen:
-            waiting.append((step + self.extra_steps(new.start_step), new))
-            last_seen = new.start_step
-        released = pending.released
-        for release, chunk in waiting:
-            if release <= step and chunk.start_step > released.start_step:
-                released = chunk
-        waiting = [(r, c) for r, c in waiting if r > step and c.start_step > released.start_step]
-        return _Pending(waiting=tuple(waiting), released=released, last_seen_start=last_seen)
-
-    def CalcChunk(self, context, output):
-        output.set_value(self._advance(context).released)
-
-    def Update(self, context, state):
-        state.get_mutable_abstract_state(self._pending).set_value(self._advance(context))
-
-
-# ------------------------------------------------------------------------------------------------
-# Wiring.
-
-
-def apply_policy_faults(policy, options, config: FaultConfig | None, seed: int = 0):
-    """(policy, options) with the chunk faults and the inference delay of `config` applied:
-    FaultyPolicy around `policy` when chunks are broken, and the delay added to `options`
-    (PolicyRunOptions or None). Unchanged for config None."""
-    if config is None:
-        return policy, options
-    if config.chunk_faults:
-        policy = FaultyPolicy(policy, config, seed)
-    return policy, policy_run_options(config, options)
-
-
-def connect_policy(builder, station, policy_system, ensemble, config: FaultConfig | None,
-                   scenario, seed: int = 0, offset: float = 0.0) -> dict:
-    """Connects ``station -> policy_system -> ensemble``, inserting CameraFaults on every camera
-    image (drop/freeze faults; `offset` = the policy system's query offset) and ChunkJitter on
-    the chunks (jitter fault) as `config` asks; with config None, plain connections. Returns the
-    fault systems added, by name."""
-    added = {}
-    cameras = {c.name: c for c in scenario.cameras}
-    for name, port in policy_system.inputs.items():
-        source = station.GetOutputPort(name)
-        camera = name[:-len(".rgb_image")] if name.endswith(".rgb_image") else None
-        if config is not None and config.camera_faults and camera is not None:
-            index = list(cameras).index(camera)
-            system = builder.AddNamedSystem(
-                f"{camera}.camera_faults",
-                CameraFaults(config, cameras[camera].fps, seed=seed, stream=index,
-                             offset=offset))
-            builder.Connect(source, system.image_input)
-            source = system.image_output
-            added[f"{camera}.camera_faults"] = system
-        builder.Connect(source, port)
-    chunks = policy_system.chunk_output
-    if config is not None and config.jitter > 0:
-        jitter = builder.AddNamedSystem(
-            "chunk_jitter",
-            ChunkJitter(config.jitter, 1.0 / scenario.controller.action_rate, seed=seed))
-        builder.Connect(chunks, jitter.chunk_input)
-        chunks = jitter.chunk_output
-        added["chunk_jitter"] = jitter
-    builder.Connect(chunks, ensemble.chunk_input)
-    return added

@@ -1,7 +1,7 @@
 """Run one episode of a task in the cell and log it at the action rate.
 
-``run_episode`` builds the cell with an action source (the scripted demonstrator, a learned
-policy, or hold), advances the simulator one action period at a time, and records what a dataset
+``run_episode`` builds the cell of a scenario (``build_cell``: its driver, faults and safety
+layer), advances the simulator one action period at a time, and records what a dataset
 needs (per-arm pose, wrench and gripper width, camera images, the action), the task's signals
 (metrics, contact force) and the controllers' safety events. Simulate, collect, replay and
 evaluate all run episodes through here.
@@ -19,9 +19,8 @@ from pydrake.systems.analysis import Simulator
 from dipcom_drake.cell import Cell, build_cell
 from dipcom_drake.layout import ACTION_DIM_PER_ARM
 from dipcom_drake.scenario import Scenario
-from dipcom_drake.systems.expert_system import ScriptedExpertSystem
 from dipcom_drake.systems.impedance_controller import EVENT_NAMES
-from dipcom_drake.systems.safety import SafetyConfig, safety_event_counts
+from dipcom_drake.systems.safety import safety_event_counts
 from dipcom_drake.tasks import TASKS
 
 
@@ -68,30 +67,6 @@ class EpisodeLog:
                 "fraction_in_contact": float(contact.mean()) if len(f) else 0.0,
             }
         return out
-
-
-def expert_action_source(scenario: Scenario, style: int, seed: int):
-    """An action source (see dipcom_drake.cell) running the task's scripted demonstrator."""
-    task = TASKS[scenario.task]
-    if task.make_expert is None:
-        raise ValueError(f"task {scenario.task!r} has no scripted demonstrator")
-
-    def source(builder, cell: Cell):
-        expert = task.make_expert(scenario, style, seed)
-        system = builder.AddNamedSystem(
-            "scripted_expert",
-            ScriptedExpertSystem(expert, scenario.active_arms,
-                                 1.0 / scenario.controller.action_rate,
-                                 task.task_observation_size))
-        for name, port in system.inputs.items():
-            builder.Connect(cell.station.GetOutputPort(name), port)
-        if system.task_observation_input is not None:
-            builder.Connect(cell.task_ports["task_observation"], system.task_observation_input)
-        cell.systems["driver"] = system
-        cell.task_ports["expert_phase"] = system.phase_output
-        return system.action_output
-
-    return source
 
 
 class StepRecorder:
@@ -229,16 +204,26 @@ def needs_frame_hold(learned: bool, records_video: bool) -> bool:
 
 def run_episode(scenario: Scenario, action_source=None, duration: float | None = None,
                 cameras: bool = True, record_images: bool = True, meshcat=None,
-                progress=None, style: int = 0, seed: int | None = None,
-                policy_name: str = "scripted", safety: SafetyConfig | None = None,
-                frame_hold: bool = True) -> EpisodeLog:
-    """Simulates one episode; returns its log with the task metrics filled in.
+                progress=None, style: int | None = None, seed: int | None = None,
+                policy_name: str | None = None, frame_hold: bool = True,
+                policy=None) -> EpisodeLog:
+    """Simulates the run `scenario` describes for `duration` s (None: its episode duration);
+    returns its log with the task metrics filled in (``log.scenario``: the resolved scenario).
 
-    ``frame_hold=False`` renders camera images only when read (see ``make_station``): for a
-    learned policy without recorded images, which reads only the frames it queries on."""
+    `action_source` drives the arms instead of the scenario's driver and `policy` is a loaded
+    policy for a ``policy`` driver (see ``build_cell``); `style` labels the log (None: the
+    driver's style); `seed` seeds the diagram's randomness
+    (None: scenario.random_seed); `policy_name` labels the log (None: the driver's kind, or its
+    checkpoint). ``frame_hold=False`` renders camera images only when read (see
+    ``make_station``): for a learned policy without recorded images, which reads only the frames
+    it queries on."""
     seed = scenario.random_seed if seed is None else seed
     cell = build_cell(scenario, meshcat=meshcat, cameras=cameras, action_source=action_source,
-                      safety=safety, frame_hold=frame_hold)
+                      frame_hold=frame_hold, policy=policy)
+    driver = cell.scenario.driver
+    if policy_name is None:
+        policy_name = driver.checkpoint if driver.kind == "policy" else driver.kind
+    style = driver.style if style is None else style
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
     cell.diagram.SetRandomContext(context, RandomGenerator(seed))

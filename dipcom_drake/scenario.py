@@ -1,10 +1,14 @@
 """Typed scenarios: one YAML file per task under ``diagrams/``.
 
-A :class:`Scenario` describes the whole cell: the plant, the two UR5e arms (which one the task
-uses, where they stand, their stiffness modes from the paper's Table I), what each gripper holds,
-the fixed objects, the cameras, the wrench sensors, the controller limits and the task's own
-parameters.  Files are loaded strictly: an unknown or misspelled key, a value of the wrong type or
-an out-of-range value raises :class:`ScenarioError` naming the file and the key.
+A :class:`Scenario` describes a whole run of the cell: the plant, the two UR5e arms (which one
+the task uses, where they stand, their stiffness modes from the paper's Table I), what each
+gripper holds, the fixed objects, the cameras, the wrench sensors, the controller limits, what
+drives the arms (``driver``), the safety layer (``safety``), the injected faults (``faults``)
+and the task's own parameters. ``dipcom_drake.cell.build_cell(scenario)`` builds exactly that
+run; the command lines load a scenario and apply their flags to it, and the resolved scenario
+saved with a run says what ran. Files are loaded strictly: an unknown or misspelled key, a
+value of the wrong type or an out-of-range value raises :class:`ScenarioError` naming the file
+and the key.
 
     scenario = load_scenario("peg")                 # diagrams/peg.yaml
     scenario = load_scenario("path/to/my.yaml")     # any file
@@ -15,15 +19,17 @@ that gives messages with the file, the dotted key path and a spelling suggestion
 """
 
 
-
 import dataclasses
 import difflib
 import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
 import yaml
+
+from dipcom_drake.faults import FaultConfig
 
 PACKAGE_ROOT = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_ROOT.parent
@@ -34,6 +40,10 @@ MODELS_DIR = REPO_ROOT / "models"
 # (written out so that a command line can list them without importing the tasks; a test checks).
 TASK_NAMES = ("grinding", "eraser", "peg", "peg_cuboid")
 ARM_NAMES = ("r1", "r2")
+# What can drive the active arms (DriverConfig.kind).
+DRIVER_KINDS = ("hold", "scripted", "policy", "custom")
+# Temporal ensembles of a learned policy (DriverConfig.ensemble).
+ENSEMBLE_MODES = ("step", "chunk")
 
 
 class ScenarioError(ValueError):
@@ -199,6 +209,50 @@ class ControllerConfig:
 
 
 @dataclass
+class DriverConfig:
+    # What drives the active arms: "hold" (their start pose, high stiffness), "scripted" (the
+    # task's demonstrator), "policy" (a learned checkpoint) or "custom" (an action source given in
+    # code: teleoperation, replay, tests; such a scenario is not built from the file alone).
+    kind: str = "hold"
+    # scripted: the demonstrator style, 0 to the task's num_styles - 1 (seeded by random_seed).
+    style: int = 0
+    # policy: a checkpoint directory, or a shipped name "dipcom" / "compact"
+    # (models/policies/<task>_<name>).
+    checkpoint: str = ""
+    # policy: query it every this many action steps; null: the policy's own Ta.
+    replan_steps: Optional[int] = None
+    # policy: modelled inference delay [s], a chunk is released this long after its observation.
+    delay: float = 0.0
+    # policy: temporal ensemble "step" (ACT's) or "chunk" (the paper's); null: the checkpoint's.
+    ensemble: Optional[str] = None
+    # policy: ACT's temporal-ensemble weight exp(-k i); null: the checkpoint's ensemble_k.
+    ensemble_k: Optional[float] = None
+    # policy: seed of the diffusion noise; null: torch's global generator.
+    noise_seed: Optional[int] = 0
+    # policy: torch threads for inference; null: torch's setting (1 avoids OpenMP spin-waits).
+    num_threads: Optional[int] = 1
+    # policy: torch device, e.g. "cuda"; null: cpu.
+    device: Optional[str] = None
+
+
+@dataclass
+class SafetySettings:
+    # The safety layer between the interpolator and the controllers (dipcom_drake.systems.safety):
+    # true, false, or null: on exactly when a learned policy drives.
+    enabled: Optional[bool] = None
+    # Largest target tcp speed [m/s] (per control period: this times the period).
+    max_target_speed: float = 4.0
+    # Largest target angular speed [rad/s].
+    max_target_angular_speed: float = 3.0
+    # A joint closer than this to a limit [rad] is not moved further toward it.
+    joint_limit_margin: float = 0.15
+    # Measured wrist force norm [N] above which the layer backs off (.inf: never).
+    max_contact_force: float = 100.0
+    # A back-off lasts this long after the last reading over the limit [s].
+    backoff_duration: float = 0.3
+
+
+@dataclass
 class TaskConfig:
     # Episode length [s] (the paper's grinding demonstrations are about 80 s).
     episode_duration: float = 20.0
@@ -228,6 +282,13 @@ class Scenario:
     cameras: list[CameraConfig] = field(default_factory=list)
     wrench_sensor: WrenchSensorConfig = field(default_factory=WrenchSensorConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    # What drives the active arms (hold, the scripted demonstrator, a learned policy).
+    driver: DriverConfig = field(default_factory=DriverConfig)
+    # The safety layer's settings (workspace boxes come from the task, stiffness bounds from the
+    # controller).
+    safety: SafetySettings = field(default_factory=SafetySettings)
+    # Injected faults (dipcom_drake.faults); all zero: none.
+    faults: FaultConfig = field(default_factory=FaultConfig)
     task_config: TaskConfig = field(default_factory=TaskConfig)
     visualization: VisualizationConfig = field(default_factory=VisualizationConfig)
 
@@ -246,6 +307,14 @@ class Scenario:
     def camera_names(self) -> list[str]:
         return [c.name for c in self.cameras]
 
+    @property
+    def safety_enabled(self) -> bool:
+        """Whether the safety layer runs: ``safety.enabled``, or for null whether a learned
+        policy drives."""
+        if self.safety.enabled is not None:
+            return bool(self.safety.enabled)
+        return self.driver.kind == "policy"
+
 
 # ------------------------------------------------------------------------------------------------
 # Strict loading.
@@ -258,6 +327,12 @@ def _type_name(tp) -> str:
 def _check(value, tp, path: str, where: str) -> None:
     """Structural check of parsed YAML `value` against the annotation `tp`."""
     origin = typing.get_origin(tp)
+    if origin is typing.Union:  # Optional[T]: null or a T
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None and len(args) < len(typing.get_args(tp)):
+            return
+        (tp,) = args
+        origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ScenarioError(f"{where}: {path or '<top>'} must be a mapping, got {value!r}")
@@ -375,6 +450,7 @@ def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
     _require(math.isfinite(c.target_twist_time_constant) and 0 <= c.target_twist_time_constant <= 1,
              where, "controller.target_twist_time_constant must be in [0, 1] s, got "
              f"{c.target_twist_time_constant!r}")
+    _validate_run(s, where)
     _require(s.task_config.episode_duration > 0, where, "task_config.episode_duration must be > 0")
     _check_task_params(s.task, s.task_config.params, where)
     ws = s.wrench_sensor
@@ -382,6 +458,41 @@ def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
              "wrench_sensor noise std must be >= 0")
     for v in list(ws.force_bias) + list(ws.torque_bias) + [ws.force_noise_std]:
         _require(math.isfinite(v), where, "wrench_sensor values must be finite")
+
+
+def _validate_run(s: Scenario, where: str) -> None:
+    """Checks of the driver, safety and faults sections."""
+    d = s.driver
+    _require(d.kind in DRIVER_KINDS, where,
+             f"driver.kind {d.kind!r} is not one of {', '.join(DRIVER_KINDS)}")
+    _require(d.style >= 0, where, f"driver.style must be >= 0, got {d.style}")
+    _require(d.kind != "policy" or d.checkpoint != "", where,
+             "driver.checkpoint is empty (driver.kind 'policy' needs one)")
+    _require(d.replan_steps is None or d.replan_steps >= 1, where,
+             f"driver.replan_steps must be >= 1 or null, got {d.replan_steps}")
+    _require(math.isfinite(d.delay) and d.delay >= 0, where,
+             f"driver.delay must be finite and >= 0, got {d.delay}")
+    _require(d.ensemble is None or d.ensemble in ENSEMBLE_MODES, where,
+             f"driver.ensemble {d.ensemble!r} is not one of {', '.join(ENSEMBLE_MODES)} or null")
+    _require(d.ensemble_k is None or (math.isfinite(d.ensemble_k) and d.ensemble_k >= 0), where,
+             f"driver.ensemble_k must be finite and >= 0 or null, got {d.ensemble_k}")
+    _require(d.num_threads is None or d.num_threads >= 1, where,
+             f"driver.num_threads must be >= 1 or null, got {d.num_threads}")
+    safety = s.safety
+    for name in ("max_target_speed", "max_target_angular_speed"):
+        value = getattr(safety, name)
+        _require(math.isfinite(value) and value > 0, where,
+                 f"safety.{name} must be finite and > 0, got {value}")
+    _require(safety.max_contact_force > 0, where,
+             f"safety.max_contact_force must be > 0, got {safety.max_contact_force}")
+    _require(0 <= safety.joint_limit_margin < math.pi, where,
+             f"safety.joint_limit_margin must be in [0, pi), got {safety.joint_limit_margin}")
+    _require(0 <= safety.backoff_duration < math.inf, where,
+             f"safety.backoff_duration must be finite and >= 0, got {safety.backoff_duration}")
+    try:
+        FaultConfig(**dataclasses.asdict(s.faults))
+    except ValueError as e:
+        raise ScenarioError(f"{where}: faults: {e}") from None
 
 
 def task_param_names(task: str) -> tuple[str, ...]:

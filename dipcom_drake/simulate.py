@@ -8,6 +8,11 @@
 
 Policies: `scripted` (the task's scripted demonstrator), `hold` (arms hold their start pose), or
 a checkpoint directory / registered policy name (see README).
+
+The run is the scenario (diagrams/<task>.yaml, or a file) with the flags applied to it: --policy
+and --style set its driver, --faults its faults, --no-safety its safety layer, --seed its
+random_seed; `dipcom_drake.cell.build_cell` builds exactly that. --json writes the resolved
+scenario with the summary (key "scenario", YAML), so the record says what ran.
 """
 
 from __future__ import annotations
@@ -54,8 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "dipcom/compact are the shipped checkpoints models/policies/<task>_<name>; "
                         "default is the shipped DIPCOM checkpoint of the task, or the scripted "
                         "demonstrator where none is shipped (default: default)")
-    p.add_argument("--style", type=int, default=0,
-                   help="demonstrator style 0-2 for --policy scripted (default: 0)")
+    p.add_argument("--style", type=int, default=None,
+                   help="demonstrator style 0-2 for --policy scripted (default: the scenario "
+                        "driver's, 0)")
     p.add_argument("--duration", type=float, default=None,
                    help="simulated seconds (default: the scenario's episode duration)")
     p.add_argument("--seed", type=int, default=None,
@@ -76,8 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--graphviz", type=Path, default=None,
                    help="write the diagram picture (.svg, .png or .dot) and exit")
     p.add_argument("--faults", default=None,
-                   help="inject faults (learned policies), e.g. noise=2,bias=5,drop=0.1,delay=0.033: "
-                        "see dipcom_drake.faults")
+                   help="inject faults, e.g. noise=2,bias=5,drop=0.1,delay=0.033 (replaces the "
+                        "scenario's faults section; sensor faults act on every policy, the others "
+                        "on learned ones): see dipcom_drake.faults")
     p.add_argument("--no-safety", action="store_true",
                    help="drive learned policies without the safety layer (not recommended)")
     p.add_argument("--override", default=None,
@@ -87,7 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenario):
     """Refuses a bad flag value before anything is built (parser.error: one line naming the
-    flag and its value, exit code 2). Returns the loaded learned policy, or None."""
+    flag and its value, exit code 2). Returns the loaded learned policy and its checkpoint
+    directory, or (None, None)."""
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         parser.error(f"--duration {args.duration:g}: must be a positive number of seconds")
     cameras = scenario.camera_names
@@ -98,18 +106,18 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenar
         parser.error(f"--video {args.video}: needs a camera (--no-cameras was given or the "
                      f"scenario has none)")
     if args.policy in ("hold", "scripted"):
-        return None
+        return None, None
     from dipcom_drake.policy_runner import load_policy_for
 
     try:
-        policy, _ = load_policy_for(scenario, args.policy)
+        policy, path = load_policy_for(scenario, args.policy)
     except FileNotFoundError:
         parser.error(f"--policy {args.policy}: not default, scripted, hold, dipcom, compact or a "
                      f"checkpoint directory (no shipped {scenario.task}_{args.policy} either)")
     except Exception as e:  # noqa: BLE001  (a mismatched or unreadable checkpoint)
         message = " ".join(str(e).split())
         parser.error(f"--policy {args.policy}: cannot run task {scenario.task!r}: {message}")
-    return policy
+    return policy, path
 
 
 def progress_with_rtf(bar, action_rate: float, every: int = 10):
@@ -171,18 +179,39 @@ def resolve_default_policy(policy: str, task: str) -> str:
     return "dipcom" if (SHIPPED_POLICIES_DIR / f"{task}_dipcom").is_dir() else "scripted"
 
 
-def make_action_source(policy: str, scenario, style: int, seed: int, faults=None, loaded=None):
-    """The action source of `policy`; `loaded` is the learned policy check_args loaded."""
-    from dipcom_drake.rollout import expert_action_source
+def run_scenario(args: argparse.Namespace, scenario, checkpoint):
+    """The scenario with the flags applied: the start randomized from the seed (not for hold),
+    --seed, --policy and --style as its driver (`checkpoint`: the learned policy's directory),
+    --faults as its faults, --no-safety. Raises ValueError for a bad --style or --faults."""
+    from dipcom_drake.policy_runner import checkpoint_name
+    from dipcom_drake.tasks import TASKS
 
-    if policy == "hold":
-        return None
-    if policy == "scripted":
-        return expert_action_source(scenario, style, seed)
-    from dipcom_drake.policy_runner import learned_action_source
+    task = TASKS[scenario.task]
+    seed = scenario.random_seed if args.seed is None else args.seed
+    style = scenario.driver.style if args.style is None else args.style
+    if args.policy == "scripted" and not 0 <= style < task.num_styles:
+        raise ValueError(f"--style {style} outside 0..{task.num_styles - 1}")
+    faults = None
+    if args.faults:
+        from dipcom_drake.faults import parse_faults
 
-    return learned_action_source(policy if loaded is None else loaded, scenario, faults=faults,
-                                 fault_seed=seed)
+        try:
+            faults = parse_faults(args.faults)
+        except ValueError as e:
+            raise ValueError(f"--faults: {e}") from None
+    if args.policy != "hold":
+        scenario = task.randomize(scenario, seed)
+    scenario.random_seed = seed
+    driver = scenario.driver
+    driver.kind = args.policy if args.policy in ("hold", "scripted") else "policy"
+    driver.style = style
+    if checkpoint is not None:
+        driver.checkpoint = checkpoint_name(checkpoint)
+    if faults is not None:
+        scenario.faults = faults
+    if args.no_safety:
+        scenario.safety.enabled = False
+    return scenario
 
 
 def main(argv=None) -> int:
@@ -193,49 +222,32 @@ def main(argv=None) -> int:
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    from dipcom_drake.tasks import TASKS
-
-    task = TASKS[scenario.task]
     args.policy = resolve_default_policy(args.policy, scenario.task)
-    loaded = check_args(parser, args, scenario)
+    loaded, checkpoint = check_args(parser, args, scenario)
     print(f"policy: {args.policy}", file=sys.stderr)
-    seed = scenario.random_seed if args.seed is None else args.seed
-    if args.policy == "scripted" and not 0 <= args.style < task.num_styles:
-        print(f"error: --style {args.style} outside 0..{task.num_styles - 1}", file=sys.stderr)
+    try:
+        scenario = run_scenario(args, scenario, checkpoint)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
         return 2
-    if args.policy != "hold":
-        scenario = task.randomize(scenario, seed)
-    learned = args.policy not in ("hold", "scripted")
-    faults = None
-    if args.faults:
-        from dipcom_drake.faults import apply_sensor_faults, parse_faults
+    from dipcom_drake.rollout import needs_frame_hold
 
-        try:
-            faults = parse_faults(args.faults)
-        except ValueError as e:
-            print(f"error: --faults: {e}", file=sys.stderr)
-            return 2
-        scenario = apply_sensor_faults(scenario, faults)
-    safety = None
-    if learned and not args.no_safety:
-        from dipcom_drake.systems.safety import safety_config_for
-
-        safety = safety_config_for(scenario)
-    scenario.random_seed = seed
-
-    from dipcom_drake.rollout import needs_frame_hold, run_episode, summary
-
+    frame_hold = needs_frame_hold(loaded is not None, args.video is not None)
     if args.graphviz is not None:  # the cell that the run would simulate (run_episode's build)
         from dipcom_drake.cell import build_cell
 
-        cell = build_cell(scenario, cameras=not args.no_cameras,
-                          action_source=make_action_source(args.policy, scenario, args.style,
-                                                           seed, faults, loaded),
-                          safety=safety,
-                          frame_hold=needs_frame_hold(learned, args.video is not None))
+        cell = build_cell(scenario, cameras=not args.no_cameras, frame_hold=frame_hold,
+                          policy=loaded)
         write_graphviz(cell.diagram, args.graphviz)
         print(f"wrote {args.graphviz}")
         return 0
+    log = simulate_run(args, scenario, loaded, frame_hold)
+    return write_outputs(args, log)
+
+
+def simulate_run(args: argparse.Namespace, scenario, policy, frame_hold: bool):
+    """Runs the episode (Meshcat and its recording, a progress bar); returns its log."""
+    from dipcom_drake.rollout import run_episode
 
     meshcat = None
     if not args.no_meshcat or args.record_html is not None:
@@ -253,19 +265,30 @@ def main(argv=None) -> int:
     duration = args.duration if args.duration is not None else scenario.task_config.episode_duration
     bar = tqdm(total=int(round(duration * scenario.controller.action_rate)), unit="step",
                desc=f"{scenario.task} {args.policy}", file=sys.stderr, leave=False) if tqdm else None
-    log = run_episode(scenario, make_action_source(args.policy, scenario, args.style, seed, faults,
-                                                   loaded),
-                      duration=duration, cameras=not args.no_cameras,
+    log = run_episode(scenario, duration=duration, cameras=not args.no_cameras,
                       record_images=args.video is not None, meshcat=meshcat,
                       progress=progress_with_rtf(bar, scenario.controller.action_rate)
                       if bar else None,
-                      style=args.style, seed=seed, policy_name=args.policy, safety=safety,
-                      frame_hold=needs_frame_hold(learned, args.video is not None))
+                      policy_name=args.policy, frame_hold=frame_hold, policy=policy)
     if bar:
         bar.close()
+    if meshcat is not None and args.record_html is not None:
+        save_recording(meshcat, args.record_html)
+        print(f"wrote {args.record_html}")
+    return log
+
+
+def write_outputs(args: argparse.Namespace, log) -> int:
+    """Prints the summary and writes --json (with the resolved scenario), --log and --video."""
+    from dipcom_drake.recording import plain_scenario
+    from dipcom_drake.rollout import summary
+    from dipcom_drake.scenario import scenario_to_yaml
+
+    scenario = log.scenario
     result = summary(log)
     print(format_summary(result))
     if args.json is not None:
+        result["scenario"] = scenario_to_yaml(plain_scenario(scenario))
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2, default=float))
     if args.log is not None:
@@ -282,9 +305,6 @@ def main(argv=None) -> int:
             return 2
         write_video(log.obs[key], args.video, scenario.controller.action_rate)
         print(f"wrote {args.video}")
-    if meshcat is not None and args.record_html is not None:
-        save_recording(meshcat, args.record_html)
-        print(f"wrote {args.record_html}")
     return 0
 
 

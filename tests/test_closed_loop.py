@@ -360,7 +360,6 @@ def _tiny_trained_policy(scenario, tmp_path, name, **overrides):
 
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_tiny_trained_policy_runs_one_second_closed_loop(task, tmp_path):
-    from dipcom_drake.policy_runner import learned_action_source
     from dipcom_drake.rollout import run_episode
 
     scenario = load_scenario(task)
@@ -371,7 +370,8 @@ def test_tiny_trained_policy_runs_one_second_closed_loop(task, tmp_path):
     policy = _tiny_trained_policy(scenario, tmp_path, "dipcom" if task != "eraser" else "compact",
                                   **overrides)
     # Both camera paths: frame holds at the camera rate, and on-demand rendering (evaluate's).
-    log = run_episode(scenario, learned_action_source(policy, scenario), duration=1.0,
+    scenario.driver.kind = "policy"
+    log = run_episode(scenario, duration=1.0, policy=policy,
                       cameras=True, record_images=False, policy_name="tiny",
                       frame_hold=task in ("eraser", "peg_cuboid"))
     assert len(log.times) == 30

@@ -49,6 +49,7 @@ def test_collect_and_resume_styles_seeds_attrs(resumed):
             assert attrs.metrics["success"] == 0.0 and "max_insertion_depth_mm" in attrs.metrics
             scenario = load_scenario_text(attrs.scenario_yaml)
             assert scenario.random_seed == 5 + k
+            assert (scenario.driver.kind, scenario.driver.style) == ("scripted", k % 3)
             starts.append(scenario.arm("r1").initial_tcp_position)
             episode = reader.load_episode(k)
             assert reader.episode_length(k) == 30

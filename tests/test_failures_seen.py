@@ -113,13 +113,11 @@ def test_an_eraser_page_without_marks_is_refused_and_never_a_success():
 def test_chunks_the_temporal_ensemble_drops_are_counted_in_the_controller_events():
     """The shipped peg DIPCOM with every chunk broken to NaN (faults nan=1): the ensemble drops
     each one (the arms hold), and the summary counts them."""
-    from dipcom_drake.faults import parse_faults
-    from dipcom_drake.policy_runner import learned_action_source
     from dipcom_drake.rollout import needs_frame_hold, run_episode, summary
 
-    scenario = load_scenario("peg")
-    source = learned_action_source(_peg_checkpoint(), scenario, faults=parse_faults("nan=1"))
-    log = run_episode(scenario, source, duration=0.5, record_images=False,
+    scenario = load_scenario("peg", overrides=f"driver: {{kind: policy, checkpoint: "
+                                              f"{_peg_checkpoint()}}}\nfaults: {{nan_chunks: 1}}")
+    log = run_episode(scenario, duration=0.5, record_images=False,
                       frame_hold=needs_frame_hold(True, False))
     events = summary(log)["controller_events"]
     ensemble = log.cell.systems["temporal_ensemble"]

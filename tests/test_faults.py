@@ -1,7 +1,6 @@
 """Fault injection: each fault does what it says; broken policies never reach the plant."""
 
 import dataclasses
-import inspect
 
 import numpy as np
 import pytest
@@ -12,16 +11,17 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from pydrake.systems.sensors import ImageRgba8U
 
-from dipcom_drake.cell import initial_action
+from dipcom_drake.cell import build_cell, initial_action
 from dipcom_drake.faults import (
-    FAULT_KEYS, CameraFaults, ChunkJitter, FaultConfig, FaultyPolicy, apply_policy_faults,
-    apply_sensor_faults, garbage_chunk, parse_faults, policy_run_options,
+    FAULT_KEYS, FaultConfig, FaultyPolicy, apply_sensor_faults, garbage_chunk, parse_faults,
 )
 from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform, solve_ik
 from dipcom_drake.layout import r6_to_matrix
 from dipcom_drake.policies.config import Horizons
 from dipcom_drake.scenario import load_scenario
 from dipcom_drake.systems.action_interpolator import ActionInterpolator
+from dipcom_drake.systems.camera_faults import CameraFaults
+from dipcom_drake.systems.chunk_jitter import ChunkJitter
 from dipcom_drake.systems.impedance_controller import CartesianImpedanceController
 from dipcom_drake.systems.policy_system import PolicySystem
 from dipcom_drake.systems.safety import EVENT_NAMES, SafetyLayer, safety_config_for
@@ -102,16 +102,18 @@ def test_sensor_noise_adds_in_quadrature_to_the_scenarios_own():
     assert scenario.wrench_sensor.force_noise_std == 3.0
 
 
-def test_policy_run_options_add_the_delay():
-    from dipcom_drake.policy_runner import PolicyRunOptions
-
-    base = PolicyRunOptions(delay=0.01, replan_steps=4)
-    options = policy_run_options(FaultConfig(delay=0.033), base)
-    assert options.delay == pytest.approx(0.043) and options.replan_steps == 4
-    assert base.delay == 0.01
-    policy, opts = apply_policy_faults("p", None, FaultConfig(delay=0.02))
-    assert policy == "p" and opts.delay == 0.02  # no chunk faults: the policy is not wrapped
-    assert apply_policy_faults("p", base, None) == ("p", base)
+def test_the_fault_delay_adds_to_the_drivers_delay():
+    scenario = load_scenario("grinding")
+    a0 = initial_action(scenario)
+    scenario.driver.kind, scenario.driver.delay = "policy", 0.01
+    scenario.faults = FaultConfig(delay=0.033)
+    policy = _DriftPolicy(a0, Tp=8, Ta=2)
+    policy.spec = type("Spec", (), {"arms": ("r1",), "cameras": (), "action_dim": 16})()
+    cell = build_cell(scenario, cameras=False, policy=policy)
+    assert cell.systems["driver"].delay_steps == 2  # ceil(0.043 s / (1 / 30 s))
+    assert cell.scenario.driver.delay == 0.01 and cell.scenario.faults.delay == 0.033
+    assert "chunk_jitter" not in cell.systems  # no chunk faults: nothing else inserted
+    assert not isinstance(cell.systems["driver"].policy, FaultyPolicy)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -391,69 +393,44 @@ def test_garbage_policy_through_safety_never_commands_out_of_bounds():
     assert events["workspace_clamped"] > 0 and events["stiffness_clamped"] > 0
 
 
-def _cell_has_safety() -> bool:
-    from dipcom_drake.cell import build_cell
-    return "safety" in inspect.signature(build_cell).parameters
-
-
-@pytest.mark.skipif(not _cell_has_safety(), reason="build_cell has no safety argument yet")
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_garbage_policy_in_the_cell_stays_safe_for_half_a_second():
-    from dipcom_drake.policy_runner import learned_action_source
     from dipcom_drake.rollout import run_episode
 
     scenario = load_scenario("grinding")
     a0 = initial_action(scenario)
     drift = _DriftPolicy(a0, Tp=8, Ta=2)
     drift.spec = type("Spec", (), {"arms": ("r1",), "cameras": (), "action_dim": 16})()
-    policy = FaultyPolicy(drift, FaultConfig(nan_chunks=0.3, garbage_chunks=0.5), seed=2)
-    log = run_episode(scenario, learned_action_source(policy, scenario), duration=0.5,
-                      cameras=False, safety=safety_config_for(scenario))
-    assert policy.counts["garbage"] > 0
+    scenario.driver.kind = "policy"  # the safety layer's default: on for a learned driver
+    scenario.random_seed = 2
+    scenario.faults = FaultConfig(nan_chunks=0.3, garbage_chunks=0.5)
+    log = run_episode(scenario, duration=0.5, cameras=False, policy=drift)
+    policy = log.cell.systems["driver"].policy
+    assert isinstance(policy, FaultyPolicy) and policy.counts["garbage"] > 0
+    assert log.scenario.safety.enabled is True
     for arm in scenario.active_arms:
         assert np.isfinite(log.obs[f"{arm}.pose"]).all()
     assert log.events["safety.workspace_clamped"] > 0
 
 
-class _FakeStation(LeafSystem):
-    """Constant measurements and a camera image under the station's port names."""
-
-    def __init__(self, arms, cameras, a0):
-        super().__init__()
-        for i, arm in enumerate(arms):
-            for name, value in (("pose_measured", a0[16 * i:16 * i + 9]),
-                                ("wrench_measured", np.zeros(6)),
-                                ("gripper_width_measured", [0.02])):
-                self.DeclareVectorOutputPort(
-                    f"{arm}.{name}", len(value),
-                    lambda context, out, v=np.asarray(value, float): out.SetFromVector(v))
-        for cam in cameras:
-            self.DeclareAbstractOutputPort(
-                f"{cam}.rgb_image", lambda: AbstractValue.Make(ImageRgba8U(8, 8)),
-                lambda context, out: out.set_value(_image(int(context.get_time() * 30) % 256)))
-
-
 @pytest.mark.parametrize("text", ["none", "drop=0.5,jitter=0.1"])
-def test_connect_policy_inserts_the_fault_systems_it_needs(text):
-    from dipcom_drake.faults import connect_policy
-
+def test_build_cell_inserts_the_fault_systems_the_scenario_asks_for(text):
     scenario = load_scenario("grinding")
     camera = scenario.cameras[0].name
     a0 = initial_action(scenario)
-    faults = None if text == "none" else parse_faults(text)
-    builder = DiagramBuilder()
-    station = builder.AddSystem(_FakeStation(scenario.active_arms, [camera], a0))
+    scenario.driver.kind = "policy"
+    scenario.faults = parse_faults(text)
     policy = _DriftPolicy(a0, Tp=8, Ta=2)
-    system = builder.AddSystem(PolicySystem(policy, scenario.active_arms, [camera],
-                                            ACTION_PERIOD, 2, 2))
-    ensemble = builder.AddSystem(TemporalEnsemble(len(a0), ACTION_PERIOD, a0))
-    added = connect_policy(builder, station, system, ensemble, faults, scenario, seed=0)
-    expected = set() if faults is None else {f"{camera}.camera_faults", "chunk_jitter"}
-    assert set(added) == expected
-    simulator = Simulator(builder.Build())
+    policy.spec = type("Spec", (), {"arms": ("r1",), "cameras": (camera,), "action_dim": 16})()
+    cell = build_cell(scenario, cameras=True, policy=policy)
+    fault_systems = {name for name in cell.systems
+                     if name.endswith("camera_faults") or name == "chunk_jitter"}
+    expected = set() if text == "none" else {f"{camera}.camera_faults", "chunk_jitter"}
+    assert fault_systems == expected
+    simulator = Simulator(cell.diagram)
     simulator.AdvanceTo(0.5)
     assert policy.calls == 8  # queried every 2 action steps: the chain is connected
-    if faults is not None:
-        cam_context = added[f"{camera}.camera_faults"].GetMyContextFromRoot(
-            simulator.get_context())
-        assert added[f"{camera}.camera_faults"].faulty_output.Eval(cam_context)[0] > 0
+    if text != "none":
+        system = cell.systems[f"{camera}.camera_faults"]
+        context = system.GetMyContextFromRoot(simulator.get_context())
+        assert system.faulty_output.Eval(context)[0] > 0

@@ -1,6 +1,5 @@
 """The safety layer alone (FixValue + Simulator): every bound holds for any input."""
 
-import inspect
 import math
 
 import numpy as np
@@ -323,18 +322,39 @@ def test_config_validation():
     assert isinstance(cfg.workspace["r1"], WorkspaceBox)
 
 
-def _cell_has_safety() -> bool:
-    from dipcom_drake.cell import build_cell
-    return "safety" in inspect.signature(build_cell).parameters
+def test_the_scenarios_safety_settings_reach_the_layer_config():
+    scenario = load_scenario("peg", overrides="safety: {max_contact_force: 40.0, "
+                                              "backoff_duration: 0.1, joint_limit_margin: 0.2}")
+    cfg = safety_config_for(scenario)
+    assert (cfg.max_contact_force, cfg.backoff_duration, cfg.joint_limit_margin) == (40.0, 0.1, 0.2)
+    # The defaults are the layer's own defaults.
+    default, plain = safety_config_for(load_scenario("peg")), SafetyConfig()
+    for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
+                 "max_contact_force", "backoff_duration"):
+        assert getattr(default, name) == getattr(plain, name), name
 
 
-@pytest.mark.skipif(not _cell_has_safety(), reason="build_cell has no safety argument yet")
+@pytest.mark.parametrize("kind, enabled, expected", [
+    ("hold", None, False), ("scripted", None, False), ("policy", None, True),
+    ("scripted", True, True), ("policy", False, False)])
+def test_the_safety_layer_runs_when_the_scenario_says(kind, enabled, expected):
+    scenario = load_scenario("peg")
+    scenario.driver.kind, scenario.driver.checkpoint = kind, "dipcom"
+    scenario.safety.enabled = enabled
+    assert scenario.safety_enabled is expected
+
+
 def test_scripted_peg_through_the_safety_layer_is_undisturbed():
-    from dipcom_drake.rollout import expert_action_source, run_episode
+    from dipcom_drake.cell import build_cell
+    from dipcom_drake.rollout import run_episode
 
     scenario = load_scenario("peg")
-    log = run_episode(scenario, expert_action_source(scenario, 0, 0), duration=1.0,
-                      cameras=False, safety=safety_config_for(scenario))
+    scenario.random_seed = 0
+    scenario.driver.kind = "scripted"
+    scenario.safety.enabled = True
+    log = run_episode(scenario, duration=1.0, cameras=False)
+    assert "safety_layer" in build_cell(scenario, cameras=False).systems
+    assert log.scenario.safety.enabled is True
     safety = {k: v for k, v in log.events.items() if k.startswith("safety.")}
     assert len(safety) == len(EVENT_NAMES)
     assert all(v == 0 for v in safety.values()), safety

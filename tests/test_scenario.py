@@ -133,3 +133,54 @@ def test_target_twist_time_constant_out_of_range_is_refused(tmp_path, value):
     path.write_text(text)
     with pytest.raises(ScenarioError, match=r"bad\.yaml.*target_twist_time_constant"):
         load_scenario(path)
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_a_task_scenario_holds_its_arms_without_safety_or_faults_by_default(task):
+    """The driver, safety and faults sections default to what build_cell did without them."""
+    scenario = load_scenario(task)
+    assert scenario.driver.kind == "hold" and scenario.safety.enabled is None
+    assert not scenario.safety_enabled and not scenario.faults.active
+
+
+@pytest.mark.parametrize("override, message", [
+    ("driver: {kind: learned}", "driver.kind 'learned' is not one of hold, scripted, policy"),
+    ("driver: {kind: policy}", "driver.checkpoint is empty"),
+    ("driver: {ensemble: steps}", "driver.ensemble 'steps' is not one of step, chunk"),
+    ("driver: {replan_steps: 0}", "driver.replan_steps must be >= 1"),
+    ("safety: {enabled: 1}", "safety.enabled must be bool"),
+    ("safety: {max_contact_force: -1}", "safety.max_contact_force must be > 0"),
+    ("faults: {nan_chunks: 2}", "faults: fault nan_chunks is a probability"),
+    ("faults: {nan: 0.1}", "unknown key 'faults.nan'"),
+])
+def test_bad_driver_safety_and_fault_sections_name_the_key(override, message):
+    with pytest.raises(ScenarioError, match="peg.yaml") as e:
+        load_scenario("peg", overrides=override)
+    assert message in str(e.value)
+
+
+def test_a_resolved_run_scenario_round_trips_and_names_what_ran():
+    import math
+
+    scenario = load_scenario("peg", overrides="driver: {kind: policy, checkpoint: dipcom, "
+                                              "ensemble: chunk}\nfaults: {freeze_at: 1.5}\n"
+                                              "safety: {enabled: false}")
+    assert scenario.driver.ensemble == "chunk" and scenario.driver.ensemble_k is None
+    assert scenario.faults.freeze_duration == math.inf and not scenario.safety_enabled
+    assert load_scenario_text(scenario_to_yaml(scenario)) == scenario
+
+
+def test_simulate_json_holds_the_resolved_scenario(tmp_path):
+    from dipcom_drake import simulate
+
+    out = tmp_path / "run.json"
+    assert simulate.main(["--task", "peg", "--policy", "scripted", "--style", "1", "--seed", "4",
+                          "--duration", "0.1", "--no-meshcat", "--no-cameras", "--faults",
+                          "noise=2", "--json", str(out)]) == 0
+    import json
+
+    ran = load_scenario_text(json.loads(out.read_text())["scenario"])
+    assert (ran.driver.kind, ran.driver.style, ran.random_seed) == ("scripted", 1, 4)
+    assert ran.faults.wrench_noise == 2.0 and ran.safety.enabled is False
+    # The scenario keeps the configured sensor; the fault's noise is the faults section's.
+    assert ran.wrench_sensor == load_scenario("peg").wrench_sensor

@@ -4,7 +4,8 @@ cameras see the task state change."""
 import numpy as np
 import pytest
 
-from dipcom_drake.rollout import expert_action_source, run_episode
+from dipcom_drake.cell import expert_action_source
+from dipcom_drake.rollout import run_episode
 from dipcom_drake.scenario import load_scenario
 from dipcom_drake.tasks import TASKS
 

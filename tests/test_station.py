@@ -75,7 +75,7 @@ def test_cameras_render_configured_size_and_not_blank():
 
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_every_task_diagram_builds_with_its_demonstrator_and_draws(task):
-    from dipcom_drake.rollout import expert_action_source
+    from dipcom_drake.cell import expert_action_source
 
     scenario = load_scenario(task)
     cell = build_cell(scenario, cameras=True,

@@ -92,6 +92,16 @@ class PolicySystem(LeafSystem):
         self.chunk_output = self.DeclareStateOutputPort("chunk", self._chunk_index)
         self.latency_output = self.DeclareStateOutputPort("latency", self._latency_index)
 
+    @property
+    def policy(self):
+        """The policy it queries (a FaultyPolicy where the scenario breaks chunks)."""
+        return self._policy
+
+    @property
+    def delay_steps(self) -> int:
+        """Action steps between a chunk's observation and its release (the modelled delay)."""
+        return self._delay_steps
+
     def needs_images(self, step: int) -> bool:
         """Whether the frame of action step `step` will be in the history of a query: the query
         at step n reads the frames of steps n - To + 1 .. n, so other steps skip the cameras

@@ -9,10 +9,10 @@ of every active arm) and the Cartesian impedance controllers:
    station: <arm>.state_estimated, <arm>.pose_measured, <arm>.wrench_measured
 ```
 
-``safety_config_for(scenario)`` gives the task's :class:`SafetyConfig` (workspace boxes from
-the task's ``Task.workspace`` placed in the scenario's geometry, stiffness bounds from its
-controller); ``add_safety_layer`` adds the layer to a builder and connects its measured inputs
-to the station.
+``safety_config_for(scenario)`` gives the layer's :class:`SafetyConfig` (the scenario's
+``safety`` settings, workspace boxes from the task's ``Task.workspace`` placed in the
+scenario's geometry, stiffness bounds from its controller); ``add_safety_layer`` adds the layer
+to a builder and connects its measured inputs to the station.
 """
 
 from __future__ import annotations
@@ -86,7 +86,8 @@ class SafetyConfig:
     workspace: dict[str, WorkspaceBox] = field(default_factory=dict)
     # Largest target tcp speed [m/s]: the target position moves at most this far per period.
     # (Twice the scripted demonstrators' largest move: the grinding expert puts its target back
-    # onto the pestle, up to 8 cm, within one 30 Hz action step before lifting.)
+    # onto the pestle, up to 8 cm, within one 30 Hz action step before lifting. This default and
+    # those of the joint margin, contact force and back-off duration are scenario.SafetySettings'.)
     max_target_speed: float = 4.0
     # Largest target angular speed [rad/s]: the target rotation turns at most this per period.
     max_target_angular_speed: float = 3.0
@@ -188,10 +189,14 @@ def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
 
 
 def safety_config_for(scenario, **overrides) -> SafetyConfig:
-    """The SafetyConfig of a scenario: its task's workspace boxes and its controller's stiffness
-    bounds and period; ``overrides`` replace fields (e.g. ``max_contact_force=40.0``)."""
+    """The SafetyConfig of a scenario: its ``safety`` settings (speeds, joint margin, contact
+    force limit and back-off), its task's workspace boxes, and its controller's stiffness bounds
+    and period; ``overrides`` replace fields (e.g. ``max_contact_force=40.0``)."""
     c = scenario.controller
-    fields = dict(workspace=workspace_boxes_for(scenario), period=c.period,
+    settings = {name: getattr(scenario.safety, name)
+                for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
+                             "max_contact_force", "backoff_duration")}
+    fields = dict(workspace=workspace_boxes_for(scenario), period=c.period, **settings,
                   min_translational_stiffness=c.min_translational_stiffness,
                   max_translational_stiffness=c.max_translational_stiffness,
                   min_rotational_stiffness=c.min_rotational_stiffness,
