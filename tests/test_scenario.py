@@ -184,3 +184,30 @@ def test_simulate_json_holds_the_resolved_scenario(tmp_path):
     assert ran.faults.wrench_noise == 2.0 and ran.safety.enabled is False
     # The scenario keeps the configured sensor; the fault's noise is the faults section's.
     assert ran.wrench_sensor == load_scenario("peg").wrench_sensor
+
+
+@pytest.mark.parametrize("argv", [
+    ["--task", "grinding", "--policy", "scripted", "--style", "2", "--seed", "3"],
+    ["--task", "peg", "--policy", "dipcom", "--faults", "nan=0.5,noise=2,jitter=0.05"],
+])
+def test_the_saved_scenario_reruns_the_same_run(argv, tmp_path):
+    """What simulate saves is enough to run it again: the same metrics, forces and events."""
+    import json
+
+    import dipcom_drake.policies  # noqa: F401  (torch before any rendering: importing
+    # torchvision after a VTK camera render in the same process crashes it)
+    from dipcom_drake import simulate
+    from dipcom_drake.policy_runner import SHIPPED_POLICIES_DIR
+    from dipcom_drake.rollout import needs_frame_hold, run_episode, summary
+
+    if "dipcom" in argv and not (SHIPPED_POLICIES_DIR / "peg_dipcom").is_dir():
+        pytest.skip("no shipped peg DIPCOM checkpoint")
+    out = tmp_path / "run.json"
+    assert simulate.main(argv + ["--duration", "0.4", "--no-meshcat", "--json", str(out)]) == 0
+    first = json.loads(out.read_text())
+    scenario = load_scenario_text(first["scenario"])
+    learned = scenario.driver.kind == "policy"
+    again = summary(run_episode(scenario, duration=0.4, record_images=False,
+                                frame_hold=needs_frame_hold(learned, False)))
+    for key in ("metrics", "force", "controller_events"):
+        assert json.loads(json.dumps(again[key], default=float)) == first[key], key
