@@ -96,7 +96,7 @@ def test_replay_reproduces_a_collected_episode(resumed, tmp_path):
     recorded, replayed = report["recorded"]["metrics"], report["replayed"]["metrics"]
     assert replayed["success"] == recorded["success"]
     assert replayed["max_insertion_depth_mm"] == pytest.approx(
-        recorded["max_insertion_depth_mm"], abs=1.0)
+        recorded["max_insertion_depth_mm"], abs=1.0, nan_ok=True)
 
 
 def test_killed_collect_keeps_finished_episodes_and_resumes(tmp_path):

@@ -50,3 +50,14 @@ def test_short_scripted_insertion_makes_progress(task):
     assert depth[0] < -0.02  # starts above the opening
     assert depth.max() > 0.3 * DEPTH  # the peg went in
     assert log.events["rejected_target"] == 0
+
+
+def test_max_depth_is_nan_when_the_tip_was_never_over_the_bore():
+    t, depth, width = _signals(DEPTH)
+    far = np.full_like(t, 0.03)
+    assert np.isnan(insertion_success(t, depth, width, PEG, lateral=far)["max_insertion_depth_mm"])
+    above = np.full_like(t, -0.04)  # over the bore, 4 cm above the entrance: measured
+    got = insertion_success(t, above, width, PEG, lateral=np.zeros_like(t))
+    assert got["max_insertion_depth_mm"] == pytest.approx(-40.0)
+    assert insertion_success(t, depth, width, PEG)["max_insertion_depth_mm"] == \
+        pytest.approx(1000 * DEPTH)

@@ -89,7 +89,11 @@ def add_systems(builder, cell) -> dict:
 def insertion_success(times, depth, r1_width, peg_width, lateral=None) -> dict:
     """The paper's success from logged signals: inserted (>= 90 % of the depth, not below the
     floor, within the bore), released, and still inserted 1 s after the release (and at the
-    end). `lateral` is the tip's distance from the hole axis [m] (None: not checked)."""
+    end). `lateral` is the tip's distance from the hole axis [m] (None: not checked).
+
+    ``max_insertion_depth_mm`` is the deepest the tip went while within the bore's clearance of
+    the hole axis (negative: still above the entrance), NaN when the tip never was: a depth that
+    was never measured, not a number to average."""
     times, depth, r1_width = map(np.asarray, (times, depth, r1_width))
     lateral = np.zeros_like(depth) if lateral is None else np.asarray(lateral)
     inserted = ((depth >= SUCCESS_DEPTH_FRACTION * HOLE_DEPTH)
@@ -104,7 +108,8 @@ def insertion_success(times, depth, r1_width, peg_width, lateral=None) -> dict:
     in_hole = np.where(lateral <= LATERAL_TOLERANCE, np.minimum(depth, HOLE_DEPTH), -np.inf)
     return {
         "success": float(held),
-        "max_insertion_depth_mm": float(1000 * max(in_hole.max(), -1.0)),
+        "max_insertion_depth_mm": (float(1000 * in_hole.max()) if np.isfinite(in_hole).any()
+                                   else float("nan")),
         "final_insertion_depth_mm": float(1000 * depth[-1]),
         "final_lateral_error_mm": float(1000 * lateral[-1]),
         "released": float(release_time is not None),
