@@ -66,6 +66,10 @@ from dipcom_drake.engine import (
     EngineError, EngineOptions, add_engine_arguments, engine_session, run_jobs,
 )
 from dipcom_drake.media import save_recording, start_recording, write_video
+from dipcom_drake.results import (
+    aggregate, combined_markdown, path_stats, path_summary, paper_table, task_markdown,
+    write_csv, write_force_profiles, write_paths,
+)
 from dipcom_drake.scenario import (
     TASK_NAMES, Scenario, ScenarioError, load_scenario, scenario_to_yaml,
 )
@@ -288,94 +292,11 @@ def run_rollout(job: RolloutJob) -> dict:
     }
 
 
-def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict:
-    """Per-rollout tool-path numbers of the first arm (dipcom_drake.paths) for a task's
-    ``Task.path_stats`` rule: "circles", the circle radius while pressed [mm] and the lifts;
-    "lifts", the lifts; None, nothing."""
-    from dipcom_drake.paths import circle_radius, count_lifts
-
-    if rule is None or "r1" not in paths or "r1.contact_normal_force" not in forces:
-        return {}
-    path = np.asarray(paths["r1"], float)
-    in_contact = np.asarray(forces["r1.contact_normal_force"]) > 0.5
-    out = {"lifts": count_lifts(in_contact, path[:, 2], rate)}
-    if rule == "circles":
-        radius = circle_radius(path[:, :2], window=int(round(rate)), mask=in_contact)
-        out["circle_radius_mm"] = None if radius is None else 1000.0 * radius
-    return out
-
-
-def path_summary(records: list[dict]) -> dict:
-    """Across one policy's rollouts: the spread of each arm's tcp path [mm] (mean pairwise
-    distance at equal fractions of the duration) and the mean of the per-rollout numbers."""
-    from dipcom_drake.paths import path_spread
-
-    arms = sorted({arm for r in records for arm in r.get("paths", {})})
-    out = {"spread_mm": {}}
-    for arm in arms:
-        spread = path_spread([r["paths"][arm] for r in records if arm in r.get("paths", {})])
-        out["spread_mm"][arm] = None if spread is None else 1000.0 * spread
-    keys = sorted({k for r in records for k in r.get("path_stats", {})})
-    for key in keys:
-        values = [r["path_stats"][key] for r in records if r["path_stats"].get(key) is not None]
-        out[key] = float(np.mean(values)) if values else None
-    return out
-
-
 def describe_job(job: RolloutJob) -> str:
     return f"rollout {job.index} of {job.policy.label} (seed {job.seed})"
 
 
-# Aggregation ------------------------------------------------------------------------------------
-
-def _stats(values) -> dict:
-    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
-    if v.size == 0:
-        return {"mean": None, "sd": None, "min": None, "max": None, "n": 0}
-    return {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else 0.0,
-            "min": float(v.min()), "max": float(v.max()), "n": int(v.size)}
-
-
-def aggregate(records: list[dict]) -> dict:
-    """Summary of one policy's rollouts. SD is the sample standard deviation (ddof 1)."""
-    names = sorted({k for r in records for k in r["metrics"]})
-    metrics = {k: _stats([r["metrics"].get(k) for r in records]) for k in names}
-    success = metrics.get("success", {}).get("mean")
-    force_keys = sorted({k for r in records for k in r["force"]})
-    force = {}
-    for key in force_keys:
-        per = [r["force"][key] for r in records if key in r["force"]]
-        touching = [p["mean_in_contact_N"] for p in per if p["fraction_in_contact"] > 0]
-        force[key] = {
-            "mean_in_contact_N": float(np.mean(touching)) if touching else 0.0,
-            "max_N": float(max(p["max_N"] for p in per)),
-            "fraction_in_contact": float(np.mean([p["fraction_in_contact"] for p in per])),
-        }
-    events = {}
-    for r in records:
-        for name, count in r["controller_events"].items():
-            events[name] = events.get(name, 0) + int(count)
-    with_events = sum(any(c > 0 for c in r["controller_events"].values()) for r in records)
-    latencies = np.concatenate([np.asarray(r["policy_latency_s"], float) for r in records]) \
-        if records else np.zeros(0)
-    sim = sum(r["sim_time_s"] for r in records)
-    wall = sum(r["wall_time_s"] for r in records)
-    return {
-        "rollouts": len(records),
-        "metrics": metrics,
-        "success_rate_percent": None if success is None else 100.0 * success,
-        "force": force,
-        "controller_events": events,
-        "rollouts_with_controller_events": int(with_events),
-        "median_policy_latency_ms": float(1e3 * np.median(latencies)) if latencies.size else None,
-        "max_policy_latency_ms": float(1e3 * latencies.max()) if latencies.size else None,
-        "policy_queries": int(latencies.size),
-        "sim_time_s": sim, "wall_time_s": wall,
-        "real_time_factor": sim / wall if wall > 0 else None,
-    }
-
-
-# Reports ----------------------------------------------------------------------------------------
+# The machine ------------------------------------------------------------------------------------
 
 def machine_info() -> dict:
     from importlib import metadata
@@ -405,221 +326,6 @@ def machine_info() -> dict:
             "cpu_count": os.cpu_count(), "memory_gib": memory_gib, "gpu": gpu,
             "load_average_at_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
             "versions": versions}
-
-
-def _pct(value, digits: int = 2) -> str:
-    return "–" if value is None else f"{value:.{digits}f}%"
-
-
-def _mean_sd(stats: dict | None) -> str:
-    if not stats or stats.get("mean") is None:
-        return "–"
-    return f"{stats['mean']:.2f}% ({stats['sd']:.2f}%)"
-
-
-def _md_table(header: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
-def paper_table(task: str, policies: list[dict]) -> str:
-    """The paper's table of `task` (ours beside the paper's); `policies` are results.json's
-    policy entries in order."""
-    paper, table = _task(task).paper_results, _task(task).paper_table
-    rows = []
-    for p in policies:
-        ours, ref = p["summary"], paper.get(p["family"], {})
-        n = ours["rollouts"]
-        if table == "fine_powder":
-            m = ours["metrics"].get("percent_fine")
-            rows.append([p["display"], n, _pct(m and m["mean"]), _pct(m and m["sd"]),
-                         _pct(ref.get("mean")), _pct(ref.get("sd"))])
-        elif table == "erased":
-            paper_erased = _mean_sd(ref) if "mean" in ref else "–"
-            rows.append([p["display"], n, _mean_sd(ours["metrics"].get("percent_erased")),
-                         _pct(ours["success_rate_percent"], 1), paper_erased,
-                         _pct(ref.get("success"), 1)])
-        else:
-            rows.append([p["display"], n, _pct(ours["success_rate_percent"], 1),
-                         _pct(ref.get("success"), 1)])
-    if table == "fine_powder":
-        header = ["Method", "n", "fine powder, mean", "SD", "paper: mean", "paper: SD"]
-    elif table == "erased":
-        header = ["Method", "n", "erased, mean (SD)", "success rate", "paper: erased, mean (SD)",
-                  "paper: success rate"]
-    else:
-        header = ["Method", "n", "success rate", "paper: success rate"]
-    return _md_table(header, rows)
-
-
-def details_table(policies: list[dict]) -> str:
-    rows = []
-    for p in policies:
-        s = p["summary"]
-        force = s["force"].get("r1.contact_normal_force") or next(iter(s["force"].values()), None)
-        events = ", ".join(f"{k} {v}" for k, v in s["controller_events"].items() if v) or "none"
-        latency = s["median_policy_latency_ms"]
-        rows.append([
-            p["display"], s["rollouts"], _pct(s["success_rate_percent"], 1),
-            "–" if force is None else f"{force['mean_in_contact_N']:.2f}",
-            "–" if force is None else f"{force['max_N']:.2f}",
-            "–" if force is None else f"{100 * force['fraction_in_contact']:.0f}%",
-            f"{events} ({s['rollouts_with_controller_events']} rollouts)",
-            "–" if latency is None else f"{latency:.1f}",
-            "–" if s["real_time_factor"] is None else f"{s['real_time_factor']:.2f}"])
-    header = ["Policy", "n", "success", "mean normal force in contact [N]", "max [N]",
-              "time in contact", "controller/safety events", "median latency [ms]", "RTF"]
-    return _md_table(header, rows)
-
-
-def machine_line(machine: dict) -> str:
-    v = machine["versions"]
-    memory = f", {machine['memory_gib']:.0f} GiB" if machine.get("memory_gib") else ""
-    load = machine.get("load_average_at_start")
-    return (f"{machine['cpu']} ({machine['cpu_count']} cores{memory}), "
-            f"GPU: {machine['gpu'] or 'none'}, policies on {machine.get('policy_device') or 'cpu'}; "
-            f"{machine['platform']}; Python {v['python']}, "
-            f"Drake {v['drake']}, torch {v['torch']}, numpy {v['numpy']}"
-            + (f"; load average at start {load[0]:.2f}" if load else ""))
-
-
-def task_markdown(results: dict) -> str:
-    task = results["task"]
-    policies = list(results["policies"].values())
-    lines = [f"# Evaluation: {_task(task).title}", "",
-             f"{results['rollouts']} rollouts per policy, seeds {results['seed']}.."
-             f"{results['seed'] + results['rollouts'] - 1}, {results['duration_s']:g} s each; "
-             f"written {results['created']}.", "",
-             "## Results beside the paper's", "", paper_table(task, policies), "",
-             f"SD is the sample standard deviation over rollouts. {_task(task).paper_note}. "
-             "Our demonstrations are the scripted demonstrator (styles cycling 0, 1, 2), not "
-             "people.", "",
-             *fault_section(policies, results.get("primary_metric")),
-             "## Per policy", "", details_table(policies), "",
-             "Normal force: the contact force of the tool on the task surface (the task's "
-             "`r1.contact_normal_force`), mean over the steps in contact (> 0.5 N), averaged over "
-             "rollouts; max over all rollouts. Latency: wall time of one policy query (chunk). "
-             "RTF: simulated time / wall time, including policy inference.", ""]
-    files = results["files"]
-    if files.get("force_profile"):
-        lines += ["## Normal contact force", "",
-                  f"![normal contact force]({files['force_profile'][0]})", ""]
-    lines += path_section(policies, files)
-    extra = [f"- video of rollout 0, {label}: `{path}`" for label, path in files["videos"].items()]
-    if files.get("html"):
-        extra.append(f"- Meshcat recording: `{files['html']}` (open in a browser)")
-    extra += ["- every rollout: `results.csv`; all numbers: `results.json`; force series: "
-              "`forces.npz`; scenario: `scenario.yaml`"]
-    lines += ["## Files", ""] + extra + ["",
-              "## Machine and command", "", machine_line(results["machine"]), "",
-              "```", results["command"], "```", ""]
-    return "\n".join(lines)
-
-
-def path_section(policies: list[dict], files: dict) -> list[str]:
-    """The tool-path table: spread across rollouts per arm, circle radius and lifts."""
-    rows, stat_keys = [], []
-    for p in policies:
-        paths = p["summary"].get("paths") or {}
-        stat_keys = stat_keys or [k for k in ("circle_radius_mm", "lifts") if k in paths]
-    for p in policies:
-        paths = p["summary"].get("paths") or {}
-        spread = ", ".join(f"{arm} {'–' if v is None else f'{v:.1f}'}"
-                           for arm, v in paths.get("spread_mm", {}).items())
-        extra = ["–" if paths.get(k) is None else f"{paths[k]:.1f}" for k in stat_keys]
-        rows.append([p["display"], str(p["summary"]["rollouts"]), spread or "–", *extra])
-    if not rows:
-        return []
-    names = {"circle_radius_mm": "circle radius while pressed [mm]", "lifts": "lifts per rollout"}
-    lines = ["## Tool paths", "", _md_table(["Policy", "n", "path spread [mm]",
-                                              *[names[k] for k in stat_keys]], rows), "",
-             "Path spread: mean pairwise distance between the rollouts' tcp paths at equal "
-             "fractions of the episode (how much the paths vary). Circle radius: median distance "
-             "of the tcp from its own one-second moving centre while pressed. Lifts: contact "
-             "left for at least 0.5 s and 1 cm.", ""]
-    if files.get("paths"):
-        lines += [f"![tcp paths]({files['paths']})", ""]
-    return lines
-
-
-def fault_section(policies: list[dict], primary: str | None) -> list[str]:
-    table = fault_table(policies, primary) if primary else None
-    if table is None:
-        return []
-    return ["## Under faults", "", table, "",
-            "Same seeds clean and faulted. Fault specs: see `dipcom_drake.faults` (noise / bias: "
-            "wrench noise SD and bias [N]; drop: fraction of dropped camera frames; delay: "
-            "inference delay [s]).", ""]
-
-
-def combined_markdown(all_results: dict[str, dict], command: str, machine: dict) -> str:
-    lines = ["# Evaluation of every task", ""]
-    # The tasks whose table is a success rate share one, as the paper's insertion tasks do.
-    insertion = [t for t in TASK_NAMES if t in all_results and _task(t).paper_table == "success"]
-    for task, results in all_results.items():
-        if task in insertion:
-            continue
-        lines += [f"## {_task(task).title}", "",
-                  paper_table(task, list(results["policies"].values())), "",
-                  f"Details: [{task}/results.md]({task}/results.md)", ""]
-    if insertion:
-        families = []
-        for t in insertion:
-            for p in all_results[t]["policies"].values():
-                if p["label"] not in families:
-                    families.append(p["label"])
-        rows = []
-        for t in insertion:
-            entries = {p["label"]: p for p in all_results[t]["policies"].values()}
-            row = [_task(t).title]
-            for label in families:
-                p = entries.get(label)
-                if p is None:
-                    row += ["–", "–"]
-                    continue
-                ref = _task(t).paper_results.get(p["family"], {})
-                row += [_pct(p["summary"]["success_rate_percent"], 1), _pct(ref.get("success"), 1)]
-            rows.append(row)
-        header = ["Task"]
-        display = {p["label"]: p["display"] for t in insertion
-                   for p in all_results[t]["policies"].values()}
-        for label in families:
-            header += [display[label], "paper"]
-        lines += ["## Success rate for bimanual insertion tasks", "", _md_table(header, rows), "",
-                  "Details: " + ", ".join(f"[{t}/results.md]({t}/results.md)" for t in insertion),
-                  ""]
-    lines += ["SD is the sample standard deviation over rollouts; our demonstrations are the "
-              "scripted demonstrator.", "", "## Machine and command", "", machine_line(machine),
-              "", "```", command, "```", ""]
-    return "\n".join(lines)
-
-
-def write_csv(path: Path, task: str, records: list[dict]) -> None:
-    import csv
-
-    metric_names = sorted({k for r in records for k in r["metrics"]})
-    event_names = sorted({k for r in records for k in r["controller_events"]})
-    header = (["task", "policy", "rollout", "seed", "style"] + metric_names
-              + ["mean_force_in_contact_N", "max_force_N", "fraction_in_contact"]
-              + [f"events_{n}" for n in event_names]
-              + ["median_policy_latency_ms", "sim_time_s", "wall_time_s", "real_time_factor"])
-    with open(path, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(header)
-        for r in records:
-            force = r["force"].get("r1.contact_normal_force") or next(iter(r["force"].values()),
-                                                                      {})
-            latency = r["policy_latency_s"]
-            writer.writerow(
-                [task, r["policy"], r["rollout"], r["seed"], "" if r["style"] is None else r["style"]]
-                + [r["metrics"].get(k, "") for k in metric_names]
-                + [force.get("mean_in_contact_N", ""), force.get("max_N", ""),
-                   force.get("fraction_in_contact", "")]
-                + [r["controller_events"].get(n, "") for n in event_names]
-                + [f"{1e3 * np.median(latency):.3f}" if latency else "", f"{r['sim_time_s']:.3f}",
-                   f"{r['wall_time_s']:.3f}",
-                   "" if r["real_time_factor"] is None else f"{r['real_time_factor']:.3f}"])
 
 
 # One task ---------------------------------------------------------------------------------------
@@ -676,52 +382,9 @@ def with_fault_conditions(refs: list[PolicyRef], options: EvalOptions) -> list[P
     return rows
 
 
-def fault_table(policies: list[dict], primary: str) -> str | None:
-    """Each policy's primary metric and success rate clean and under each fault condition."""
-    by_base: dict[str, list[dict]] = {}
-    for p in policies:
-        by_base.setdefault(p["label"].split("@", 1)[0], []).append(p)
-    rows = []
-    for base, entries in by_base.items():
-        clean = next((p for p in entries if not p.get("faults")), None)
-        for p in entries:
-            if not p.get("faults"):
-                continue
-            s = p["summary"]
-            m = s["metrics"].get(primary, {}).get("mean")
-            rate = s["success_rate_percent"]
-            c_m = c_rate = None
-            if clean is not None:
-                c_m = clean["summary"]["metrics"].get(primary, {}).get("mean")
-                c_rate = clean["summary"]["success_rate_percent"]
-            d_rate = "–" if rate is None or c_rate is None else f"{rate - c_rate:+.1f}"
-            d_m = "–" if m is None or c_m is None else f"{m - c_m:+.3g}"
-            rows.append([clean["display"] if clean else base, f"`{p['faults']}`",
-                         "–" if c_m is None else f"{c_m:.3g}", "–" if m is None else f"{m:.3g}",
-                         d_m, _pct(c_rate, 1), _pct(rate, 1), d_rate])
-    if not rows:
-        return None
-    header = ["Policy", "faults", f"{primary} clean", f"{primary} faulted", "change",
-              "success clean", "success faulted", "change [points]"]
-    if primary == "success":  # the metric columns would repeat the success rate
-        header, rows = header[:2] + header[5:], [row[:2] + row[5:] for row in rows]
-    return _md_table(header, rows)
-
-
-def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
-                  command: str, machine: dict) -> dict:
-    """Runs every rollout of `refs` on `task`, writes the files under `out`, returns
-    results.json's content."""
-    from dipcom_drake.plots import force_profile, plot_force_profiles
-
-    scenario = load_scenario(task)
-    duration = options.duration or scenario.task_config.episode_duration
-    video_camera = options.video_camera or (scenario.camera_names[0] if scenario.cameras else None)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "scenario.yaml").write_text(scenario_to_yaml(scenario))
-    refs = with_fault_conditions(refs, options)
-    jobs = make_jobs(task, refs, options, out, duration, video_camera)
-
+def run_rollouts(task: str, jobs: list[RolloutJob], options: EvalOptions) -> list[dict]:
+    """Runs the jobs on options' engine with a progress bar; writes each record's files (videos,
+    recordings, scenarios) here as it arrives; returns the records in arrival order."""
     bar = None
     if options.progress:
         from tqdm import tqdm
@@ -739,12 +402,11 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
                                 if value is not None else record["policy"])
             bar.update(1)
 
-    started = time.perf_counter()
-    try:
-        def say(line):  # failures go to stderr, above the bar
-            (bar.write if bar is not None else print)(line, file=sys.stderr)
+    def say(line):  # failures go to stderr, above the bar
+        (bar.write if bar is not None else print)(line, file=sys.stderr)
 
-        records = []
+    records = []
+    try:
         for _, record in run_jobs(run_rollout, jobs, options.engine_options,
                                   describe=describe_job, say=say):
             progress(record)
@@ -752,43 +414,12 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
     finally:
         if bar is not None:
             bar.close()
-    records.sort(key=lambda r: ([ref.label for ref in refs].index(r["policy"]), r["rollout"]))
+    return records
 
-    rate = scenario.controller.action_rate
-    force_keys = sorted({k for r in records for k in r["forces"]})
-    arrays, profiles_by_key = {}, {}
-    for key in force_keys:
-        profiles = {}
-        for ref in refs:
-            series = [r["forces"][key] for r in records if r["policy"] == ref.label
-                      and key in r["forces"]]
-            for r in records:
-                if r["policy"] == ref.label and key in r["forces"]:
-                    arrays[f"{ref.label}/{r['rollout']}/{key}"] = r["forces"][key]
-            profile = force_profile(series, rate)
-            profile["n"] = len(series)
-            profiles[ref.display] = profile
-        profiles_by_key[key] = profiles
-    figures = []
-    for key, profiles in profiles_by_key.items():
-        arm = key.split(".")[0]
-        name = "force_profile.png" if arm == "r1" else f"force_profile_{arm}.png"
-        plot_force_profiles(profiles, out / name,
-                            title=f"{_task(task).title}: {arm} normal contact force, "
-                                  f"mean and SD over rollouts",
-                            families={r.display: r.family for r in refs})
-        figures.append(name)
-    np.savez_compressed(out / "forces.npz", **arrays)
-    from dipcom_drake.paths import plot_paths
 
-    path_arrays = {f"{r['policy']}/{r['rollout']}/{arm}": p for r in records
-                   for arm, p in r.get("paths", {}).items()}
-    np.savez_compressed(out / "paths.npz", **path_arrays)
-    plot_paths(out / "paths.png", {ref.display: [r["paths"]["r1"] for r in records
-                                                 if r["policy"] == ref.label and "r1" in r["paths"]]
-                                   for ref in refs},
-               title=f"{_task(task).title}: r1 tcp paths of every rollout")
-
+def policy_entries(task: str, refs: list[PolicyRef], records: list[dict]) -> dict:
+    """results.json's "policies": per policy its identity, the paper's numbers, the summary of
+    its rollouts and the rollouts themselves (without their series)."""
     policies = {}
     for ref in refs:
         own = [r for r in records if r["policy"] == ref.label]
@@ -799,19 +430,40 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
             "summary": {**aggregate(own), "paths": path_summary(own)},
             "rollouts": [{k: v for k, v in r.items() if k not in ("forces", "paths")} for r in own],
         }
+    return policies
+
+
+def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
+                  command: str, machine: dict) -> dict:
+    """Runs every rollout of `refs` on `task`, writes the files under `out`, returns
+    results.json's content."""
+    scenario = load_scenario(task)
+    duration = options.duration or scenario.task_config.episode_duration
+    video_camera = options.video_camera or (scenario.camera_names[0] if scenario.cameras else None)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scenario.yaml").write_text(scenario_to_yaml(scenario))
+    refs = with_fault_conditions(refs, options)
+    jobs = make_jobs(task, refs, options, out, duration, video_camera)
+
+    started = time.perf_counter()
+    records = run_rollouts(task, jobs, options)
+    records.sort(key=lambda r: ([ref.label for ref in refs].index(r["policy"]), r["rollout"]))
+    figures = write_force_profiles(out, task, refs, records, scenario.controller.action_rate)
+    write_paths(out, task, refs, records)
+
     videos = {ref.display: os.path.relpath(j.video_path, out) for ref in refs for j in jobs
               if j.policy is ref and j.video_path}
     html = next((os.path.relpath(j.html_path, out) for j in jobs if j.html_path), None)
     scenarios = {j.policy.label: os.path.relpath(j.scenario_path, out) for j in jobs
                  if j.scenario_path}
     results = {
-        "task": task, "primary_metric": primary, "rollouts": options.rollouts,
+        "task": task, "primary_metric": _primary_metric(task), "rollouts": options.rollouts,
         "seed": options.seed, "duration_s": duration, "workers": options.workers,
         "engine": options.engine, "ray_address": options.ray_address,
         "created": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "wall_time_s": time.perf_counter() - started,
         "command": command, "machine": machine,
-        "policies": policies, "paper": _task(task).paper_results,
+        "policies": policy_entries(task, refs, records), "paper": _task(task).paper_results,
         "files": {"force_profile": figures, "videos": videos, "html": html,
                   "csv": "results.csv", "markdown": "results.md", "forces": "forces.npz",
                   "paths": "paths.png", "path_series": "paths.npz",

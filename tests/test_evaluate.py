@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from dipcom_drake import evaluate
+from dipcom_drake.results import paper_table
 from dipcom_drake.scenario import load_scenario
 
 IMAGE_SHAPE = (32, 32)  # the tiny policy's resolution: evaluate renders its camera at this size
@@ -159,17 +160,17 @@ def test_paper_table_of_every_task_lists_the_paper_numbers():
         return {"label": label, "family": family, "display": evaluate.DISPLAY_NAMES[family],
                 "summary": base}
 
-    grinding = evaluate.paper_table("grinding", [
+    grinding = paper_table("grinding", [
         entry("scripted", "scripted", metrics={"percent_fine": {"mean": 70.0, "sd": 5.0}}),
         entry("dipcom", "dipcom", metrics={"percent_fine": {"mean": 50.0, "sd": 10.0}}),
         entry("compact", "compact", metrics={"percent_fine": {"mean": 10.0, "sd": 1.0}})])
     assert "| Demonstrations (scripted) | 3 | 70.00% | 5.00% | 76.67% | 8.40% |" in grinding
     assert "| DIPCOM | 3 | 50.00% | 10.00% | 55.88% | 13.54% |" in grinding
     assert "| Comp-ACT | 3 | 10.00% | 1.00% | 9.96% | 1.39% |" in grinding
-    eraser = evaluate.paper_table("eraser", [entry("dipcom", "dipcom", success_rate_percent=50.0,
+    eraser = paper_table("eraser", [entry("dipcom", "dipcom", success_rate_percent=50.0,
                                                    metrics={"percent_erased": {"mean": 70.0,
                                                                                "sd": 20.0}})])
     assert "| DIPCOM | 3 | 70.00% (20.00%) | 50.0% | 77.32% (19.48%) | 52.3% |" in eraser
-    cuboid = evaluate.paper_table("peg_cuboid", [entry("compact", "compact",
+    cuboid = paper_table("peg_cuboid", [entry("compact", "compact",
                                                        success_rate_percent=100.0)])
     assert "| Comp-ACT | 3 | 100.0% | 95.0% |" in cuboid

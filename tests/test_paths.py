@@ -46,7 +46,7 @@ def test_plot_paths(tmp_path):
 
 
 def test_evaluate_path_stats_per_task_rule():
-    from dipcom_drake.evaluate import path_stats, path_summary
+    from dipcom_drake.results import path_stats, path_summary
     from dipcom_drake.tasks import TASKS
 
     rate = 30.0
