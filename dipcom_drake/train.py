@@ -32,6 +32,7 @@ import random
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -331,8 +332,22 @@ def to_device(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+@dataclass(frozen=True)
+class Ranks:
+    """Where this process trains: its DDP rank among `world` (1 and rank 0 without torchrun)."""
+
+    distributed: bool
+    rank: int
+    world: int
+    device: torch.device
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def setup_ranks(args) -> Ranks:
+    """The device, and the DDP process group under torchrun (WORLD_SIZE > 1)."""
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     rank, world, local_rank = 0, 1, 0
@@ -343,57 +358,41 @@ def main(argv: list[str] | None = None) -> int:
         if device.type == "cuda":
             device = torch.device("cuda", local_rank)
             torch.cuda.set_device(device)
-    is_main = rank == 0
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    out: Path = args.out
-    last = out / "last"
+    return Ranks(distributed=distributed, rank=rank, world=world, device=device)
 
-    # Config: from the checkpoint on --resume, else preset + flags.
-    resume_state = None
-    if args.resume:
-        resume_state = read_resume_state(last)
-        meta = ckpt.read_json(last / ckpt.CONFIG_FILE)
-        if meta["policy"] != args.policy:
-            raise SystemExit(f"--resume: {last / ckpt.CONFIG_FILE} holds policy {meta['policy']!r}, not {args.policy!r}")
-        # A run started before a config field keeps its value, as its checkpoints load.
-        cfg = POLICY_REGISTRY[args.policy].config_class.from_dict(saved_config_dict(meta["config"]))
-        preset = meta.get("preset")
-        ignored = [f for f in ("lr", "weight_decay", "warmup_steps", "grad_clip", "batch")
-                   if getattr(args, f) is not None] + (["--set"] if args.overrides else [])
-        if ignored and is_main:
-            print(f"--resume: the config comes from {last}; ignoring {ignored}", file=sys.stderr)
-    else:
-        preset = args.preset
+
+def resolve_config(args, last: Path, is_main: bool):
+    """(config, preset, resume state): from the checkpoint `last` on --resume, else the preset
+    with the flags and --set overrides."""
+    if not args.resume:
         overrides = parse_overrides(args.overrides)
         for flag, field in (("lr", "lr"), ("weight_decay", "weight_decay"), ("warmup_steps", "warmup_steps"),
                             ("grad_clip", "grad_clip_norm"), ("batch", "batch_size")):
             if getattr(args, flag) is not None:
                 overrides[field] = getattr(args, flag)
-        cfg = make_config(args.policy, preset, **overrides)
-    total_steps = args.steps or cfg.train_steps
-    if total_steps < 1:
-        raise SystemExit("--steps must be >= 1")
-    save_every = args.save_every or max(1, total_steps // 10)
-    val_every = args.val_every or save_every
-    if cfg.batch_size % world:
-        raise SystemExit(f"batch size {cfg.batch_size} is not divisible by {world} DDP ranks")
-    per_rank_batch = cfg.batch_size // world
+        return make_config(args.policy, args.preset, **overrides), args.preset, None
+    resume_state = read_resume_state(last)
+    meta = ckpt.read_json(last / ckpt.CONFIG_FILE)
+    if meta["policy"] != args.policy:
+        raise SystemExit(f"--resume: {last / ckpt.CONFIG_FILE} holds policy {meta['policy']!r}, not {args.policy!r}")
+    # A run started before a config field keeps its value, as its checkpoints load.
+    cfg = POLICY_REGISTRY[args.policy].config_class.from_dict(saved_config_dict(meta["config"]))
+    ignored = [f for f in ("lr", "weight_decay", "warmup_steps", "grad_clip", "batch")
+               if getattr(args, f) is not None] + (["--set"] if args.overrides else [])
+    if ignored and is_main:
+        print(f"--resume: the config comes from {last}; ignoring {ignored}", file=sys.stderr)
+    return cfg, meta.get("preset"), resume_state
 
-    train_ds, val_ds, stats, spec, data_hash, train_ids, val_ids = load_data(args, cfg)
-    if resume_state is not None:
-        saved_meta = ckpt.read_json(last / ckpt.TRAIN_META_FILE) if (last / ckpt.TRAIN_META_FILE).is_file() else {}
-        if saved_meta.get("dataset_hash") not in (None, data_hash) and is_main:
-            print(f"warning: --resume with a different dataset (hash {data_hash} vs "
-                  f"{saved_meta.get('dataset_hash')} in {last / ckpt.TRAIN_META_FILE})", file=sys.stderr)
-    start_step = resume_state["step"] if resume_state else 0
-    seed_everything(args.seed, start_step, rank)
 
+def build_training(args, cfg, preset, spec, stats, ranks: Ranks, resume_state, last: Path,
+                   total_steps: int):
+    """(policy, EMA or None, optimizer, LR scheduler, the module to call: DDP-wrapped or the
+    policy), restored from `last` on --resume."""
     policy = POLICY_REGISTRY[args.policy](cfg, spec, stats, preset=preset)
     if resume_state is not None:
         TorchPolicy.load(last, expected_spec=spec)  # checks task and spec, with clear errors
         ckpt.load_state_dict_strict(policy, last / TRAIN_STATE_DIR / ckpt.MODEL_FILE)
-    policy.to(device)
+    policy.to(ranks.device)
     ema = None
     if cfg.ema_decay is not None:
         ema = EMA(policy, cfg.ema_decay)
@@ -407,18 +406,23 @@ def main(argv: list[str] | None = None) -> int:
                              resume_state["optimizer"])
         sched.load_state_dict({**resume_state["scheduler"], "lr_lambdas": [None] * len(opt.param_groups)})
     model = policy
-    if distributed:
+    if ranks.distributed:
         model = torch.nn.parallel.DistributedDataParallel(
-            policy, device_ids=[device.index] if device.type == "cuda" else None)
+            policy, device_ids=[ranks.device.index] if ranks.device.type == "cuda" else None)
+    return policy, ema, opt, sched, model
 
-    # Data loaders
+
+def make_batches(args, train_ds, val_ds, per_rank_batch: int, ranks: Ranks, start_step: int):
+    """(an endless iterator of training batches, reseeded from (seed, step), and the fixed
+    validation batches on the device, rank 0 only)."""
+    device = ranks.device
     g = torch.Generator().manual_seed(int(np.random.SeedSequence([args.seed, start_step, 1]).generate_state(1)[0]))
-    if distributed:
-        sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
+    if ranks.distributed:
+        sampler = DistributedSampler(train_ds, num_replicas=ranks.world, rank=ranks.rank, shuffle=True,
                                      seed=args.seed + start_step, drop_last=True)
     else:
         sampler = RandomSampler(train_ds, generator=g)
-    drop_last = len(train_ds) >= per_rank_batch * world
+    drop_last = len(train_ds) >= per_rank_batch * ranks.world
     if train_ds.in_memory:
         batches = infinite_gathered_batches(train_ds, sampler, per_rank_batch, drop_last, start_step)
     else:
@@ -427,42 +431,42 @@ def main(argv: list[str] | None = None) -> int:
                             pin_memory=device.type == "cuda", persistent_workers=args.num_workers > 0)
         batches = infinite_batches(loader, sampler, epoch=start_step)
     val_batches = []
-    if val_ds is not None and is_main:
+    if val_ds is not None and ranks.is_main:
         n = min(len(val_ds), args.val_batches * per_rank_batch)
         idx = np.linspace(0, len(val_ds) - 1, n).round().astype(int).tolist()
         val_loader = DataLoader(Subset(val_ds, idx), batch_size=per_rank_batch, shuffle=False)
         val_batches = [to_device(b, device) for b in val_loader]
         val_ds.close()
+    return batches, val_batches
 
-    if is_main:
-        out.mkdir(parents=True, exist_ok=True)
-        n_params = sum(p.numel() for p in policy.parameters())
-        print(f"{args.policy}/{preset}: {n_params / 1e6:.2f} M parameters on {device} x{world}; "
-              f"{len(train_ds)} training windows from episodes {train_ids[0]}..{train_ids[-1]}, "
-              f"{0 if val_ds is None else len(val_ds)} validation windows from {val_ids}; "
-              f"steps {start_step}..{total_steps}, batch {cfg.batch_size}", file=sys.stderr)
-    rows = read_curve(out / LOSS_CSV, up_to_step=start_step) if is_main and args.resume else []
 
-    def train_meta(step, train_loss, val_loss):
-        return {
-            "policy": args.policy, "preset": preset, "task": spec.task,
-            "dataset": os.path.abspath(args.dataset), "dataset_hash": data_hash,
-            "train_episodes": train_ids, "val_episodes": val_ids,
-            "include_failed": bool(args.include_failed),
-            "step": step, "total_steps": total_steps, "seed": args.seed, "batch_size": cfg.batch_size,
-            "world_size": world, "device": str(device), "bf16": args.bf16, "data": args.data,
-            "ema_decay": cfg.ema_decay, "train_loss": train_loss, "val_loss": val_loss,
-            "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "versions": ckpt.versions(),
-        }
+@dataclass
+class Schedule:
+    """The step range of a run and how often it logs, validates and saves."""
 
+    start_step: int
+    total_steps: int
+    save_every: int
+    val_every: int
+    log_every: int
+
+
+def run_steps(args, cfg, ranks: Ranks, schedule: Schedule, policy, model, ema, opt, sched,
+              batches, val_batches, rows: list[dict], train_meta) -> int:
+    """The training loop from schedule.start_step to total_steps: a step per batch, and on rank
+    0 the loss-curve rows, validation and checkpoints (``train_meta(step, train, val)`` gives a
+    checkpoint's train_meta.json). Returns the last step."""
+    out, device, is_main = args.out, ranks.device, ranks.is_main
+    total_steps = schedule.total_steps
     progress = None
     if is_main and not args.no_progress:
         from tqdm import tqdm
 
-        progress = tqdm(total=total_steps, initial=start_step, desc=f"train {args.policy}", dynamic_ncols=True)
+        progress = tqdm(total=total_steps, initial=schedule.start_step, desc=f"train {args.policy}",
+                        dynamic_ncols=True)
     window_losses, window_norms, window_time = [], [], 0.0
     train_loss = val_loss = None
-    step = start_step
+    step = schedule.start_step
     policy.train()
     while step < total_steps:
         t_step = time.perf_counter()
@@ -489,26 +493,83 @@ def main(argv: list[str] | None = None) -> int:
         if not is_main:
             continue
         inference_policy = ema.module if ema is not None else policy
-        do_val = bool(val_batches) and (step % val_every == 0 or step == total_steps)
+        do_val = bool(val_batches) and (step % schedule.val_every == 0 or step == total_steps)
         if do_val:
             val_loss = validate(inference_policy, val_batches, seed=args.seed, bf16=args.bf16)
             policy.train()
-        if step % args.log_every == 0 or do_val or step == total_steps:
+        if step % schedule.log_every == 0 or do_val or step == total_steps:
             train_loss = float(np.mean(window_losses))
             rows.append({"step": step, "lr": f"{sched.get_last_lr()[0]:.6g}", "train_loss": f"{train_loss:.6g}",
                          "val_loss": f"{val_loss:.6g}" if do_val else "",
                          "grad_norm": f"{np.mean(window_norms):.4g}",
                          "samples_per_s": f"{len(window_losses) * cfg.batch_size / max(window_time, 1e-9):.1f}"})
             window_losses, window_norms, window_time = [], [], 0.0
-        if step % save_every == 0 or step == total_steps:
+        if step % schedule.save_every == 0 or step == total_steps:
             save_checkpoint(out, step, inference_policy, policy, opt, sched, ema,
                             train_meta(step, train_loss, val_loss))
             write_curve(out, rows)
             policy.train()
     if progress is not None:
         progress.close()
+    return step
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    ranks = setup_ranks(args)
+    is_main, world = ranks.is_main, ranks.world
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    out: Path = args.out
+    last = out / "last"
+    cfg, preset, resume_state = resolve_config(args, last, is_main)
+    total_steps = args.steps or cfg.train_steps
+    if total_steps < 1:
+        raise SystemExit("--steps must be >= 1")
+    save_every = args.save_every or max(1, total_steps // 10)
+    if cfg.batch_size % world:
+        raise SystemExit(f"batch size {cfg.batch_size} is not divisible by {world} DDP ranks")
+    per_rank_batch = cfg.batch_size // world
+
+    train_ds, val_ds, stats, spec, data_hash, train_ids, val_ids = load_data(args, cfg)
+    if resume_state is not None:
+        saved_meta = ckpt.read_json(last / ckpt.TRAIN_META_FILE) if (last / ckpt.TRAIN_META_FILE).is_file() else {}
+        if saved_meta.get("dataset_hash") not in (None, data_hash) and is_main:
+            print(f"warning: --resume with a different dataset (hash {data_hash} vs "
+                  f"{saved_meta.get('dataset_hash')} in {last / ckpt.TRAIN_META_FILE})", file=sys.stderr)
+    start_step = resume_state["step"] if resume_state else 0
+    schedule = Schedule(start_step=start_step, total_steps=total_steps, save_every=save_every,
+                        val_every=args.val_every or save_every, log_every=args.log_every)
+    seed_everything(args.seed, start_step, ranks.rank)
+    policy, ema, opt, sched, model = build_training(args, cfg, preset, spec, stats, ranks,
+                                                    resume_state, last, total_steps)
+    batches, val_batches = make_batches(args, train_ds, val_ds, per_rank_batch, ranks, start_step)
+
+    if is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        n_params = sum(p.numel() for p in policy.parameters())
+        print(f"{args.policy}/{preset}: {n_params / 1e6:.2f} M parameters on {ranks.device} x{world}; "
+              f"{len(train_ds)} training windows from episodes {train_ids[0]}..{train_ids[-1]}, "
+              f"{0 if val_ds is None else len(val_ds)} validation windows from {val_ids}; "
+              f"steps {start_step}..{total_steps}, batch {cfg.batch_size}", file=sys.stderr)
+    rows = read_curve(out / LOSS_CSV, up_to_step=start_step) if is_main and args.resume else []
+
+    def train_meta(step, train_loss, val_loss):
+        return {
+            "policy": args.policy, "preset": preset, "task": spec.task,
+            "dataset": os.path.abspath(args.dataset), "dataset_hash": data_hash,
+            "train_episodes": train_ids, "val_episodes": val_ids,
+            "include_failed": bool(args.include_failed),
+            "step": step, "total_steps": total_steps, "seed": args.seed, "batch_size": cfg.batch_size,
+            "world_size": world, "device": str(ranks.device), "bf16": args.bf16, "data": args.data,
+            "ema_decay": cfg.ema_decay, "train_loss": train_loss, "val_loss": val_loss,
+            "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "versions": ckpt.versions(),
+        }
+
+    step = run_steps(args, cfg, ranks, schedule, policy, model, ema, opt, sched, batches,
+                     val_batches, rows, train_meta)
     train_ds.close()
-    if distributed:
+    if ranks.distributed:
         dist.barrier()
         dist.destroy_process_group()
     if is_main:
