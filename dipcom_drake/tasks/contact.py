@@ -241,6 +241,19 @@ def contact_patches(contact_results, inspector_or_query_object,
     body_index = _body_lookup(plant, inspector_or_query_object)
     poses, velocities = _kinematics(plant, plant_context_or_body_velocities, body_poses)
 
+    def motion(id_a, id_b):
+        return _relative_motion(body_index(id_a), body_index(id_b), poses, velocities)
+
+    parts, force_on_a = _hydroelastic_parts(contact_results, ids_a, ids_b, motion)
+    point_parts, force_on_a = _point_pair_parts(contact_results, ids_a, ids_b, motion,
+                                                point_contact_area, force_on_a)
+    return _merge_parts(parts + point_parts, max_faces, force_on_a)
+
+
+def _hydroelastic_parts(contact_results, ids_a, ids_b, motion) -> tuple[list[dict], np.ndarray]:
+    """Per hydroelastic contact between A and B: its faces (centroids, pressures, areas,
+    normals out of B into A, fan triangles) and the relative motion ``motion(id_a, id_b)``;
+    and the summed force on A."""
     parts = []  # per contact: dict of arrays
     force_on_a = np.zeros(3)
     for i in range(contact_results.num_hydroelastic_contacts()):
@@ -263,10 +276,20 @@ def contact_patches(contact_results, inspector_or_query_object,
         n0 = np.asarray(surface.face_normal(0))
         if float(np.dot(n0, normal[0])) < 0.0:
             normal = -normal
-        v0, w = _relative_motion(body_index(id_a), body_index(id_b), poses, velocities)
+        v0, w = motion(id_a, id_b)
         parts.append(dict(centroid=centroid, pressure=centroid_p, area=area,
                           normal=sign * normal, v0=v0, w=w, triangles=triangles,
                           tri_p=tri_p, face_of=face_of))
+    return parts, force_on_a
+
+
+def _point_pair_parts(contact_results, ids_a, ids_b, motion, point_contact_area: float,
+                      force_on_a: np.ndarray) -> tuple[list[dict], np.ndarray]:
+    """Per point contact between A and B: one sample, a square of the nominal area in the
+    tangent plane (two triangles) at the force's mean pressure; and `force_on_a` plus the
+    point contacts' force on A (a new array)."""
+    parts = []
+    force_on_a = np.array(force_on_a, dtype=float)
     for i in range(contact_results.num_point_pair_contacts()):
         info = contact_results.point_pair_contact_info(i)
         pair = info.point_pair()
@@ -290,12 +313,18 @@ def contact_patches(contact_results, inspector_or_query_object,
         half = 0.5 * np.sqrt(point_contact_area)
         c = [point + half * (sx * t1 + sy * t2) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
         p = fn / point_contact_area
-        v0, w = _relative_motion(body_index(id_a), body_index(id_b), poses, velocities)
+        v0, w = motion(id_a, id_b)
         parts.append(dict(centroid=point[None, :], pressure=np.array([p]),
                           area=np.array([point_contact_area]), normal=normal[None, :],
                           v0=v0, w=w,
                           triangles=np.array([[c[0], c[1], c[2]], [c[0], c[2], c[3]]]),
                           tri_p=np.full((2, 3), p), face_of=np.zeros(2, dtype=np.int64)))
+    return parts, force_on_a
+
+
+def _merge_parts(parts: list[dict], max_faces: int, force_on_a: np.ndarray) -> ContactPatches:
+    """One ContactPatches of every part's samples, thinned to at most about `max_faces` (every
+    k-th kept, its area times k), with the slip velocity in each sample's tangent plane."""
     if not parts:
         empty = ContactPatches.empty()
         return ContactPatches(**{**empty.__dict__, "force_on_a_W": force_on_a})
