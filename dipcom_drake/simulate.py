@@ -10,8 +10,10 @@ Policies: `scripted` (the task's scripted demonstrator), `hold` (arms hold their
 a checkpoint directory / registered policy name (see README).
 
 The run is the scenario (diagrams/<task>.yaml, or a file) with the flags applied to it: --policy
-and --style set its driver, --faults its faults, --no-safety its safety layer, --seed its
-random_seed; `dipcom_drake.cell.build_cell` builds exactly that. --json writes the resolved
+and --style set its driver (without them: the file's driver, where it names the scripted
+demonstrator or a checkpoint), --faults its faults, --no-safety its safety layer, --seed its
+random_seed; the start is randomized from the seed (not for hold), as collect and evaluate do;
+`dipcom_drake.cell.build_cell` builds exactly that. --json writes the resolved
 scenario with the summary (key "scenario", YAML), so the record says what ran.
 """
 
@@ -54,11 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg", help=f"task name ({', '.join(TASK_NAMES)}) or a "
                    "scenario YAML path (default: peg)")
-    p.add_argument("--policy", default="default",
+    p.add_argument("--policy", default=None,
                    help="default | scripted | hold | dipcom | compact | a checkpoint directory. "
                         "dipcom/compact are the shipped checkpoints models/policies/<task>_<name>; "
                         "default is the shipped DIPCOM checkpoint of the task, or the scripted "
-                        "demonstrator where none is shipped (default: default)")
+                        "demonstrator where none is shipped (default: the scenario's driver where "
+                        "it is scripted or a checkpoint, else default)")
     p.add_argument("--style", type=int, default=None,
                    help="demonstrator style 0-2 for --policy scripted (default: the scenario "
                         "driver's, 0)")
@@ -170,9 +173,13 @@ def format_summary(result: dict) -> str:
     return "\n".join(lines)
 
 
-def resolve_default_policy(policy: str, task: str) -> str:
-    """"default" -> "dipcom" when its checkpoint is shipped for the task, else "scripted"."""
-    if policy != "default":
+def resolve_default_policy(policy: str | None, task: str, driver=None) -> str:
+    """The --policy value to run: None -> the scenario's `driver` where it is the scripted
+    demonstrator or a checkpoint, else "default"; "default" -> "dipcom" when its checkpoint is
+    shipped for the task, else "scripted"."""
+    if policy is None and driver is not None and driver.kind in ("scripted", "policy"):
+        return "scripted" if driver.kind == "scripted" else driver.checkpoint
+    if policy not in (None, "default"):
         return policy
     from dipcom_drake.policy_runner import SHIPPED_POLICIES_DIR
 
@@ -222,7 +229,7 @@ def main(argv=None) -> int:
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    args.policy = resolve_default_policy(args.policy, scenario.task)
+    args.policy = resolve_default_policy(args.policy, scenario.task, scenario.driver)
     loaded, checkpoint = check_args(parser, args, scenario)
     print(f"policy: {args.policy}", file=sys.stderr)
     try:

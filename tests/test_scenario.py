@@ -211,3 +211,22 @@ def test_the_saved_scenario_reruns_the_same_run(argv, tmp_path):
                                 frame_hold=needs_frame_hold(learned, False)))
     for key in ("metrics", "force", "controller_events"):
         assert json.loads(json.dumps(again[key], default=float)) == first[key], key
+
+
+def test_simulate_runs_the_driver_a_scenario_file_names(tmp_path):
+    import json
+
+    from dipcom_drake import simulate
+
+    path = tmp_path / "peg_style2.yaml"
+    path.write_text(scenario_to_yaml(load_scenario(
+        "peg", overrides="driver: {kind: scripted, style: 2}")))
+    out = tmp_path / "run.json"
+    assert simulate.main(["--task", str(path), "--duration", "0.1", "--no-meshcat",
+                          "--no-cameras", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert (result["policy"], result["style"]) == ("scripted", 2)
+    # A flag overrides the file.
+    assert simulate.main(["--task", str(path), "--policy", "hold", "--duration", "0.1",
+                          "--no-meshcat", "--no-cameras", "--json", str(out)]) == 0
+    assert load_scenario_text(json.loads(out.read_text())["scenario"]).driver.kind == "hold"
