@@ -523,6 +523,7 @@ def bench_closed_loop(sizes: Sizes, reps: int, task: str = "peg") -> dict:
     threads_as_set = torch.get_num_threads()
     # (num_threads None: the driver leaves torch's threads alone; this loop sets them.)
     scenario.driver.kind, scenario.driver.num_threads = "policy", None
+    scenario.safety.enabled = False  # (the timed loop has no safety layer, as it always had)
     # As simulate and evaluate run a learned policy: cameras render only the frames it reads.
     cell = build_cell(scenario, cameras=True, frame_hold=False, policy=policy)
     horizons = policy.horizons
