@@ -420,13 +420,17 @@ def run_rollouts(task: str, jobs: list[RolloutJob], options: EvalOptions) -> lis
 def policy_entries(task: str, refs: list[PolicyRef], records: list[dict]) -> dict:
     """results.json's "policies": per policy its identity, the paper's numbers, the summary of
     its rollouts and the rollouts themselves (without their series)."""
+    from dipcom_drake.policy_runner import checkpoint_hash, checkpoint_name
+
     policies = {}
     for ref in refs:
         own = [r for r in records if r["policy"] == ref.label]
         policies[ref.label] = {
             "label": ref.label, "display": ref.display, "family": ref.family, "kind": ref.kind,
             "faults": ref.faults,
-            "source": ref.path or ref.name, "paper": _task(task).paper_results.get(ref.family),
+            "source": checkpoint_name(ref.path) if ref.path else ref.name,
+            "paper": _task(task).paper_results.get(ref.family),
+            "checkpoint_sha256": checkpoint_hash(ref.path) if ref.path else None,
             "summary": {**aggregate(own), "paths": path_summary(own)},
             "rollouts": [{k: v for k, v in r.items() if k not in ("forces", "paths")} for r in own],
         }

@@ -8,9 +8,10 @@ the scenario).
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
-from dipcom_drake.scenario import MODELS_DIR, REPO_ROOT, Scenario
+from dipcom_drake.scenario import MODELS_DIR, REPO_ROOT, Scenario, project_path
 
 SHIPPED_POLICIES_DIR = MODELS_DIR / "policies"
 
@@ -33,11 +34,27 @@ def resolve_policy_path(policy: str, task: str) -> Path:
 def checkpoint_name(path: Path) -> str:
     """How a resolved scenario names a checkpoint: relative to the project where it is inside
     it, else the absolute path."""
-    path = Path(path).resolve()
-    try:
-        return str(path.relative_to(REPO_ROOT))
-    except ValueError:
-        return str(path)
+    return project_path(path)
+
+
+# The files that make a checkpoint's behaviour (weights, statistics, configuration).
+CHECKPOINT_HASHED_FILES = ("model.safetensors", "normalizer.safetensors", "config.json")
+
+
+def checkpoint_hash(path: str | Path) -> str:
+    """SHA-256 (hex) over a checkpoint's weights, normalizer and config.json, in that order,
+    each prefixed with its name and size: the same for a shipped folder and its copy, different
+    when any of them changes. Reports quote it so a number is tied to a file."""
+    path = Path(path)
+    digest = hashlib.sha256()
+    for name in CHECKPOINT_HASHED_FILES:
+        file = path / name
+        if not file.is_file():
+            raise FileNotFoundError(f"checkpoint {path}: {name} is missing")
+        data = file.read_bytes()
+        digest.update(f"{name}:{len(data)}:".encode())
+        digest.update(data)
+    return digest.hexdigest()
 
 
 def load_policy_for(scenario: Scenario, policy: str, device: str | None = None):

@@ -279,6 +279,12 @@ def task_markdown(results: dict) -> str:
     extra = [f"- video of rollout 0, {label}: `{path}`" for label, path in files["videos"].items()]
     if files.get("html"):
         extra.append(f"- Meshcat recording: `{files['html']}` (open in a browser)")
+    seen = set()
+    for p in policies:  # each checkpoint once (a fault row runs the same file as its clean row)
+        if p.get("checkpoint_sha256") and p["source"] not in seen:
+            seen.add(p["source"])
+            extra.append(f"- checkpoint of {p['display'].split(' under faults')[0]}: `{p['source']}`, "
+                         f"sha256 `{p['checkpoint_sha256']}`")
     extra += ["- every rollout: `results.csv`; all numbers: `results.json`; force series: "
               "`forces.npz`; scenario: `scenario.yaml`"]
     lines += ["## Files", ""] + extra + ["",

@@ -34,6 +34,17 @@ from dipcom_drake.faults import FaultConfig
 PACKAGE_ROOT = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_ROOT.parent
 DIAGRAMS_DIR = REPO_ROOT / "diagrams"
+
+
+def project_path(path) -> str:
+    """How files are named in saved records (scenarios, train_meta.json, reports): relative to
+    the project where they are inside it (the same on every machine), else the absolute path."""
+    path = Path(path).resolve()
+    try:
+        return str(path.relative_to(REPO_ROOT))
+    except ValueError:
+        return str(path)
+
 MODELS_DIR = REPO_ROOT / "models"
 
 # The named scenarios diagrams/<task>.yaml: the keys of dipcom_drake.tasks.TASKS, in its order

@@ -44,6 +44,7 @@ from dipcom_drake.policies import POLICY_REGISTRY, PRESETS, PolicySpec, TorchPol
 from dipcom_drake.policies import checkpoint as ckpt
 from dipcom_drake.policies.base import saved_config_dict
 from dipcom_drake.policies.ema import EMA
+from dipcom_drake.scenario import project_path
 
 TRAIN_STATE_DIR = "train_state"
 LOSS_CSV = "loss.csv"
@@ -557,7 +558,7 @@ def main(argv: list[str] | None = None) -> int:
     def train_meta(step, train_loss, val_loss):
         return {
             "policy": args.policy, "preset": preset, "task": spec.task,
-            "dataset": os.path.abspath(args.dataset), "dataset_hash": data_hash,
+            "dataset": project_path(args.dataset), "dataset_hash": data_hash,
             "train_episodes": train_ids, "val_episodes": val_ids,
             "include_failed": bool(args.include_failed),
             "step": step, "total_steps": total_steps, "seed": args.seed, "batch_size": cfg.batch_size,

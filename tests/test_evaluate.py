@@ -100,6 +100,11 @@ def test_evaluate_two_rollouts_writes_every_file(tiny_checkpoint, tmp_path):
     assert "Demonstrations (scripted)" in md and "median latency" in md
     assert "## Tool paths" in md and "path spread [mm]" in md
     assert results["command"] in md and "Drake 1.51.1" in md
+    # Provenance: the report names the checkpoint file and its hash (issue 14).
+    from dipcom_drake.policy_runner import checkpoint_hash
+    assert tiny["checkpoint_sha256"] == checkpoint_hash(tiny_checkpoint)
+    assert results["policies"]["scripted"]["checkpoint_sha256"] is None
+    assert f"sha256 `{tiny['checkpoint_sha256']}`" in md
 
 
 def test_faults_run_next_to_the_clean_condition_on_the_same_seeds(tiny_checkpoint, tmp_path):
@@ -174,3 +179,21 @@ def test_paper_table_of_every_task_lists_the_paper_numbers():
     cuboid = paper_table("peg_cuboid", [entry("compact", "compact",
                                                        success_rate_percent=100.0)])
     assert "| Comp-ACT | 3 | 100.0% | 95.0% |" in cuboid
+
+
+def test_checkpoint_hash_follows_the_files_that_make_the_policy(tiny_checkpoint, tmp_path):
+    import shutil
+    from dipcom_drake.policy_runner import checkpoint_hash
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_checkpoint, copy)
+    assert checkpoint_hash(copy) == checkpoint_hash(tiny_checkpoint)
+    assert len(checkpoint_hash(copy)) == 64
+    (copy / "README.md").write_text("a card does not change the policy")
+    assert checkpoint_hash(copy) == checkpoint_hash(tiny_checkpoint)
+    config = json.loads((copy / "config.json").read_text())
+    config["config"]["num_inference_steps"] = 3
+    (copy / "config.json").write_text(json.dumps(config))
+    assert checkpoint_hash(copy) != checkpoint_hash(tiny_checkpoint)
+    (copy / "normalizer.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match="normalizer.safetensors"):
+        checkpoint_hash(copy)

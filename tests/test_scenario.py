@@ -230,3 +230,9 @@ def test_simulate_runs_the_driver_a_scenario_file_names(tmp_path):
     assert simulate.main(["--task", str(path), "--policy", "hold", "--duration", "0.1",
                           "--no-meshcat", "--no-cameras", "--json", str(out)]) == 0
     assert load_scenario_text(json.loads(out.read_text())["scenario"]).driver.kind == "hold"
+
+
+def test_project_path_is_relative_inside_the_project_and_absolute_outside(tmp_path):
+    from dipcom_drake.scenario import REPO_ROOT, project_path
+    assert project_path(REPO_ROOT / "outputs" / "data" / "grinding.h5") == "outputs/data/grinding.h5"
+    assert project_path(tmp_path / "x.h5") == str((tmp_path / "x.h5").resolve())

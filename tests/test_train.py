@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -60,6 +61,8 @@ def test_train_cli_writes_checkpoints_and_resumes(policy, dataset, tmp_path):
     assert meta["step"] == 6 and meta["seed"] == 1 and meta["task"] == "test_task"
     assert meta["train_episodes"] == [0, 1] and meta["val_episodes"] == [2]
     assert len(meta["dataset_hash"]) == 32 and "torch" in meta["versions"]
+    # Outside the project the dataset keeps its absolute path; inside it, a project-relative one.
+    assert meta["dataset"] == str(Path(dataset).resolve())
 
     # --resume continues the step count, the optimizer state and the loss curve.
     assert train.main(common + ["--steps", "9", "--resume"]) == 0
