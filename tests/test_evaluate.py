@@ -3,7 +3,6 @@ before any simulation."""
 
 import csv
 import json
-import time
 
 import numpy as np
 import pytest
@@ -136,17 +135,17 @@ def test_faults_run_next_to_the_clean_condition_on_the_same_seeds(tiny_checkpoin
     (["--task", "peg", "--policies", "scripted", "--faults", "nois=2"], "--faults 'nois=2'"),
     (["--task", "peg", "--policies", "scripted", "--no-clean"], "--no-clean needs"),
 ])
-def test_bad_input_fails_fast_with_a_clear_message(argv, message, tmp_path, capsys):
-    from dipcom_drake.policy_runner import SHIPPED_POLICIES_DIR
+def test_bad_input_fails_fast_with_a_clear_message(argv, message, tmp_path, capsys, monkeypatch):
+    import dipcom_drake.policy_runner as policy_runner
 
-    if "dipcom" in argv and (SHIPPED_POLICIES_DIR / "peg_dipcom").is_dir():
-        pytest.skip("a shipped peg DIPCOM checkpoint exists")
-    start = time.perf_counter()
+    # "no shipped checkpoint": every task ships one, so the shipped folder is an empty one here.
+    (tmp_path / "no_policies").mkdir()
+    monkeypatch.setattr(policy_runner, "SHIPPED_POLICIES_DIR", tmp_path / "no_policies")
     code = evaluate.main(argv + ["--out", str(tmp_path / "eval"), "--no-progress"])
     assert code == 2
     assert message in capsys.readouterr().err
-    assert not (tmp_path / "eval").exists()  # nothing ran
-    assert time.perf_counter() - start < 10
+    assert not (tmp_path / "eval").exists()  # refused before any rollout ran (no timing check:
+    # a wall-clock bound fails on a loaded machine and says nothing a missing folder does not)
 
 
 def test_checkpoint_of_another_task_is_refused(tiny_checkpoint, tmp_path, capsys):
