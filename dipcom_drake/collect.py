@@ -12,7 +12,8 @@ k % num_styles with seed S + k, from a start that ``TASKS[task].randomize(scenar
 draws, so episode k is the same whether collected fresh, resumed or in another worker. Every
 finished episode is committed through :class:`dipcom_drake.data.DatasetWriter` (crash safe:
 killing the process loses at most the episodes not yet written) with its style, seed, success
-(see ``SUCCESS_RULES``), metrics, flags and the resolved scenario YAML. Episodes whose scripted
+(see ``Task.success``), metrics, flags and the resolved scenario YAML (its driver: the
+scripted demonstrator in the episode's style). Episodes whose scripted
 run failed the task are kept, with success = False and the flag ``failed_task``.
 
 Episodes are written in index order, so a file always holds episodes 0..m-1 and ``--resume``
@@ -41,10 +42,6 @@ from dipcom_drake.recording import (
 )
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
 
-# The paper's demonstration counts (Table "Task conditions"): grinding 40, eraser 60, and 60 for
-# each insertion task.
-DEFAULT_EPISODES = {"grinding": 40, "eraser": 60, "peg": 60, "peg_cuboid": 60}
-
 # One episode (runs in the parent or in a worker process) ---------------------------------------
 
 @dataclasses.dataclass(frozen=True)
@@ -69,15 +66,15 @@ def job_for(task: str, index: int, base_seed: int, duration, image_size, images)
 
 def run_job(job: EpisodeJob) -> dict:
     """Simulates one episode; returns {"index", "episode", "attrs", "summary"} (picklable)."""
-    from dipcom_drake.rollout import expert_action_source, run_episode
+    from dipcom_drake.rollout import run_episode
     from dipcom_drake.tasks import TASKS
 
     start = time.perf_counter()
     scenario = episode_scenario(job.task, job.seed, job.image_size)
+    scenario.driver.kind, scenario.driver.style = "scripted", job.style
     spec = dataset_spec(scenario, job.images)
-    log = run_episode(scenario, expert_action_source(scenario, job.style, job.seed),
-                      duration=job.duration, cameras=job.images, record_images=job.images,
-                      style=job.style, seed=job.seed)
+    log = run_episode(scenario, duration=job.duration, cameras=job.images,
+                      record_images=job.images)
     attrs = episode_attrs(log, job.style, job.seed)
     primary = TASKS[job.task].primary_metric
     summary = {"episode": job.index, "style": job.style, "seed": job.seed,
@@ -192,8 +189,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True, choices=TASK_NAMES, help="task to demonstrate")
     p.add_argument("--episodes", type=int, default=None,
-                   help="episodes the file holds at the end (default: the paper's count: "
-                        + ", ".join(f"{t} {n}" for t, n in DEFAULT_EPISODES.items()) + ")")
+                   help="episodes the file holds at the end (default: the paper's count for the "
+                        "task, Task.demonstrations: grinding 40, the others 60)")
     p.add_argument("--out", required=True, help="dataset file to write (.h5)")
     p.add_argument("--workers", type=int, default=1,
                    help="local engine: episodes simulated in parallel, each in its own process "
@@ -213,7 +210,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="leave the cameras out (faster; a dataset without images)")
     args = p.parse_args(argv)
     if args.episodes is None:
-        args.episodes = DEFAULT_EPISODES[args.task]
+        from dipcom_drake.tasks import TASKS
+
+        args.episodes = TASKS[args.task].demonstrations
     if args.episodes < 0 or args.workers < 1:
         p.error("--episodes must be >= 0 and --workers >= 1")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):

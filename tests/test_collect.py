@@ -49,6 +49,7 @@ def test_collect_and_resume_styles_seeds_attrs(resumed):
             assert attrs.metrics["success"] == 0.0 and "max_insertion_depth_mm" in attrs.metrics
             scenario = load_scenario_text(attrs.scenario_yaml)
             assert scenario.random_seed == 5 + k
+            assert (scenario.driver.kind, scenario.driver.style) == ("scripted", k % 3)
             starts.append(scenario.arm("r1").initial_tcp_position)
             episode = reader.load_episode(k)
             assert reader.episode_length(k) == 30
@@ -95,7 +96,7 @@ def test_replay_reproduces_a_collected_episode(resumed, tmp_path):
     recorded, replayed = report["recorded"]["metrics"], report["replayed"]["metrics"]
     assert replayed["success"] == recorded["success"]
     assert replayed["max_insertion_depth_mm"] == pytest.approx(
-        recorded["max_insertion_depth_mm"], abs=1.0)
+        recorded["max_insertion_depth_mm"], abs=1.0, nan_ok=True)
 
 
 def test_killed_collect_keeps_finished_episodes_and_resumes(tmp_path):

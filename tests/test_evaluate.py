@@ -3,12 +3,12 @@ before any simulation."""
 
 import csv
 import json
-import time
 
 import numpy as np
 import pytest
 
 from dipcom_drake import evaluate
+from dipcom_drake.results import paper_table
 from dipcom_drake.scenario import load_scenario
 
 IMAGE_SHAPE = (32, 32)  # the tiny policy's resolution: evaluate renders its camera at this size
@@ -99,6 +99,11 @@ def test_evaluate_two_rollouts_writes_every_file(tiny_checkpoint, tmp_path):
     assert "Demonstrations (scripted)" in md and "median latency" in md
     assert "## Tool paths" in md and "path spread [mm]" in md
     assert results["command"] in md and "Drake 1.51.1" in md
+    # Provenance: the report names the checkpoint file and its hash (issue 14).
+    from dipcom_drake.policy_runner import checkpoint_hash
+    assert tiny["checkpoint_sha256"] == checkpoint_hash(tiny_checkpoint)
+    assert results["policies"]["scripted"]["checkpoint_sha256"] is None
+    assert f"sha256 `{tiny['checkpoint_sha256']}`" in md
 
 
 def test_faults_run_next_to_the_clean_condition_on_the_same_seeds(tiny_checkpoint, tmp_path):
@@ -130,17 +135,17 @@ def test_faults_run_next_to_the_clean_condition_on_the_same_seeds(tiny_checkpoin
     (["--task", "peg", "--policies", "scripted", "--faults", "nois=2"], "--faults 'nois=2'"),
     (["--task", "peg", "--policies", "scripted", "--no-clean"], "--no-clean needs"),
 ])
-def test_bad_input_fails_fast_with_a_clear_message(argv, message, tmp_path, capsys):
-    from dipcom_drake.policy_runner import SHIPPED_POLICIES_DIR
+def test_bad_input_fails_fast_with_a_clear_message(argv, message, tmp_path, capsys, monkeypatch):
+    import dipcom_drake.policy_runner as policy_runner
 
-    if "dipcom" in argv and (SHIPPED_POLICIES_DIR / "peg_dipcom").is_dir():
-        pytest.skip("a shipped peg DIPCOM checkpoint exists")
-    start = time.perf_counter()
+    # "no shipped checkpoint": every task ships one, so the shipped folder is an empty one here.
+    (tmp_path / "no_policies").mkdir()
+    monkeypatch.setattr(policy_runner, "SHIPPED_POLICIES_DIR", tmp_path / "no_policies")
     code = evaluate.main(argv + ["--out", str(tmp_path / "eval"), "--no-progress"])
     assert code == 2
     assert message in capsys.readouterr().err
-    assert not (tmp_path / "eval").exists()  # nothing ran
-    assert time.perf_counter() - start < 10
+    assert not (tmp_path / "eval").exists()  # refused before any rollout ran (no timing check:
+    # a wall-clock bound fails on a loaded machine and says nothing a missing folder does not)
 
 
 def test_checkpoint_of_another_task_is_refused(tiny_checkpoint, tmp_path, capsys):
@@ -159,17 +164,35 @@ def test_paper_table_of_every_task_lists_the_paper_numbers():
         return {"label": label, "family": family, "display": evaluate.DISPLAY_NAMES[family],
                 "summary": base}
 
-    grinding = evaluate.paper_table("grinding", [
+    grinding = paper_table("grinding", [
         entry("scripted", "scripted", metrics={"percent_fine": {"mean": 70.0, "sd": 5.0}}),
         entry("dipcom", "dipcom", metrics={"percent_fine": {"mean": 50.0, "sd": 10.0}}),
         entry("compact", "compact", metrics={"percent_fine": {"mean": 10.0, "sd": 1.0}})])
     assert "| Demonstrations (scripted) | 3 | 70.00% | 5.00% | 76.67% | 8.40% |" in grinding
     assert "| DIPCOM | 3 | 50.00% | 10.00% | 55.88% | 13.54% |" in grinding
     assert "| Comp-ACT | 3 | 10.00% | 1.00% | 9.96% | 1.39% |" in grinding
-    eraser = evaluate.paper_table("eraser", [entry("dipcom", "dipcom", success_rate_percent=50.0,
+    eraser = paper_table("eraser", [entry("dipcom", "dipcom", success_rate_percent=50.0,
                                                    metrics={"percent_erased": {"mean": 70.0,
                                                                                "sd": 20.0}})])
     assert "| DIPCOM | 3 | 70.00% (20.00%) | 50.0% | 77.32% (19.48%) | 52.3% |" in eraser
-    cuboid = evaluate.paper_table("peg_cuboid", [entry("compact", "compact",
+    cuboid = paper_table("peg_cuboid", [entry("compact", "compact",
                                                        success_rate_percent=100.0)])
     assert "| Comp-ACT | 3 | 100.0% | 95.0% |" in cuboid
+
+
+def test_checkpoint_hash_follows_the_files_that_make_the_policy(tiny_checkpoint, tmp_path):
+    import shutil
+    from dipcom_drake.policy_runner import checkpoint_hash
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_checkpoint, copy)
+    assert checkpoint_hash(copy) == checkpoint_hash(tiny_checkpoint)
+    assert len(checkpoint_hash(copy)) == 64
+    (copy / "README.md").write_text("a card does not change the policy")
+    assert checkpoint_hash(copy) == checkpoint_hash(tiny_checkpoint)
+    config = json.loads((copy / "config.json").read_text())
+    config["config"]["num_inference_steps"] = 3
+    (copy / "config.json").write_text(json.dumps(config))
+    assert checkpoint_hash(copy) != checkpoint_hash(tiny_checkpoint)
+    (copy / "normalizer.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match="normalizer.safetensors"):
+        checkpoint_hash(copy)

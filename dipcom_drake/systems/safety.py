@@ -9,9 +9,10 @@ of every active arm) and the Cartesian impedance controllers:
    station: <arm>.state_estimated, <arm>.pose_measured, <arm>.wrench_measured
 ```
 
-``safety_config_for(scenario)`` gives the task's :class:`SafetyConfig` (workspace boxes from
-the scenario's geometry, stiffness bounds from its controller); ``add_safety_layer`` adds the
-layer to a builder and connects its measured inputs to the station.
+``safety_config_for(scenario)`` gives the layer's :class:`SafetyConfig` (the scenario's
+``safety`` settings, workspace boxes from the task's ``Task.workspace`` placed in the
+scenario's geometry, stiffness bounds from its controller); ``add_safety_layer`` adds the layer
+to a builder and connects its measured inputs to the station.
 """
 
 from __future__ import annotations
@@ -25,7 +26,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dipcom_drake.kinematics import make_arm_control_model, rotation_exp, rotation_log
-from dipcom_drake.systems.action_interpolator import ACTION_DIM_PER_ARM
+from dipcom_drake.layout import (
+    ACTION_DIM_PER_ARM, ACTION_TARGETS, FORCE, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
+    WRENCH_DIM_PER_ARM, arm_slice, is_orthonormal_r6, matrix_to_r6, robust_r6_to_matrix,
+)
 
 # Indices of the event counters on the `events` outputs. Each counts CONTROL PERIODS in which
 # the layer did that (summed over arms on `events`, per arm on `<arm>.events`).
@@ -82,7 +86,8 @@ class SafetyConfig:
     workspace: dict[str, WorkspaceBox] = field(default_factory=dict)
     # Largest target tcp speed [m/s]: the target position moves at most this far per period.
     # (Twice the scripted demonstrators' largest move: the grinding expert puts its target back
-    # onto the pestle, up to 8 cm, within one 30 Hz action step before lifting.)
+    # onto the pestle, up to 8 cm, within one 30 Hz action step before lifting. This default and
+    # those of the joint margin, contact force and back-off duration are scenario.SafetySettings'.)
     max_target_speed: float = 4.0
     # Largest target angular speed [rad/s]: the target rotation turns at most this per period.
     max_target_angular_speed: float = 3.0
@@ -154,31 +159,23 @@ class SafetyConfig:
 
 # ------------------------------------------------------------------------------------------------
 # Per-task workspace boxes.
-#
-# Offsets [m] of each active arm's box from the task's anchor (the fixed part the tool works on:
-# the mortar, the notepad; for the peg tasks, the arm's own start position), (anchor, lower,
-# upper). The box bounds the TARGET, which a soft press puts below the contact surface by F/K
-# (grinding at 300 N/m and 20 N: 7 cm), so its floor is below the surfaces. The boxes cover every
-# target of the scripted demonstrators (grinding down to z = 0.05, eraser to 0.006, peg r1 to
-# 0.23) with at least 4 cm to spare (tests/test_safety.py checks the start poses and these
-# numbers; the contact-force limit, not the box, bounds how hard a tool presses).
-_TASK_BOXES = {
-    # Pestle tcp above the mortar (the pestle reaches 0.085 m below the tcp).
-    "grinding": {"r1": ("mortar", (-0.12, -0.12, 0.0), (0.12, 0.12, 0.40))},
-    # Eraser strokes over the notepad; the tcp is about 1.5 cm above the paper.
-    "eraser": {"r1": ("notepad", (-0.15, -0.15, -0.04), (0.15, 0.15, 0.35))},
-    # Bimanual insertion: R1 brings the peg over R2's mating part and pushes it in; R2 moves
-    # the part toward R1. Boxes around each arm's start tcp.
-    "peg": {"r1": ("start", (-0.15, -0.15, -0.17), (0.15, 0.15, 0.15)),
-            "r2": ("start", (-0.15, -0.15, -0.10), (0.15, 0.15, 0.15))},
-}
-_TASK_BOXES["peg_cuboid"] = _TASK_BOXES["peg"]
 
 
 def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
-    """Boxes of the active arms' target tcp positions for the scenario's task."""
+    """Boxes of the active arms' target tcp positions for the scenario's task: its
+    ``Task.workspace`` offsets (dipcom_drake.tasks) added to the anchors of this scenario.
+
+    The box bounds the TARGET, which a soft press puts below the contact surface by F/K
+    (grinding at 300 N/m and 20 N: 7 cm), so its floor is below the surfaces. The tasks' boxes
+    cover every target of the scripted demonstrators (grinding down to z = 0.05, eraser to
+    0.006, peg r1 to 0.23) with at least 4 cm to spare (tests/test_safety.py checks the start
+    poses and these numbers; the contact-force limit, not the box, bounds how hard a tool
+    presses)."""
+    from dipcom_drake.tasks import TASKS  # (tasks use systems; this one reads a task's fact)
+
+    task = TASKS.get(scenario.task)
     boxes = {}
-    for arm, (anchor, lower, upper) in _TASK_BOXES.get(scenario.task, {}).items():
+    for arm, (anchor, lower, upper) in (task.workspace if task else {}).items():
         if arm not in scenario.active_arms:
             continue
         if anchor == "start":
@@ -192,10 +189,14 @@ def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
 
 
 def safety_config_for(scenario, **overrides) -> SafetyConfig:
-    """The SafetyConfig of a scenario: its task's workspace boxes and its controller's stiffness
-    bounds and period; ``overrides`` replace fields (e.g. ``max_contact_force=40.0``)."""
+    """The SafetyConfig of a scenario: its ``safety`` settings (speeds, joint margin, contact
+    force limit and back-off), its task's workspace boxes, and its controller's stiffness bounds
+    and period; ``overrides`` replace fields (e.g. ``max_contact_force=40.0``)."""
     c = scenario.controller
-    fields = dict(workspace=workspace_boxes_for(scenario), period=c.period,
+    settings = {name: getattr(scenario.safety, name)
+                for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
+                             "max_contact_force", "backoff_duration")}
+    fields = dict(workspace=workspace_boxes_for(scenario), period=c.period, **settings,
                   min_translational_stiffness=c.min_translational_stiffness,
                   max_translational_stiffness=c.max_translational_stiffness,
                   min_rotational_stiffness=c.min_rotational_stiffness,
@@ -212,40 +213,6 @@ def safety_config_for(scenario, **overrides) -> SafetyConfig:
 
 # ------------------------------------------------------------------------------------------------
 # Small robust helpers (inputs may be garbage).
-
-
-def robust_r6_to_matrix(r6) -> np.ndarray | None:
-    """Gram-Schmidt of a 6-D rotation that survives huge values; None if degenerate."""
-    x1, y1, z1, x2, y2, z2 = np.asarray(r6[0:6], dtype=float).tolist()
-    s1 = max(abs(x1), abs(y1), abs(z1))
-    s2 = max(abs(x2), abs(y2), abs(z2))
-    if not (0.0 < s1 < math.inf and 0.0 < s2 < math.inf):
-        return None
-    x1, y1, z1 = x1 / s1, y1 / s1, z1 / s1
-    x2, y2, z2 = x2 / s2, y2 / s2, z2 / s2
-    n1 = math.sqrt(x1 * x1 + y1 * y1 + z1 * z1)
-    x1, y1, z1 = x1 / n1, y1 / n1, z1 / n1
-    d = x1 * x2 + y1 * y2 + z1 * z2
-    x2, y2, z2 = x2 - d * x1, y2 - d * y1, z2 - d * z1
-    n2 = math.sqrt(x2 * x2 + y2 * y2 + z2 * z2)
-    if n2 < 1e-6:
-        return None
-    x2, y2, z2 = x2 / n2, y2 / n2, z2 / n2
-    return np.array([[x1, x2, y1 * z2 - z1 * y2],
-                     [y1, y2, z1 * x2 - x1 * z2],
-                     [z1, z2, x1 * y2 - y1 * x2]])
-
-
-def _r6(R: np.ndarray) -> np.ndarray:
-    return np.concatenate((R[:, 0], R[:, 1]))
-
-
-def _valid_r6(r6) -> bool:
-    """Whether a finite 6-D rotation is close to orthonormal (a sensor's reading)."""
-    x1, y1, z1, x2, y2, z2 = np.asarray(r6, dtype=float).tolist()
-    return (abs(x1 * x1 + y1 * y1 + z1 * z1 - 1.0) < 1e-3
-            and abs(x2 * x2 + y2 * y2 + z2 * z2 - 1.0) < 1e-3
-            and abs(x1 * x2 + y1 * y2 + z1 * z2) < 1e-3)
 
 
 def _all_finite(x) -> bool:
@@ -318,7 +285,7 @@ class SafetyLayer(LeafSystem):
         a0 = np.asarray(initial_action, dtype=float)
         if a0.shape != (size,):
             raise ValueError(f"initial_action must have {size} values, got shape {a0.shape}")
-        a0 = np.concatenate([self._clamp_initial(a0[self._slice(i)], i) for i in range(self._n)])
+        a0 = np.concatenate([self._clamp_initial(a0[arm_slice(i)], i) for i in range(self._n)])
         # One discrete state vector: last safe action (16 n), event counts (n x events),
         # remaining back-off time per arm [s].
         self._o_counts = size
@@ -332,7 +299,8 @@ class SafetyLayer(LeafSystem):
         self.action_input = self.DeclareVectorInputPort("action", size)
         self.inputs = {}
         for arm in self._arms:
-            for name, n in (("state_estimated", 12), ("pose_measured", 9), ("wrench_measured", 6)):
+            for name, n in (("state_estimated", 12), ("pose_measured", POSE_DIM),
+                            ("wrench_measured", WRENCH_DIM_PER_ARM)):
                 key = f"{arm}.{name}"
                 self.inputs[key] = self.DeclareVectorInputPort(key, n)
 
@@ -342,11 +310,11 @@ class SafetyLayer(LeafSystem):
             prerequisites_of_calc={self.all_sources_ticket()})
         self.ports = {}
         for i, arm in enumerate(self._arms):
-            o = ACTION_DIM_PER_ARM * i
-            for name, offset, n in (("target_pose", 0, 9), ("gripper_width", 9, 1),
-                                    ("stiffness", 10, 6)):
+            o = arm_slice(i).start
+            for name, part in ACTION_TARGETS.items():
+                n = part.stop - part.start
                 self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
-                    f"{arm}.{name}", n, self._slice_calc(o + offset, n),
+                    f"{arm}.{name}", n, self._slice_calc(o + part.start, n),
                     prerequisites_of_calc={self._cache.ticket()})
         self.action_output = self.DeclareVectorOutputPort(
             "action", size, self._slice_calc(0, size), prerequisites_of_calc={self._cache.ticket()})
@@ -358,10 +326,6 @@ class SafetyLayer(LeafSystem):
             for i, arm in enumerate(self._arms)}
 
     # -- ports ----------------------------------------------------------------------------------
-    @staticmethod
-    def _slice(i: int) -> slice:
-        return slice(ACTION_DIM_PER_ARM * i, ACTION_DIM_PER_ARM * (i + 1))
-
     def _slice_calc(self, offset: int, n: int):
         def calc(context, output: BasicVector):
             output.SetFromVector(self._cache.Eval(context)[0][offset:offset + n])
@@ -396,7 +360,7 @@ class SafetyLayer(LeafSystem):
         flags = np.zeros((self._n, len(EVENT_NAMES)))
         backoff = np.array(x[self._o_backoff:])
         for i, arm in enumerate(self._arms):
-            sl = self._slice(i)
+            sl = arm_slice(i)
             state = self.inputs[f"{arm}.state_estimated"].Eval(context)
             pose = self.inputs[f"{arm}.pose_measured"].Eval(context)
             wrench = self.inputs[f"{arm}.wrench_measured"].Eval(context)
@@ -406,15 +370,15 @@ class SafetyLayer(LeafSystem):
 
     def _clamp_initial(self, a: np.ndarray, i: int) -> np.ndarray:
         out = np.array(a, dtype=float)
-        R = robust_r6_to_matrix(out[3:9]) if np.all(np.isfinite(out)) else None
+        R = robust_r6_to_matrix(out[ROT6D]) if np.all(np.isfinite(out)) else None
         if R is None:
             raise ValueError(f"initial action of {self._arms[i]} is not finite or its rotation "
                              "is degenerate")
         lo, hi = self._boxes[i]
-        out[:3] = np.clip(out[:3], lo, hi)
-        out[3:9] = _r6(R)
-        out[9] = np.clip(out[9], *GRIPPER_WIDTH_RANGE)
-        out[10:16] = np.clip(out[10:16], self._k_lo, self._k_hi)
+        out[POSITION] = np.clip(out[POSITION], lo, hi)
+        out[ROT6D] = matrix_to_r6(R)
+        out[GRIPPER] = np.clip(out[GRIPPER], *GRIPPER_WIDTH_RANGE)
+        out[STIFFNESS] = np.clip(out[STIFFNESS], self._k_lo, self._k_hi)
         return out
 
     def safe_arm_action(self, i: int, a, last, state, pose, wrench, backoff: float, flags):
@@ -424,32 +388,32 @@ class SafetyLayer(LeafSystem):
         q = np.asarray(state[:6], dtype=float)
         if not (_all_finite(state) and _all_finite(pose) and _all_finite(wrench)) \
                 or (q < self._q_valid_lo[i]).any() or (q > self._q_valid_hi[i]).any() \
-                or (np.abs(pose[:3]) > GLOBAL_POSITION_BOUND).any() \
-                or not _valid_r6(pose[3:9]):
+                or (np.abs(pose[POSITION]) > GLOBAL_POSITION_BOUND).any() \
+                or not is_orthonormal_r6(pose[ROT6D]):
             flags[_INVALID_MEASUREMENT] = 1
             return np.array(last), backoff
         # 1. Validity.
-        R_last = robust_r6_to_matrix(last[3:9])  # always valid: outputs are orthonormal
+        R_last = robust_r6_to_matrix(last[ROT6D])  # always valid: outputs are orthonormal
         if not _all_finite(a):
             flags[_NON_FINITE_ACTION] = 1
             a = last
-        R_d = robust_r6_to_matrix(a[3:9])
+        R_d = robust_r6_to_matrix(a[ROT6D])
         if R_d is None:
             flags[_INVALID_ROTATION] = 1
             a, R_d = last, R_last
         # (Positions beyond GLOBAL_POSITION_BOUND are garbage; bounding them keeps the arithmetic
         # below finite for an arm without a workspace box.)
-        p_d = np.minimum(np.maximum(a[:3], -GLOBAL_POSITION_BOUND), GLOBAL_POSITION_BOUND)
+        p_d = np.minimum(np.maximum(a[POSITION], -GLOBAL_POSITION_BOUND), GLOBAL_POSITION_BOUND)
         # 2. Stiffness and gripper bounds.
-        k = np.minimum(np.maximum(a[10:16], self._k_lo), self._k_hi)
-        if (k != a[10:16]).any():
+        k = np.minimum(np.maximum(a[STIFFNESS], self._k_lo), self._k_hi)
+        if (k != a[STIFFNESS]).any():
             flags[_STIFFNESS_CLAMPED] = 1
-        width = min(max(float(a[9]), GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
-        if width != a[9]:
+        width = min(max(float(a[GRIPPER]), GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
+        if width != a[GRIPPER]:
             flags[_GRIPPER_CLAMPED] = 1
         # 3. Contact-force limit with a hold time.
-        p_meas = np.array(pose[:3], dtype=float)
-        over = math.hypot(*wrench[:3].tolist()) > self._f_max
+        p_meas = np.array(pose[POSITION], dtype=float)
+        over = math.hypot(*wrench[FORCE].tolist()) > self._f_max
         if over:
             flags[_CONTACT_FORCE_LIMIT] = 1
             backoff = self._config.backoff_duration
@@ -458,7 +422,7 @@ class SafetyLayer(LeafSystem):
         R_meas = None  # (computed when needed)
         if over or backoff > 0:
             k = np.minimum(k, self._k_backoff)
-            R_meas = robust_r6_to_matrix(pose[3:9])
+            R_meas = robust_r6_to_matrix(pose[ROT6D])
             p_d, R_d = p_meas, R_meas
         # 4. Workspace box (also before the joint-limit step, which is linearized).
         lo, hi = self._boxes[i]
@@ -469,16 +433,16 @@ class SafetyLayer(LeafSystem):
         # 5. Joint-limit margin.
         if (q < self._q_lo[i]).any() or (q > self._q_hi[i]).any():
             if R_meas is None:
-                R_meas = robust_r6_to_matrix(pose[3:9])
+                R_meas = robust_r6_to_matrix(pose[ROT6D])
             p_d, R_d, changed = self._joint_limit_target(i, q, p_meas, R_meas, p_d, R_d)
             if changed:
                 flags[_JOINT_LIMIT_MARGIN] = 1
                 p_d = np.minimum(np.maximum(p_d, lo), hi)
         # 6. Rate limits against the last safe target.
-        step = p_d - last[:3]
+        step = p_d - last[POSITION]
         dist = math.sqrt(step @ step)
         if dist > self._max_step:
-            p_d = last[:3] + step * (self._max_step / dist)
+            p_d = last[POSITION] + step * (self._max_step / dist)
             flags[_POSITION_RATE_LIMITED] = 1
         # (cos of the turn from the trace of R_d R_last^T; the log only when it is limited.)
         if 0.5 * (float((R_d * R_last).sum()) - 1.0) < self._cos_max_turn:
@@ -489,11 +453,10 @@ class SafetyLayer(LeafSystem):
                 flags[_ROTATION_RATE_LIMITED] = 1
         out = np.empty(ACTION_DIM_PER_ARM)
         # (The rate-limited step stays in the convex box; the clamp only removes rounding.)
-        out[:3] = np.minimum(np.maximum(p_d, lo), hi)
-        out[3:6] = R_d[:, 0]
-        out[6:9] = R_d[:, 1]
-        out[9] = width
-        out[10:16] = k
+        out[POSITION] = np.minimum(np.maximum(p_d, lo), hi)
+        out[ROT6D] = matrix_to_r6(R_d)
+        out[GRIPPER] = width
+        out[STIFFNESS] = k
         return out, backoff
 
     def _joint_limit_target(self, i, q, p_meas, R_meas, p_d, R_d):

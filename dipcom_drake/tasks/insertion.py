@@ -14,10 +14,10 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from dipcom_drake.assets import PART_DIMENSIONS
-from dipcom_drake.kinematics import r6_to_matrix
+from dipcom_drake.layout import POSITION, ROT6D, r6_to_matrix
 from dipcom_drake.systems.contact_force import ContactForceMonitor
 from dipcom_drake.systems.sensors import pose_to_vector9
-from dipcom_drake.tasks.base import Task, object_body
+from dipcom_drake.tasks.base import Task, metric_equals_one, object_body
 from dipcom_drake.tasks.expert import ScriptedExpert, tcp_from_tool_tip
 
 HOLE_DEPTH = PART_DIMENSIONS["hole_depth"]
@@ -89,7 +89,11 @@ def add_systems(builder, cell) -> dict:
 def insertion_success(times, depth, r1_width, peg_width, lateral=None) -> dict:
     """The paper's success from logged signals: inserted (>= 90 % of the depth, not below the
     floor, within the bore), released, and still inserted 1 s after the release (and at the
-    end). `lateral` is the tip's distance from the hole axis [m] (None: not checked)."""
+    end). `lateral` is the tip's distance from the hole axis [m] (None: not checked).
+
+    ``max_insertion_depth_mm`` is the deepest the tip went while within the bore's clearance of
+    the hole axis (negative: still above the entrance), NaN when the tip never was: a depth that
+    was never measured, not a number to average."""
     times, depth, r1_width = map(np.asarray, (times, depth, r1_width))
     lateral = np.zeros_like(depth) if lateral is None else np.asarray(lateral)
     inserted = ((depth >= SUCCESS_DEPTH_FRACTION * HOLE_DEPTH)
@@ -104,7 +108,8 @@ def insertion_success(times, depth, r1_width, peg_width, lateral=None) -> dict:
     in_hole = np.where(lateral <= LATERAL_TOLERANCE, np.minimum(depth, HOLE_DEPTH), -np.inf)
     return {
         "success": float(held),
-        "max_insertion_depth_mm": float(1000 * max(in_hole.max(), -1.0)),
+        "max_insertion_depth_mm": (float(1000 * in_hole.max()) if np.isfinite(in_hole).any()
+                                   else float("nan")),
         "final_insertion_depth_mm": float(1000 * depth[-1]),
         "final_lateral_error_mm": float(1000 * lateral[-1]),
         "released": float(release_time is not None),
@@ -146,7 +151,7 @@ class InsertionExpert(ScriptedExpert):
         dt = self.dt
         r1, r2 = self.targets["r1"], self.targets["r2"]
         task = obs["task_observation"]
-        p_hole, R_hole = task[:3], r6_to_matrix(task[3:9])
+        p_hole, R_hole = task[POSITION], r6_to_matrix(task[ROT6D])
         axis = R_hole[:, 2]  # out of the hole
         p_hole = p_hole + self.aim_error[0] * R_hole[:, 0] + self.aim_error[1] * R_hole[:, 1]
         p_tip = task[9:12]
@@ -224,9 +229,25 @@ def metrics(log) -> dict:
                              lateral=log.signals["lateral_error"][:, 0])
 
 
+# Success: the peg went in to 90 % of the depth, was released and stayed in for 1 s
+# (insertion_success).
+SUCCESS = metric_equals_one("success")
+# R1 brings the peg over R2's mating part and pushes it in; R2 moves the part toward R1: boxes
+# around each arm's start tcp.
+WORKSPACE = {"r1": ("start", (-0.15, -0.15, -0.17), (0.15, 0.15, 0.15)),
+             "r2": ("start", (-0.15, -0.15, -0.10), (0.15, 0.15, 0.15))}
+# The paper's note for both insertion tasks (Table "Success rate for bimanual insertion tasks").
+PAPER_NOTE = "paper: success = peg inserted and released (2 mm tolerance)"
+
 TASK_ROUND = Task(name="peg", add_systems=add_systems, metrics=metrics,
                   make_expert=InsertionExpert.for_scenario, task_observation_size=18,
-                  primary_metric="success")
+                  primary_metric="success", success=SUCCESS, workspace=WORKSPACE,
+                  demonstrations=60, title="C - Bimanual round peg insertion",
+                  paper_results={"dipcom": {"success": 100.0}, "compact": {"success": 100.0}},
+                  paper_note=PAPER_NOTE, paper_table="success")
 TASK_CUBOID = Task(name="peg_cuboid", add_systems=add_systems, metrics=metrics,
                    make_expert=InsertionExpert.for_scenario, task_observation_size=18,
-                   primary_metric="success")
+                   primary_metric="success", success=SUCCESS, workspace=WORKSPACE,
+                   demonstrations=60, title="D - Bimanual cuboid peg insertion",
+                   paper_results={"dipcom": {"success": 95.0}, "compact": {"success": 95.0}},
+                   paper_note=PAPER_NOTE, paper_table="success")
