@@ -110,6 +110,20 @@ def test_an_eraser_page_without_marks_is_refused_and_never_a_success():
         build_cell(scenario, cameras=False)
 
 
+@pytest.mark.parametrize("fine, refused", [(0.7, True), (1.0, True), (0.69, False)])
+def test_a_grinding_start_already_ground_is_refused(fine, refused):
+    """Success is reaching 70 % fine powder: a start at or above it would succeed without work."""
+    from dipcom_drake.cell import build_cell
+
+    scenario = load_scenario("grinding",
+                             overrides=f"task_config: {{params: {{initial_fine_fraction: {fine}}}}}")
+    if refused:
+        with pytest.raises(ValueError, match=r"initial_fine_fraction .* nothing to grind"):
+            build_cell(scenario, cameras=False)
+    else:
+        build_cell(scenario, cameras=False)
+
+
 def test_chunks_the_temporal_ensemble_drops_are_counted_in_the_controller_events():
     """The shipped peg DIPCOM with every chunk broken to NaN (faults nan=1): the ensemble drops
     each one (the arms hold), and the summary counts them."""

@@ -60,6 +60,13 @@ def add_systems(builder, cell) -> dict:
     mortar, pestle = object_body(cell, "mortar"), object_body(cell, "pestle")
     obj = scenario.objects["mortar"]
     X_WM = rpy_deg_transform(obj.rpy_deg, obj.position)
+    initial_fine = 100.0 * PowderParams.from_params(scenario.task_config.params).initial_fine_fraction
+    if initial_fine >= SUCCESS_PERCENT_FINE:  # success means grinding: a done start passes unseen
+        raise ValueError(
+            f"grinding: task_config.params.initial_fine_fraction "
+            f"{initial_fine / 100.0:g} starts with {initial_fine:g} % fine powder, at or above "
+            f"the {SUCCESS_PERCENT_FINE:g} % a successful episode reaches, so there is nothing "
+            f"to grind; use a value below {SUCCESS_PERCENT_FINE / 100.0:g}")
     bed = builder.AddNamedSystem(
         "powder_bed",
         PowderBed(plant, plant.GetCollisionGeometriesForBody(pestle),
