@@ -20,18 +20,9 @@ from dipcom_drake.layout import (
     r6_to_matrix, robust_r6_to_matrix, rotation_6d_to_matrix, unpack_action, unpack_arm_action,
 )
 
+from test_policies import _random_rotations  # noqa: E402  (one uniform-rotation sampler)
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def _random_rotations(rng, n: int) -> np.ndarray:
-    q = rng.normal(size=(n, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], axis=-2)
 
 
 def test_slices_of_one_arm_and_of_the_flat_vectors():
