@@ -83,6 +83,18 @@ def executed_predictions(policy, dataset, position: int, replan: int, batch_size
     return np.concatenate(steps), np.concatenate(predicted), np.concatenate(demonstrated)
 
 
+def step_sizes(steps: np.ndarray, actions: np.ndarray, replan: int) -> np.ndarray:
+    """Distance [mm] between consecutive executed target positions of the same query, per arm
+    (stacked over arms). The steps across two queries are left out: they measure the ensemble,
+    not the chunk. A chunk made of fragments (a step of centimetres every few actions) has a
+    p95 far above the demonstration's."""
+    steps = np.asarray(steps)
+    a = np.asarray(actions, dtype=np.float64).reshape(len(actions), -1, ACTION_DIM_PER_ARM)
+    same_query = (steps[1:] == steps[:-1] + 1) & (steps[1:] % replan != 0)
+    d = np.linalg.norm(np.diff(a[..., POSITION], axis=0), axis=-1)[same_query]
+    return 1000.0 * d.ravel()
+
+
 def summarize(errors: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
     return {k: {"mean": float(np.mean(v)), "median": float(np.median(v)),
                 "p95": float(np.percentile(v, 95)), "n": int(len(v))} for k, v in errors.items()}
@@ -162,6 +174,7 @@ def evaluate_offline(checkpoint: str | Path, dataset_path: str | Path, episodes=
                          include_failed=True, in_memory=True)
     torch.manual_seed(seed)
     errors: dict[str, list] = {}
+    motion: dict[str, list] = {"predicted_mm": [], "demonstrated_mm": []}
     first = None
     ids = data.episode_ids
     iterator = range(len(ids))
@@ -173,6 +186,8 @@ def evaluate_offline(checkpoint: str | Path, dataset_path: str | Path, episodes=
         steps, pred, demo = executed_predictions(policy, data, position, replan, seed=seed)
         for k, v in action_errors(pred, demo).items():
             errors.setdefault(k, []).append(v)
+        motion["predicted_mm"].append(step_sizes(steps, pred, replan))
+        motion["demonstrated_mm"].append(step_sizes(steps, demo, replan))
         if first is None:
             first = (ids[position], steps, pred, demo)
     data.close()
@@ -180,6 +195,7 @@ def evaluate_offline(checkpoint: str | Path, dataset_path: str | Path, episodes=
         "checkpoint": str(checkpoint), "dataset": str(dataset_path), "task": policy.spec.task,
         "policy": policy.name, "episodes": list(ids), "executed_steps_per_query": replan,
         "errors": summarize({k: np.concatenate(v) for k, v in errors.items()}),
+        "step_size": summarize({k: np.concatenate(v) for k, v in motion.items()}),
     }
     if out is not None:
         out = Path(out)
@@ -207,6 +223,14 @@ def markdown(report: dict) -> str:
     for key, label in names.items():
         e = report["errors"][key]
         lines.append(f"| {label} | {e['mean']:.3g} | {e['median']:.3g} | {e['p95']:.3g} | {e['n']} |")
+    if "step_size" in report:
+        lines += ["", "Step size: distance between consecutive executed target positions of one "
+                  "query [mm] (smooth chunks: close to the demonstration's; fragmented ones: a "
+                  "p95 far above it).", "",
+                  "| step size [mm] | mean | median | p95 | steps |", "|---|---|---|---|---|"]
+        for key, label in (("predicted_mm", "predicted"), ("demonstrated_mm", "demonstrated")):
+            e = report["step_size"][key]
+            lines.append(f"| {label} | {e['mean']:.3g} | {e['median']:.3g} | {e['p95']:.3g} | {e['n']} |")
     return "\n".join(lines) + "\n"
 
 

@@ -153,6 +153,24 @@ def test_offline_action_errors_by_hand():
     np.testing.assert_allclose(e["stiffness_rotation"], [0.0, 0.0], atol=1e-9)
 
 
+def test_offline_step_sizes_by_hand():
+    """Consecutive executed targets of one query: a fragmented chunk (a 30 mm jump every 4
+    steps) shows in the p95; steps across two queries are left out."""
+    from dipcom_drake.offline import step_sizes
+
+    steps = np.arange(16)
+    a = np.zeros((16, 16))
+    a[:, 0] = 0.001 * steps  # 1 mm a step along x
+    a[4:, 0] += 0.030  # a 30 mm jump between steps 3 and 4 (same query when replan = 8)
+    a[8:, 1] += 0.5  # a jump between queries (steps 7 -> 8): not counted
+    d = step_sizes(steps, a, replan=8)
+    assert d.shape == (14,)  # 15 consecutive pairs minus the one across queries
+    np.testing.assert_allclose(np.sort(d), [1.0] * 13 + [31.0], atol=1e-9)
+    # two arms: each arm's steps, stacked
+    two = np.concatenate([a, 2 * a], axis=1)
+    np.testing.assert_allclose(np.sort(step_sizes(steps, two, replan=8))[-2:], [31.0, 62.0], atol=1e-9)
+
+
 def test_offline_check_of_a_trained_checkpoint(dataset, tmp_path):
     from dipcom_drake import offline
 
@@ -166,6 +184,7 @@ def test_offline_check_of_a_trained_checkpoint(dataset, tmp_path):
     assert all(np.isfinite(e["mean"]) for e in report["errors"].values())
     assert (tmp_path / "offline" / "offline.png").stat().st_size > 10_000
     assert "position [mm]" in (tmp_path / "offline" / "offline.md").read_text()
+    assert report["step_size"]["predicted_mm"]["n"] == report["step_size"]["demonstrated_mm"]["n"] > 0
 
     # A stand-in policy that returns the demonstrated actions has zero error everywhere.
     from dipcom_drake.data.sampler import WindowDataset
