@@ -740,3 +740,32 @@ def test_sensor_fault_augmentation_statistics_and_modes(spec):
         make_config("dipcom", "tiny", aug_frame_drop=1.5)
     with pytest.raises(ValueError, match="aug_force_bias"):
         make_config("dipcom", "tiny", aug_force_bias=-1.0)
+
+
+def test_action_tokens_know_their_index_from_the_start():
+    """With fixed_position_encoding the decoder's action tokens of one chunk differ by their
+    index by a fifth of their content or more at initialization (issue 12: with the learned embeddings
+    alone, std 0.02, the same noisy input at two indices looked the same and chunks came out as
+    4-step fragments at random phases); the observation steps likewise. Off: as before."""
+    from dipcom_drake.policies.layers import sinusoidal_table
+
+    table = sinusoidal_table(12, 128)
+    np.testing.assert_allclose(table.norm(dim=-1).numpy(), np.sqrt(64.0), rtol=1e-5)
+    assert float(torch.cdist(table, table).fill_diagonal_(1e9).min()) > 1.0  # every pair apart
+    from dipcom_drake.policies.dipcom.modeling_dipcom import DipcomModel
+
+    spec = PolicySpec(task="grinding", arms=("r1",), cameras=("wrist",), image_shape=(3, 96, 96),
+                      state_dim=10, wrench_dim=6, action_dim=16, To=2, Tp=48)
+    for fixed, lo, hi in ((True, 0.2, None), (False, None, 0.1)):
+        cfg = make_config("dipcom", "cpu", fixed_position_encoding=fixed)
+        model = DipcomModel(cfg, spec)
+        x = torch.zeros(1, 48, spec.action_dim)  # the same (zero) noisy input at every index
+        emb = model.action_in(x.reshape(1, 12, -1)) + model.action_pos + model.action_pos_fixed
+        content = model.action_in(torch.randn(64, 12, 4 * spec.action_dim)).norm(dim=-1).mean()
+        gap = (emb[0, 1:] - emb[0, :-1]).norm(dim=-1).min() / content
+        if lo is not None:
+            assert gap > lo
+        if hi is not None:
+            assert gap < hi
+        obs_fixed = model.tokenizer.pos_fixed
+        assert bool((obs_fixed[0, 0] != obs_fixed[0, 1]).any()) == fixed  # the two steps differ

@@ -328,8 +328,10 @@ class TorchPolicy(nn.Module, Policy):
 
 
 # Fields added after checkpoints were shipped, with the value those checkpoints were made and
-# measured with (plain min-max normalization, ACT's per-step ensemble), not today's default.
-LEGACY_CONFIG_VALUES = {"norm_range_floors": None, "temporal_ensemble": "step"}
+# measured with (plain min-max normalization, ACT's per-step ensemble, learned position
+# embeddings only), not today's default.
+LEGACY_CONFIG_VALUES = {"norm_range_floors": None, "temporal_ensemble": "step",
+                        "fixed_position_encoding": False}
 
 
 def saved_config_dict(config: Mapping[str, Any]) -> dict:

@@ -163,6 +163,12 @@ class PolicyConfig:
     # Previous commanded action tokens (per arm: target pose 9, gripper 1, stiffness 6): row t-1
     # of the dataset's actions (row 0 for t = 0); at run time the ensemble's last output.
     use_prev_action: bool = False
+    # Fixed sinusoidal encodings of the token index, added to the learned embeddings of the
+    # action tokens (DIPCOM) and of the observation tokens' (step, slot): the learned ones alone
+    # start at std 0.02 and stayed 8x smaller than the tokens' content after 8000 steps, so the
+    # tokens of a chunk hardly knew their time (chunks of 4-step fragments at random phases,
+    # issue 12) and the two observation steps looked alike. False: checkpoints made before.
+    fixed_position_encoding: bool = True
     # Normalization: minimum max - min per kind (position m, 6-D rotation, gripper m, stiffness
     # N/m or N m/rad, force N, torque N m), so near-constant dimensions are not amplified; None:
     # plain min-max (checkpoints made before the floors load as None).

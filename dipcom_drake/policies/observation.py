@@ -8,7 +8,8 @@ Per observation step (To of them) the tokens are, in this order::
 (wrench tokens only with ``use_wrench``, previous-action tokens only with ``use_prev_action``)
 
 image tokens come from one ImageEncoder per camera; wrench (6) and state (10) tokens from one
-Linear per arm. A learned embedding per (step, slot) marks time and type. Output
+Linear per arm. A learned embedding per (step, slot) marks time and type, plus a fixed
+sinusoidal one (``fixed_position_encoding``). Output
 (B, To * tokens_per_step, d_model), step-major. Inputs are the normalized batch dict.
 """
 
@@ -19,6 +20,7 @@ from torch import nn
 
 from dipcom_drake.layout import ACTION_DIM_PER_ARM, STATE_DIM_PER_ARM, WRENCH_DIM_PER_ARM
 from dipcom_drake.policies.config import PolicyConfig, PolicySpec
+from dipcom_drake.policies.layers import sinusoidal_table
 from dipcom_drake.policies.vision import ImageEncoder
 
 
@@ -52,6 +54,9 @@ class ObservationTokenizer(nn.Module):
         self.n_tokens = spec.To * self.tokens_per_step
         self.pos_embed = nn.Parameter(torch.zeros(1, spec.To, self.tokens_per_step, d))
         nn.init.normal_(self.pos_embed, std=0.02)
+        fixed = (sinusoidal_table(self.n_tokens, d).view(1, spec.To, self.tokens_per_step, d)
+                 if config.fixed_position_encoding else torch.zeros(1, 1, 1, d))
+        self.register_buffer("pos_fixed", fixed, persistent=False)
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         tokens = [enc(obs[key]) for enc, key in zip(self.image_encoders, self.image_keys)]
@@ -63,5 +68,5 @@ class ObservationTokenizer(nn.Module):
         if self.use_prev_action:
             prev = obs["observation.prev_action"].unflatten(-1, (self.n_arms, ACTION_DIM_PER_ARM))
             tokens += [proj(prev[..., i, :]) for i, proj in enumerate(self.prev_action_proj)]
-        x = torch.stack(tokens, dim=2) + self.pos_embed  # (B, To, tokens_per_step, d)
+        x = torch.stack(tokens, dim=2) + self.pos_embed + self.pos_fixed  # (B, To, tokens_per_step, d)
         return x.flatten(1, 2)

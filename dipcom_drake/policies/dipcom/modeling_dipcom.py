@@ -3,7 +3,7 @@
     obs window ──► ObservationTokenizer ──► TransformerEncoder ──► memory (B, S, d)   once per chunk
                                                                      │
     diffusion step n ──► sinusoidal + MLP ──► [time token] ++ memory ┘ (cross-attention)
-    noisy chunk a^n (B, Tp, Da) ──► groups of k actions ──► Linear ──► + position
+    noisy chunk a^n (B, Tp, Da) ──► groups of k actions ──► Linear ──► + position (learned + sinusoidal)
                                  ──► TransformerDecoder (causal self-attn, cross-attn)
                                  ──► Linear ──► â0 (prediction_type "sample") or ε̂ ("epsilon")
 
@@ -25,7 +25,9 @@ from torch import nn
 from dipcom_drake.policies.base import ACTION_KEY, PAD_KEY, TorchPolicy
 from dipcom_drake.policies.config import PolicySpec
 from dipcom_drake.policies.dipcom.configuration_dipcom import DipcomConfig
-from dipcom_drake.policies.layers import SinusoidalPosEmb, transformer_decoder, transformer_encoder
+from dipcom_drake.policies.layers import (
+    SinusoidalPosEmb, sinusoidal_table, transformer_decoder, transformer_encoder,
+)
 from dipcom_drake.policies.observation import ObservationTokenizer
 
 
@@ -53,6 +55,10 @@ class DipcomModel(nn.Module):
             mask = torch.triu(torch.full((n, n), float("-inf")), diagonal=1)
         self.register_buffer("causal_mask", mask, persistent=False)
         nn.init.normal_(self.action_pos, std=0.02)
+        # Fixed encodings of the token index (not saved: a function of the config).
+        fixed = (sinusoidal_table(self.n_action_tokens, d)[None] if config.fixed_position_encoding
+                 else torch.zeros(1, 1, d))
+        self.register_buffer("action_pos_fixed", fixed, persistent=False)
 
     def encode(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Normalized observation window -> memory (B, S, d)."""
@@ -62,7 +68,7 @@ class DipcomModel(nn.Module):
         """(B, Tp, Da) noisy chunk, (B,) diffusion steps, memory -> (B, Tp, Da)."""
         b = noisy_actions.shape[0]
         x = self.action_in(noisy_actions.reshape(b, self.n_action_tokens, self.k * self.action_dim))
-        x = x + self.action_pos
+        x = x + self.action_pos + self.action_pos_fixed
         cond = torch.cat((self.time_embed(timesteps)[:, None, :], memory), dim=1)
         x = self.decoder(x, cond, tgt_mask=self.causal_mask, tgt_is_causal=self.causal_mask is not None)
         return self.action_out(x).reshape(b, self.n_action_tokens * self.k, self.action_dim)
