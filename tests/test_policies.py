@@ -767,5 +767,5 @@ def test_action_tokens_know_their_index_from_the_start():
             assert gap > lo
         if hi is not None:
             assert gap < hi
-        obs_fixed = model.tokenizer.pos_fixed
+        obs_fixed = model.tokenizer.pos_fixed.expand(1, 2, -1, -1)  # off: one zero row for all
         assert bool((obs_fixed[0, 0] != obs_fixed[0, 1]).any()) == fixed  # the two steps differ
