@@ -377,7 +377,8 @@ def resolve_config(args, last: Path, is_main: bool):
     if meta["policy"] != args.policy:
         raise SystemExit(f"--resume: {last / ckpt.CONFIG_FILE} holds policy {meta['policy']!r}, not {args.policy!r}")
     # A run started before a config field keeps its value, as its checkpoints load.
-    cfg = POLICY_REGISTRY[args.policy].config_class.from_dict(saved_config_dict(meta["config"]))
+    config_class = POLICY_REGISTRY[args.policy].config_class
+    cfg = config_class.from_dict(saved_config_dict(meta["config"], config_class))
     ignored = [f for f in ("lr", "weight_decay", "warmup_steps", "grad_clip", "batch")
                if getattr(args, f) is not None] + (["--set"] if args.overrides else [])
     if ignored and is_main:

@@ -20,6 +20,8 @@ unnormalizes outputs, and saves/loads checkpoint directories (see ``checkpoint.p
 
 from __future__ import annotations
 
+import dataclasses
+
 import abc
 from collections.abc import Mapping
 from pathlib import Path
@@ -315,7 +317,7 @@ class TorchPolicy(nn.Module, Policy):
             if bad:
                 raise ckpt.CheckpointMismatchError(f"{config_path}: field {'; field '.join(bad)}")
         try:
-            config = klass.config_class.from_dict(saved_config_dict(meta["config"]))
+            config = klass.config_class.from_dict(saved_config_dict(meta["config"], klass.config_class))
         except (TypeError, ValueError) as e:
             raise ckpt.CheckpointError(f"{config_path}: field 'config' is invalid: {e}") from e
         stats = MinMaxNormalizer.stats_from_tensors(ckpt.read_tensors(directory / ckpt.NORMALIZER_FILE))
@@ -331,13 +333,18 @@ class TorchPolicy(nn.Module, Policy):
 # measured with (plain min-max normalization, ACT's per-step ensemble, learned position
 # embeddings only), not today's default.
 LEGACY_CONFIG_VALUES = {"norm_range_floors": None, "temporal_ensemble": "step",
-                        "fixed_position_encoding": False}
+                        "fixed_position_encoding": False, "global_cond": False}
 
 
-def saved_config_dict(config: Mapping[str, Any]) -> dict:
+def saved_config_dict(config: Mapping[str, Any], config_class=None) -> dict:
     """A checkpoint's saved config dict, with LEGACY_CONFIG_VALUES for the fields it predates
-    (checkpoint loading and ``train --resume`` read saved configs through this)."""
-    return {**LEGACY_CONFIG_VALUES, **config}
+    (checkpoint loading and ``train --resume`` read saved configs through this); with
+    `config_class`, only the legacy fields that class has (``global_cond`` is DIPCOM's)."""
+    legacy = LEGACY_CONFIG_VALUES
+    if config_class is not None:
+        names = {f.name for f in dataclasses.fields(config_class)}
+        legacy = {k: v for k, v in legacy.items() if k in names}
+    return {**legacy, **config}
 
 
 def _is_uint8(value) -> bool:

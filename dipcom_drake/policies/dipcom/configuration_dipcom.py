@@ -25,6 +25,10 @@ class DipcomConfig(PolicyConfig):
     clip_sample_range: float = 1.0  # normalized actions live in [-1, 1]
     prediction_type: str = "sample"  # "sample": predict a0 (the paper); "epsilon": the noise
     causal_attn: bool = True  # causal self-attention over the action tokens of the decoder
+    # Add a projection of the mean of the conditioning tokens (diffusion step + encoded
+    # observation) to every action token, as FiLM-style global conditioning does, besides the
+    # cross-attention. False: conditioning by cross-attention only (checkpoints made before).
+    global_cond: bool = False
     mask_loss_for_padding: bool = False  # drop padded actions from the MSE (sampler pads by copy)
     # Training: diffusion noise draws (noise, step) per encoded observation window. The image
     # encoder runs once per window and the decoder K times, so K > 1 averages the denoising

@@ -49,6 +49,7 @@ class DipcomModel(nn.Module):
         self.decoder = transformer_decoder(d, config.n_heads, config.dim_feedforward, config.dropout,
                                            config.n_decoder_layers)
         self.action_out = nn.Linear(d, k * spec.action_dim)
+        self.cond_in = nn.Linear(d, d) if config.global_cond else None
         mask = None
         if config.causal_attn:
             n = self.n_action_tokens
@@ -70,6 +71,8 @@ class DipcomModel(nn.Module):
         x = self.action_in(noisy_actions.reshape(b, self.n_action_tokens, self.k * self.action_dim))
         x = x + self.action_pos + self.action_pos_fixed
         cond = torch.cat((self.time_embed(timesteps)[:, None, :], memory), dim=1)
+        if self.cond_in is not None:
+            x = x + self.cond_in(cond.mean(dim=1))[:, None, :]
         x = self.decoder(x, cond, tgt_mask=self.causal_mask, tgt_is_causal=self.causal_mask is not None)
         return self.action_out(x).reshape(b, self.n_action_tokens * self.k, self.action_dim)
 
