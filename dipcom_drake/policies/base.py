@@ -333,7 +333,8 @@ class TorchPolicy(nn.Module, Policy):
 # measured with (plain min-max normalization, ACT's per-step ensemble, learned position
 # embeddings only), not today's default.
 LEGACY_CONFIG_VALUES = {"norm_range_floors": None, "temporal_ensemble": "step",
-                        "fixed_position_encoding": False, "global_cond": False}
+                        "fixed_position_encoding": False, "global_cond": False,
+                        "relative_positions": False}
 
 
 def saved_config_dict(config: Mapping[str, Any], config_class=None) -> dict:

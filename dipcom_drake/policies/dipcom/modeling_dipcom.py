@@ -22,7 +22,8 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler
 from torch import nn
 
-from dipcom_drake.policies.base import ACTION_KEY, PAD_KEY, TorchPolicy
+from dipcom_drake.layout import ACTION_DIM_PER_ARM, POSITION, STATE_DIM_PER_ARM
+from dipcom_drake.policies.base import ACTION_KEY, PAD_KEY, STATE_KEY, TorchPolicy
 from dipcom_drake.policies.config import PolicySpec
 from dipcom_drake.policies.dipcom.configuration_dipcom import DipcomConfig
 from dipcom_drake.policies.layers import (
@@ -106,10 +107,27 @@ class DipcomPolicy(TorchPolicy):
             scheduler.timesteps = scheduler.timesteps[scheduler.timesteps >= 0]
         return scheduler
 
+    def position_reference(self, raw_state) -> torch.Tensor | None:
+        """(B, 1, action_dim): the current tcp position of each arm in normalized action units
+        at the position dimensions, 0 elsewhere; None unless ``relative_positions``."""
+        if not self.config.relative_positions:
+            return None
+        last = torch.as_tensor(raw_state, device=self.device, dtype=torch.float32)[:, -1]
+        tcp = torch.zeros(last.shape[0], self.spec.action_dim, device=self.device)
+        mask = torch.zeros(self.spec.action_dim, device=self.device)
+        for i in range(self.spec.n_arms):
+            a, s = i * ACTION_DIM_PER_ARM, i * STATE_DIM_PER_ARM
+            tcp[:, a + POSITION.start:a + POSITION.stop] = last[:, s + POSITION.start:s + POSITION.stop]
+            mask[a + POSITION.start:a + POSITION.stop] = 1.0
+        return (self.normalizer.normalize(ACTION_KEY, tcp) * mask)[:, None, :]
+
     def compute_loss(self, batch, generator: torch.Generator | None = None):
         """MSE of the denoiser's prediction; ``generator`` fixes the noise (validation)."""
         b = self.prepare_batch(batch)
         a0 = b[ACTION_KEY]
+        ref = self.position_reference(batch[STATE_KEY])
+        if ref is not None:
+            a0 = a0 - ref
         memory = self.model.encode(b)  # once per window; the decoder sees K noise draws of it
         pad = b[PAD_KEY]
         draws = self.config.noise_draws
@@ -151,4 +169,7 @@ class DipcomPolicy(TorchPolicy):
         for t in scheduler.timesteps:
             pred = self.model.denoise(x, t.expand(batch), memory)
             x = scheduler.step(pred, t, x).prev_sample
+        ref = self.position_reference(obs[STATE_KEY])
+        if ref is not None:
+            x = x + ref.to(x.dtype)
         return self.finalize_actions(x)
