@@ -57,7 +57,7 @@ objects:
     grasp_position: [-0.025, 0.0, 0.0]
     grasp_rpy_deg: [-90.0, 0.0, 90.0]
     grasp_width: 0.06
-    grasp: friction
+    grasp: weld
 cameras:
   - name: r1_wrist
     parent: r1.gripper

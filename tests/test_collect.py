@@ -144,11 +144,16 @@ def test_workers_write_the_same_episodes_as_one_process(tmp_path):
 def test_recorded_frames_are_the_frames_of_their_own_step():
     """Row k's image is the camera at t_k, as its pose and wrench are (not the frame hold's
     previous sample, one camera period older): the last row equals a fresh render of the final
-    state, and the arm moves enough between frames that a stale frame would differ."""
+    state, and the scene moves enough between frames that a stale frame would differ.
+
+    The scene that moves: the mating part held by friction in R2's gripper, settling in the
+    first half second. (The peg scenarios weld it to the gripper, and then the first 0.5 s
+    move no camera's image by more than a few grey levels: a stale frame would pass.)"""
     from dipcom_drake.collect import episode_scenario
     from dipcom_drake.rollout import run_episode
 
     scenario = episode_scenario("peg", seed=3, image_size=(48, 64))
+    scenario.objects["hole_block"].grasp = "friction"
     log = run_episode(scenario, duration=0.5, seed=3)
     cam = scenario.camera_names[0]
     frames = log.obs[f"{cam}.rgb"]
