@@ -1,5 +1,7 @@
 # Task D, bimanual cuboid peg insertion: R1 holds the peg, R2 holds the mating part; two wrist cameras + front camera. Hole 2 mm larger than the peg.
 # Loaded strictly by dipcom_drake.scenario.load_scenario("peg_cuboid"): unknown keys are errors.
+# The mating part, never released, is welded to R2's gripper for speed (grasp: weld); set
+# grasp: friction to hold it by the finger pads (slower, see README). The peg is held by friction.
 # Field meanings: see the dataclasses in dipcom_drake/scenario.py (one comment per field).
 task: peg_cuboid
 random_seed: 0
@@ -57,7 +59,7 @@ objects:
     grasp_position: [-0.025, 0.0, 0.0]
     grasp_rpy_deg: [-90.0, 0.0, 90.0]
     grasp_width: 0.06
-    grasp: friction
+    grasp: weld
 cameras:
   - name: r1_wrist
     parent: r1.gripper
