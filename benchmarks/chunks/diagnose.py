@@ -60,6 +60,9 @@ with torch.no_grad():
     B = mem.shape[0]
     a0 = pol.prepare_batch({**obs, "action": batch["action"],
                             "action_is_pad": torch.zeros(B, h.Tp, dtype=torch.bool)})["action"]
+    ref = pol.position_reference(obs["observation.state"]) if hasattr(pol, "position_reference") else None
+    if ref is not None:  # relative_positions: the denoiser works on positions relative to the tcp
+        a0 = a0 - ref
     n = torch.full((B,), pol.config.num_train_timesteps - 1)
     xt = pol.noise_scheduler.add_noise(a0, torch.randn(a0.shape, generator=torch.Generator().manual_seed(1)), n)
     own, other = m.denoise(xt, n, mem), m.denoise(xt, n, mem.roll(7, 0))
