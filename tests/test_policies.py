@@ -769,3 +769,31 @@ def test_action_tokens_know_their_index_from_the_start():
             assert gap < hi
         obs_fixed = model.tokenizer.pos_fixed.expand(1, 2, -1, -1)  # off: one zero row for all
         assert bool((obs_fixed[0, 0] != obs_fixed[0, 1]).any()) == fixed  # the two steps differ
+
+
+def test_relative_positions_reference_is_each_arms_tcp_in_action_units():
+    """relative_positions: the reference is each arm's last tcp position, normalized with the
+    action statistics, at the position dimensions only (two arms, by hand); off: None."""
+    from dipcom_drake.policies.dipcom.modeling_dipcom import DipcomPolicy
+
+    spec = PolicySpec(task="peg", arms=("r1", "r2"), cameras=("wrist",), image_shape=(3, 32, 32),
+                      state_dim=20, wrench_dim=12, action_dim=32, To=2, Tp=8)
+    lo, hi = np.zeros(32), np.full(32, 2.0)  # action x in [0, 2] -> x - 1
+    stats = {"action": {"min": lo, "max": hi},
+             "observation.state": {"min": np.full(20, -1.0), "max": np.full(20, 1.0)},
+             "observation.wrench": {"min": np.full(12, -1.0), "max": np.full(12, 1.0)}}
+    cfg = make_config("dipcom", "tiny", relative_positions=True, clip_sample_range=2.0,
+                      norm_range_floors=None)
+    policy = DipcomPolicy(cfg, spec, stats)
+    state = torch.zeros(1, 2, 20)
+    state[0, -1, 0:3] = torch.tensor([0.5, 1.0, 1.5])  # r1 tcp
+    state[0, -1, 10:13] = torch.tensor([0.2, 0.4, 0.6])  # r2 tcp
+    state[0, 0] = 9.0  # the older observation step is not used
+    ref = policy.position_reference(state)
+    assert ref.shape == (1, 1, 32)
+    expected = torch.zeros(32)
+    expected[0:3] = torch.tensor([-0.5, 0.0, 0.5])
+    expected[16:19] = torch.tensor([-0.8, -0.6, -0.4])
+    torch.testing.assert_close(ref[0, 0], expected)
+    off = DipcomPolicy(make_config("dipcom", "tiny", norm_range_floors=None), spec, stats)
+    assert off.position_reference(state) is None

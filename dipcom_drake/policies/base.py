@@ -20,9 +20,8 @@ unnormalizes outputs, and saves/loads checkpoint directories (see ``checkpoint.p
 
 from __future__ import annotations
 
-import dataclasses
-
 import abc
+import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar

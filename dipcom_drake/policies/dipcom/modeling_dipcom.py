@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler
 from torch import nn
 
-from dipcom_drake.layout import ACTION_DIM_PER_ARM, POSITION, STATE_DIM_PER_ARM
+from dipcom_drake.layout import POSITION, STATE_DIM_PER_ARM, arm_block
 from dipcom_drake.policies.base import ACTION_KEY, PAD_KEY, STATE_KEY, TorchPolicy
 from dipcom_drake.policies.config import PolicySpec
 from dipcom_drake.policies.dipcom.configuration_dipcom import DipcomConfig
@@ -116,9 +116,8 @@ class DipcomPolicy(TorchPolicy):
         tcp = torch.zeros(last.shape[0], self.spec.action_dim, device=self.device)
         mask = torch.zeros(self.spec.action_dim, device=self.device)
         for i in range(self.spec.n_arms):
-            a, s = i * ACTION_DIM_PER_ARM, i * STATE_DIM_PER_ARM
-            tcp[:, a + POSITION.start:a + POSITION.stop] = last[:, s + POSITION.start:s + POSITION.stop]
-            mask[a + POSITION.start:a + POSITION.stop] = 1.0
+            arm_block(tcp, i)[:, POSITION] = arm_block(last, i, STATE_DIM_PER_ARM)[:, POSITION]
+            arm_block(mask, i)[POSITION] = 1.0
         return (self.normalizer.normalize(ACTION_KEY, tcp) * mask)[:, None, :]
 
     def compute_loss(self, batch, generator: torch.Generator | None = None):
