@@ -771,29 +771,68 @@ def test_action_tokens_know_their_index_from_the_start():
         assert bool((obs_fixed[0, 0] != obs_fixed[0, 1]).any()) == fixed  # the two steps differ
 
 
-def test_relative_positions_reference_is_each_arms_tcp_in_action_units():
-    """relative_positions: the reference is each arm's last tcp position, normalized with the
-    action statistics, at the position dimensions only (two arms, by hand); off: None."""
-    from dipcom_drake.policies.dipcom.modeling_dipcom import DipcomPolicy
-
+def _two_arm_relative_setup():
     spec = PolicySpec(task="peg", arms=("r1", "r2"), cameras=("wrist",), image_shape=(3, 32, 32),
                       state_dim=20, wrench_dim=12, action_dim=32, To=2, Tp=8)
     lo, hi = np.zeros(32), np.full(32, 2.0)  # action x in [0, 2] -> x - 1
     stats = {"action": {"min": lo, "max": hi},
              "observation.state": {"min": np.full(20, -1.0), "max": np.full(20, 1.0)},
              "observation.wrench": {"min": np.full(12, -1.0), "max": np.full(12, 1.0)}}
-    cfg = make_config("dipcom", "tiny", relative_positions=True, clip_sample_range=2.0,
-                      norm_range_floors=None)
-    policy = DipcomPolicy(cfg, spec, stats)
     state = torch.zeros(1, 2, 20)
     state[0, -1, 0:3] = torch.tensor([0.5, 1.0, 1.5])  # r1 tcp
     state[0, -1, 10:13] = torch.tensor([0.2, 0.4, 0.6])  # r2 tcp
     state[0, 0] = 9.0  # the older observation step is not used
+    return spec, stats, state
+
+
+@pytest.mark.parametrize("name", ["dipcom", "compact"])
+def test_relative_positions_reference_is_each_arms_tcp_in_action_units(name):
+    """relative_positions: the reference is each arm's last tcp position, normalized with the
+    action statistics, at the position dimensions only (two arms, by hand); off: None."""
+    spec, stats, state = _two_arm_relative_setup()
+    klass = POLICY_REGISTRY[name]
+    extra = {"clip_sample_range": 2.0} if name == "dipcom" else {}
+    policy = klass(make_config(name, "tiny", relative_positions=True, norm_range_floors=None, **extra),
+                   spec, stats)
     ref = policy.position_reference(state)
     assert ref.shape == (1, 1, 32)
     expected = torch.zeros(32)
     expected[0:3] = torch.tensor([-0.5, 0.0, 0.5])
     expected[16:19] = torch.tensor([-0.8, -0.6, -0.4])
     torch.testing.assert_close(ref[0, 0], expected)
-    off = DipcomPolicy(make_config("dipcom", "tiny", norm_range_floors=None), spec, stats)
+    off = klass(make_config(name, "tiny", norm_range_floors=None), spec, stats)
     assert off.position_reference(state) is None
+
+
+@pytest.mark.parametrize("name", ["dipcom", "compact"])
+@pytest.mark.parametrize("relative", [False, True])
+def test_relative_positions_are_added_back_and_taken_out_of_the_target(name, relative):
+    """A network that outputs 0 (its output layer zeroed): with relative_positions the chunk's
+    positions are each arm's current tcp and a chunk that stays at the tcp costs no loss; without
+    it they are the middle of the action range (1 here) and that chunk costs its offset."""
+    spec, stats, state = _two_arm_relative_setup()
+    extra = {"clip_sample_range": 2.0} if name == "dipcom" else {}
+    policy = POLICY_REGISTRY[name](make_config(name, "tiny", relative_positions=relative,
+                                              norm_range_floors=None, dropout=0.0, **extra), spec, stats)
+    with torch.no_grad():
+        policy.model.action_out.weight.zero_()
+        policy.model.action_out.bias.zero_()
+    policy.eval()
+    obs = {"observation.state": state, "observation.wrench": torch.zeros(1, 2, 12),
+           "observation.images.wrist": torch.zeros(1, 2, 3, 32, 32)}
+    chunk = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(0))
+    tcp = {0: state[0, -1, 0:3], 16: state[0, -1, 10:13]}
+    for start, p in tcp.items():
+        expected = p if relative else torch.ones(3)
+        torch.testing.assert_close(chunk[0, :, start:start + 3], expected.expand(spec.Tp, 3))
+    if name == "compact":  # L1 of a chunk at the tcp (positions) and mid-range (the rest)
+        action = torch.ones(1, spec.Tp, 32)
+        for start, p in tcp.items():
+            action[0, :, start:start + 3] = p
+        with torch.no_grad():
+            policy.model.vae_out.weight.zero_()  # mu = log var = 0: z ~ N(0, I), KL = 0
+            policy.model.vae_out.bias.zero_()
+            _, info = policy.compute_loss({**obs, "action": action})
+        offset = sum(float((p - 1.0).abs().sum()) for p in tcp.values()) / (32 * 1)  # per dim
+        assert info["kl"] == pytest.approx(0.0, abs=1e-6)
+        assert info["l1"] == pytest.approx(0.0 if relative else offset, abs=1e-5)

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from dipcom_drake.layout import ACTION_DIM_PER_ARM, ROT6D
+from dipcom_drake.layout import ACTION_DIM_PER_ARM, POSITION, ROT6D, STATE_DIM_PER_ARM, arm_block
 from dipcom_drake.policies import checkpoint as ckpt
 from dipcom_drake.policies.config import Horizons, PolicyConfig, PolicySpec
 from dipcom_drake.policies.normalizer import MinMaxNormalizer, floor_ranges
@@ -236,6 +236,19 @@ class TorchPolicy(nn.Module, Policy):
         out[PAD_KEY] = (torch.zeros(action.shape[:2], dtype=torch.bool, device=device) if pad is None
                         else torch.as_tensor(pad, device=device, dtype=torch.bool))
         return out
+
+    def position_reference(self, raw_state) -> torch.Tensor | None:
+        """(B, 1, action_dim): the current tcp position of each arm in normalized action units
+        at the position dimensions, 0 elsewhere; None unless ``relative_positions``."""
+        if not self.config.relative_positions:
+            return None
+        last = torch.as_tensor(raw_state, device=self.device, dtype=torch.float32)[:, -1]
+        tcp = torch.zeros(last.shape[0], self.spec.action_dim, device=self.device)
+        mask = torch.zeros(self.spec.action_dim, device=self.device)
+        for i in range(self.spec.n_arms):
+            arm_block(tcp, i)[:, POSITION] = arm_block(last, i, STATE_DIM_PER_ARM)[:, POSITION]
+            arm_block(mask, i)[POSITION] = 1.0
+        return (self.normalizer.normalize(ACTION_KEY, tcp) * mask)[:, None, :]
 
     def finalize_actions(self, normalized_actions: torch.Tensor) -> torch.Tensor:
         """Unnormalize and re-orthonormalize the rotations: the chunk the simulation executes."""

@@ -169,6 +169,12 @@ class PolicyConfig:
     # tokens of a chunk hardly knew their time (chunks of 4-step fragments at random phases,
     # issue 12) and the two observation steps looked alike. False: checkpoints made before.
     fixed_position_encoding: bool = True
+    # Predict the chunk's positions relative to the current tcp position of each arm (in the
+    # action normalizer's units; actions stay absolute outside the model): DIPCOM diffuses them,
+    # Comp-ACT regresses them. Without it the grinding policies did not read x-y from the
+    # observation (issue 12). Relative positions span up to twice the absolute range: DIPCOM
+    # wants clip_sample_range 2 with it. False: checkpoints made before.
+    relative_positions: bool = False
     # Normalization: minimum max - min per kind (position m, 6-D rotation, gripper m, stiffness
     # N/m or N m/rad, force N, torque N m), so near-constant dimensions are not amplified; None:
     # plain min-max (checkpoints made before the floors load as None).

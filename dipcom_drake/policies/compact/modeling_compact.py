@@ -9,6 +9,7 @@
                              ──► Linear ──► chunk (B, Tp, Da)
 
 Loss = L1(chunk, a0) over the unpadded actions + kl_weight * KL(q(z | s, a) || N(0, I)).
+With ``relative_positions`` the chunk's positions are relative to the current tcp (as DIPCOM's).
 """
 
 from __future__ import annotations
@@ -85,6 +86,9 @@ class CompactPolicy(TorchPolicy):
     def compute_loss(self, batch, generator: torch.Generator | None = None):
         b = self.prepare_batch(batch)
         a0, pad = b[ACTION_KEY], b[PAD_KEY]
+        ref = self.position_reference(batch[STATE_KEY])
+        if ref is not None:  # the CVAE encoder and the L1 target see relative positions
+            a0 = a0 - ref
         mu, log_var = self.model.encode_latent(b[STATE_KEY][:, -1], a0, pad)
         eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
         z = mu + (0.5 * log_var).exp() * eps
@@ -102,4 +106,8 @@ class CompactPolicy(TorchPolicy):
         o = self.prepare_observation(obs)
         batch = next(iter(o.values())).shape[0]
         z = torch.zeros(batch, self.config.latent_dim, device=self.device)
-        return self.finalize_actions(self.model(o, z))
+        chunk = self.model(o, z)
+        ref = self.position_reference(obs[STATE_KEY])
+        if ref is not None:
+            chunk = chunk + ref.to(chunk.dtype)
+        return self.finalize_actions(chunk)

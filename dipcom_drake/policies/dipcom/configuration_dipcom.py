@@ -29,10 +29,6 @@ class DipcomConfig(PolicyConfig):
     # observation) to every action token, as FiLM-style global conditioning does, besides the
     # cross-attention. False: conditioning by cross-attention only (checkpoints made before).
     global_cond: bool = False
-    # Diffuse the chunk's positions relative to the current tcp position of each arm (in the
-    # action normalizer's units; actions stay absolute outside the model). Relative positions
-    # span up to twice the absolute range: use with clip_sample_range 2.
-    relative_positions: bool = False
     mask_loss_for_padding: bool = False  # drop padded actions from the MSE (sampler pads by copy)
     # Training: diffusion noise draws (noise, step) per encoded observation window. The image
     # encoder runs once per window and the decoder K times, so K > 1 averages the denoising

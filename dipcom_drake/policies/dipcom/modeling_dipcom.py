@@ -22,7 +22,6 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler
 from torch import nn
 
-from dipcom_drake.layout import POSITION, STATE_DIM_PER_ARM, arm_block
 from dipcom_drake.policies.base import ACTION_KEY, PAD_KEY, STATE_KEY, TorchPolicy
 from dipcom_drake.policies.config import PolicySpec
 from dipcom_drake.policies.dipcom.configuration_dipcom import DipcomConfig
@@ -106,19 +105,6 @@ class DipcomPolicy(TorchPolicy):
         if bool((scheduler.timesteps < 0).any()):
             scheduler.timesteps = scheduler.timesteps[scheduler.timesteps >= 0]
         return scheduler
-
-    def position_reference(self, raw_state) -> torch.Tensor | None:
-        """(B, 1, action_dim): the current tcp position of each arm in normalized action units
-        at the position dimensions, 0 elsewhere; None unless ``relative_positions``."""
-        if not self.config.relative_positions:
-            return None
-        last = torch.as_tensor(raw_state, device=self.device, dtype=torch.float32)[:, -1]
-        tcp = torch.zeros(last.shape[0], self.spec.action_dim, device=self.device)
-        mask = torch.zeros(self.spec.action_dim, device=self.device)
-        for i in range(self.spec.n_arms):
-            arm_block(tcp, i)[:, POSITION] = arm_block(last, i, STATE_DIM_PER_ARM)[:, POSITION]
-            arm_block(mask, i)[POSITION] = 1.0
-        return (self.normalizer.normalize(ACTION_KEY, tcp) * mask)[:, None, :]
 
     def compute_loss(self, batch, generator: torch.Generator | None = None):
         """MSE of the denoiser's prediction; ``generator`` fixes the noise (validation)."""
