@@ -76,14 +76,17 @@ def aggregate(records: list[dict]) -> dict:
 def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict:
     """Per-rollout tool-path numbers of the first arm (dipcom_drake.paths) for a task's
     ``Task.path_stats`` rule: "circles", the circle radius while pressed [mm] and the lifts;
-    "lifts", the lifts; None, nothing."""
-    from dipcom_drake.paths import circle_radius, count_lifts
+    "lifts", the lifts; both: the median downward speed at touchdowns from the air [mm/s];
+    None, nothing."""
+    from dipcom_drake.paths import circle_radius, count_lifts, landing_speeds
 
     if rule is None or "r1" not in paths or "r1.contact_normal_force" not in forces:
         return {}
     path = np.asarray(paths["r1"], float)
     in_contact = np.asarray(forces["r1.contact_normal_force"]) > 0.5
     out = {"lifts": count_lifts(in_contact, path[:, 2], rate)}
+    speeds = landing_speeds(in_contact, path[:, 2], rate)
+    out["landing_speed_mm_s"] = 1000.0 * float(np.median(speeds)) if speeds.size else None
     if rule == "circles":
         radius = circle_radius(path[:, :2], window=int(round(rate)), mask=in_contact)
         out["circle_radius_mm"] = None if radius is None else 1000.0 * radius
@@ -222,7 +225,8 @@ def path_section(policies: list[dict], files: dict) -> list[str]:
     rows, stat_keys = [], []
     for p in policies:
         paths = p["summary"].get("paths") or {}
-        stat_keys = stat_keys or [k for k in ("circle_radius_mm", "lifts") if k in paths]
+        stat_keys = stat_keys or [k for k in ("circle_radius_mm", "lifts", "landing_speed_mm_s")
+                                  if k in paths]
     for p in policies:
         paths = p["summary"].get("paths") or {}
         spread = ", ".join(f"{arm} {'–' if v is None else f'{v:.1f}'}"
@@ -231,13 +235,16 @@ def path_section(policies: list[dict], files: dict) -> list[str]:
         rows.append([p["display"], str(p["summary"]["rollouts"]), spread or "–", *extra])
     if not rows:
         return []
-    names = {"circle_radius_mm": "circle radius while pressed [mm]", "lifts": "lifts per rollout"}
+    names = {"circle_radius_mm": "circle radius while pressed [mm]", "lifts": "lifts per rollout",
+             "landing_speed_mm_s": "landing speed [mm/s]"}
     lines = ["## Tool paths", "", _md_table(["Policy", "n", "path spread [mm]",
                                               *[names[k] for k in stat_keys]], rows), "",
              "Path spread: mean pairwise distance between the rollouts' tcp paths at equal "
              "fractions of the episode (how much the paths vary). Circle radius: median distance "
              "of the tcp from its own one-second moving centre while pressed. Lifts: contact "
-             "left for at least 0.5 s and 1 cm.", ""]
+             "left for at least 0.5 s and 1 cm. Landing speed: median downward tcp speed over the "
+             "0.1 s before touching down after at least 0.2 s off (the impact force grows with "
+             "it).", ""]
     if files.get("paths"):
         lines += [f"![tcp paths]({files['paths']})", ""]
     return lines

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from dipcom_drake.paths import circle_radius, count_lifts, path_spread, plot_paths, resample_path
+from dipcom_drake.paths import (
+    circle_radius, count_lifts, landing_speeds, path_spread, plot_paths, resample_path,
+)
 
 
 def test_path_spread_by_hand():
@@ -37,6 +39,21 @@ def test_circle_radius_and_lifts():
     assert count_lifts(contact, np.full(300, 0.1), rate) == 0  # off but not raised
 
 
+def test_landing_speeds_by_hand():
+    """Two landings from the air at 50 and 200 mm/s (z linear before each touchdown); a
+    one-sample contact flicker while pressing is not a landing."""
+    rate = 30.0
+    z = np.zeros(300)
+    contact = np.zeros(300, bool)
+    z[:60] = 0.05 * (60 - np.arange(60)) / rate  # descends at 0.05 m/s, touches at sample 60
+    contact[60:150] = True
+    contact[100] = False  # flicker
+    z[150:200] = 0.2 * (200 - np.arange(150, 200)) / rate  # (an instant lift) then 0.2 m/s down
+    contact[200:] = True
+    np.testing.assert_allclose(landing_speeds(contact, z, rate), [0.05, 0.2])
+    assert landing_speeds(np.ones(50, bool), np.zeros(50), rate).size == 0
+
+
 def test_plot_paths(tmp_path):
     t = np.linspace(0, 1, 30)[:, None]
     paths = {"scripted": [np.hstack([t, t, t]), np.hstack([t, t + 0.01, t])],
@@ -58,7 +75,9 @@ def test_evaluate_path_stats_per_task_rule():
     forces = {"r1.contact_normal_force": np.where(contact, 15.0, 0.0)}
     stats = path_stats(TASKS["grinding"].path_stats, {"r1": path}, forces, rate)
     assert stats["lifts"] == 1 and stats["circle_radius_mm"] == pytest.approx(12.0, rel=0.03)
-    assert set(path_stats(TASKS["eraser"].path_stats, {"r1": path}, forces, rate)) == {"lifts"}
+    assert stats["landing_speed_mm_s"] == pytest.approx(600.0)  # 6 cm down within the 0.1 s window
+    assert set(path_stats(TASKS["eraser"].path_stats, {"r1": path}, forces, rate)) == {
+        "lifts", "landing_speed_mm_s"}
     assert path_stats(TASKS["peg"].path_stats, {"r1": path}, forces, rate) == {}
     summary = path_summary([{"paths": {"r1": path}, "path_stats": stats},
                             {"paths": {"r1": path + [0, 0.002, 0]}, "path_stats": stats}])
