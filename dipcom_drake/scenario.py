@@ -261,13 +261,6 @@ class SafetySettings:
     max_contact_force: float = 100.0
     # A back-off lasts this long after the last reading over the limit [s].
     backoff_duration: float = 0.3
-    # Guarded approach (SafetyConfig): in free air the target may be at most this far below
-    # the measured tcp [m] (.inf: off).
-    approach_depth: float = math.inf
-    # Measured wrist force norm [N] from which the tool counts as touching (the guard is off).
-    approach_contact_force: float = 3.0
-    # The guard engages after the force has been below that this long [s].
-    approach_hold: float = 0.2
 
 
 @dataclass
@@ -507,13 +500,6 @@ def _validate_run(s: Scenario, where: str) -> None:
              f"safety.joint_limit_margin must be in [0, pi), got {safety.joint_limit_margin}")
     _require(0 <= safety.backoff_duration < math.inf, where,
              f"safety.backoff_duration must be finite and >= 0, got {safety.backoff_duration}")
-    _require(safety.approach_depth > 0, where,
-             f"safety.approach_depth must be > 0 (.inf: off), got {safety.approach_depth}")
-    _require(math.isfinite(safety.approach_contact_force) and safety.approach_contact_force > 0,
-             where, f"safety.approach_contact_force must be finite and > 0, got "
-                    f"{safety.approach_contact_force}")
-    _require(0 <= safety.approach_hold < math.inf, where,
-             f"safety.approach_hold must be finite and >= 0, got {safety.approach_hold}")
     try:
         FaultConfig(**dataclasses.asdict(s.faults))
     except ValueError as e:

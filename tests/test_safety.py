@@ -225,55 +225,6 @@ def test_contact_force_limit_backs_off_then_resumes(peg):
     assert h.events()["contact_force_limit"] == 21
 
 
-def test_guarded_approach_keeps_the_target_near_the_tcp_in_free_air(peg):
-    """approach_depth 1 cm: in free air a target 3 cm below the tcp is held 1 cm below it; a
-    touch (force over approach_contact_force) releases it at once; after the force has been
-    gone for approach_hold the guard engages again; a soft K_z deepens it to 1.5 F_c / K_z; off
-    (the default) the target goes through."""
-    scenario, models, a0, q0 = peg
-    cfg = safety_config_for(scenario, approach_depth=0.01, approach_contact_force=3.0,
-                            approach_hold=0.05)
-    h = Harness(scenario, models, a0, q0, cfg)
-    z_tcp = models["r1"].tcp_pose(q0["r1"]).translation()[2]
-    press = a0.copy()
-    press[2] = z_tcp - 0.03
-    press[12] = 800.0  # K_z: 1.5 * 3 N / 800 N/m = 5.6 mm < 1 cm
-    free_air = {a: np.zeros(6) for a in h.arms}
-    touch = {"r1": np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0]), "r2": np.zeros(6)}
-    h.set_inputs(press, wrench=free_air)
-    for _ in range(30):
-        out = h.step()
-    assert out[2] == pytest.approx(z_tcp - 0.01, abs=1e-9)
-    assert np.allclose(out[16:], press[16:])  # the other arm is untouched
-    guarded = h.events()["approach_guarded"]
-    assert guarded >= 25
-    h.set_inputs(press, wrench=touch)
-    for _ in range(10):  # 2 cm at 4 mm per period
-        out = h.step()
-    assert out[2] == pytest.approx(press[2], abs=1e-12)
-    assert h.events()["approach_guarded"] == guarded
-    h.set_inputs(press, wrench=free_air)
-    for _ in range(45):  # contact lost for less than approach_hold: the press holds
-        out = h.step()
-    assert out[2] == pytest.approx(press[2], abs=1e-12)
-    for _ in range(20):
-        out = h.step()
-    assert out[2] == pytest.approx(z_tcp - 0.01, abs=1e-9)
-    soft = press.copy()
-    soft[12] = 100.0  # 1.5 * 3 / 100 = 4.5 cm > 3 cm: the soft target is not raised
-    h.set_inputs(soft, wrench=free_air)
-    for _ in range(10):
-        out = h.step()
-    assert out[2] == pytest.approx(soft[2], abs=1e-12)
-    off = Harness(scenario, models, a0, q0)  # the scenario's default: no guard
-    assert off.config.approach_depth == math.inf
-    off.set_inputs(press, wrench=free_air)
-    for _ in range(10):
-        out = off.step()
-    assert out[2] == pytest.approx(press[2], abs=1e-12)
-    assert off.events()["approach_guarded"] == 0
-
-
 def test_joint_limit_margin_pulls_the_target_back(peg):
     scenario, models, a0, q0 = peg
     cfg = safety_config_for(scenario, max_target_speed=100.0, max_target_angular_speed=100.0,
@@ -379,8 +330,7 @@ def test_the_scenarios_safety_settings_reach_the_layer_config():
     # The defaults are the layer's own defaults.
     default, plain = safety_config_for(load_scenario("peg")), SafetyConfig()
     for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
-                 "max_contact_force", "backoff_duration", "approach_depth",
-                 "approach_contact_force", "approach_hold"):
+                 "max_contact_force", "backoff_duration"):
         assert getattr(default, name) == getattr(plain, name), name
 
 

@@ -150,8 +150,6 @@ def test_a_task_scenario_holds_its_arms_without_safety_or_faults_by_default(task
     ("driver: {replan_steps: 0}", "driver.replan_steps must be >= 1"),
     ("safety: {enabled: 1}", "safety.enabled must be bool"),
     ("safety: {max_contact_force: -1}", "safety.max_contact_force must be > 0"),
-    ("safety: {approach_depth: 0}", "safety.approach_depth must be > 0"),
-    ("safety: {approach_contact_force: .inf}", "safety.approach_contact_force must be finite"),
     ("faults: {nan_chunks: 2}", "faults: fault nan_chunks is a probability"),
     ("faults: {nan: 0.1}", "unknown key 'faults.nan'"),
 ])

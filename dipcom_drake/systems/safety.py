@@ -46,11 +46,10 @@ EVENT_NAMES = (
     "workspace_clamped",       # target position outside the workspace box was clamped
     "position_rate_limited",   # target position step limited
     "rotation_rate_limited",   # target rotation step limited
-    "approach_guarded",        # in free air, a target too far below the tcp was raised
 )
 (_NON_FINITE_ACTION, _INVALID_ROTATION, _INVALID_MEASUREMENT, _STIFFNESS_CLAMPED,
  _GRIPPER_CLAMPED, _CONTACT_FORCE_LIMIT, _JOINT_LIMIT_MARGIN, _WORKSPACE_CLAMPED,
- _POSITION_RATE_LIMITED, _ROTATION_RATE_LIMITED, _APPROACH_GUARDED) = range(len(EVENT_NAMES))
+ _POSITION_RATE_LIMITED, _ROTATION_RATE_LIMITED) = range(len(EVENT_NAMES))
 
 # Every target position is first clamped to this cube [m] (finite arithmetic for garbage input).
 GLOBAL_POSITION_BOUND = 1e3
@@ -110,17 +109,6 @@ class SafetyConfig:
     backoff_rotational_stiffness: float = 10.0
     # A back-off lasts this long after the last reading over the limit [s].
     backoff_duration: float = 0.3
-    # Guarded approach: in free air the target may be at most this far [m] below the measured
-    # tcp (world z), so a policy cannot fling the tool at a surface (a soft press puts the
-    # target F/K below it: grinding 5 cm, which from the air lands at 0.1-0.2 m/s and 100-200 N).
-    # inf: off. The depth is at least 1.5 approach_contact_force / K_z, so that the spring can
-    # always press hard enough to release the guard.
-    approach_depth: float = math.inf
-    # Measured wrist force norm [N] from which the tool counts as touching: the guard is off.
-    approach_contact_force: float = 3.0
-    # The guard engages after the force has stayed below approach_contact_force this long [s]
-    # (a short loss of contact while pressing keeps the press).
-    approach_hold: float = 0.2
     # Update period [s]: the controller's period (safety_config_for copies it).
     period: float = 1e-3
 
@@ -133,8 +121,7 @@ class SafetyConfig:
         for name in ("max_target_speed", "max_target_angular_speed", "period",
                      "min_translational_stiffness", "min_rotational_stiffness",
                      "max_contact_force", "backoff_translational_stiffness",
-                     "backoff_rotational_stiffness", "approach_depth",
-                     "approach_contact_force"):
+                     "backoff_rotational_stiffness"):
             positive(name)
         for name in ("max_target_speed", "max_target_angular_speed", "period"):
             if not math.isfinite(getattr(self, name)):
@@ -145,11 +132,6 @@ class SafetyConfig:
         if not (0.0 <= self.joint_limit_margin < math.pi):
             raise ValueError(f"SafetyConfig.joint_limit_margin must be in [0, pi), got "
                              f"{self.joint_limit_margin}")
-        if not math.isfinite(self.approach_contact_force):
-            raise ValueError("SafetyConfig.approach_contact_force must be finite")
-        if not (0.0 <= self.approach_hold < math.inf):
-            raise ValueError(f"SafetyConfig.approach_hold must be >= 0 and finite, got "
-                             f"{self.approach_hold}")
         if not (0.0 <= self.backoff_duration < math.inf):
             raise ValueError(f"SafetyConfig.backoff_duration must be >= 0 and finite, got "
                              f"{self.backoff_duration}")
@@ -213,8 +195,7 @@ def safety_config_for(scenario, **overrides) -> SafetyConfig:
     c = scenario.controller
     settings = {name: getattr(scenario.safety, name)
                 for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
-                             "max_contact_force", "backoff_duration", "approach_depth",
-                             "approach_contact_force", "approach_hold")}
+                             "max_contact_force", "backoff_duration")}
     fields = dict(workspace=workspace_boxes_for(scenario), period=c.period, **settings,
                   min_translational_stiffness=c.min_translational_stiffness,
                   max_translational_stiffness=c.max_translational_stiffness,
@@ -247,12 +228,12 @@ class SafetyLayer(LeafSystem):
     <arm>.state_estimated (12) ►│             ├─► <arm>.gripper_width (1)  ├ per active arm
     <arm>.pose_measured    (9) ►│ SafetyLayer ├─► <arm>.stiffness     (6)  ┘
     <arm>.wrench_measured  (6) ►│             ├─► action (16 n)  the safe action
-                                │             ├─► events (11)    counters, summed over arms
-                                └─────────────┘─► <arm>.events (11)
+                                │             ├─► events (10)    counters, summed over arms
+                                └─────────────┘─► <arm>.events (10)
     ```
 
     The outputs are a direct-feedthrough function of the inputs and of the state (the last safe
-    action, the event counters, the back-off timers and the time without contact), so the layer adds no delay; a periodic
+    action, the event counters and the back-off timers), so the layer adds no delay; a periodic
     discrete update every ``config.period`` stores what was output (and the counters). Per arm,
     in this order:
 
@@ -262,10 +243,7 @@ class SafetyLayer(LeafSystem):
     3. Contact-force limit: while the measured force norm exceeds ``max_contact_force`` (and for
        ``backoff_duration`` after), stiffness is at most the back-off stiffness and the target is
        the measured tcp pose (the elastic force goes to zero).
-    4. Guarded approach (``approach_depth`` finite): once the measured force norm has stayed below
-       ``approach_contact_force`` for ``approach_hold``, the target is at most
-       max(approach_depth, 1.5 approach_contact_force / K_z) below the measured tcp (world z).
-       The target position is clamped to the arm's workspace box.
+    4. The target position is clamped to the arm's workspace box.
     5. Joint-limit margin: if a measured joint is within ``joint_limit_margin`` of a limit, the
        target's joint-space step (damped least squares from the measured pose) may not move it
        further toward the limit and is pulled back to the margin (then clamped to the box again).
@@ -301,9 +279,6 @@ class SafetyLayer(LeafSystem):
         self._max_turn = config.max_target_angular_speed * self._period
         self._cos_max_turn = math.cos(min(self._max_turn, math.pi)) + 1e-12
         self._f_max = float(config.max_contact_force)
-        self._guard_depth = float(config.approach_depth)
-        self._guard_force = float(config.approach_contact_force)
-        self._guard_hold = float(config.approach_hold)
         n_events = len(EVENT_NAMES)
         size = ACTION_DIM_PER_ARM * self._n
 
@@ -312,14 +287,11 @@ class SafetyLayer(LeafSystem):
             raise ValueError(f"initial_action must have {size} values, got shape {a0.shape}")
         a0 = np.concatenate([self._clamp_initial(a0[arm_slice(i)], i) for i in range(self._n)])
         # One discrete state vector: last safe action (16 n), event counts (n x events),
-        # remaining back-off time per arm [s], time without contact per arm [s] (the arms start
-        # in free air).
+        # remaining back-off time per arm [s].
         self._o_counts = size
         self._o_backoff = size + self._n * n_events
-        self._o_free = self._o_backoff + self._n
-        x0 = np.zeros(self._o_free + self._n)
+        x0 = np.zeros(self._o_backoff + self._n)
         x0[:size] = a0
-        x0[self._o_free:] = self._guard_hold
         self.DeclareDiscreteState(x0)
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self.Update)
         self.DeclareInitializationDiscreteUpdateEvent(self.Update)
@@ -333,7 +305,7 @@ class SafetyLayer(LeafSystem):
                 self.inputs[key] = self.DeclareVectorInputPort(key, n)
 
         self._cache = self.DeclareCacheEntry(
-            "safe", ValueProducer(allocate=lambda: AbstractValue.Make((np.zeros(1),) * 4),
+            "safe", ValueProducer(allocate=lambda: AbstractValue.Make((np.zeros(1),) * 3),
                                   calc=self.CalcSafe),
             prerequisites_of_calc={self.all_sources_ticket()})
         self.ports = {}
@@ -373,13 +345,12 @@ class SafetyLayer(LeafSystem):
 
     # -- the law -----------------------------------------------------------------------------------
     def Update(self, context, discrete_state):
-        safe, flags, backoff, free = self._cache.Eval(context)
+        safe, flags, backoff = self._cache.Eval(context)
         x = context.get_discrete_state_vector().value().copy()
         size = self._o_counts
         x[:size] = safe
         x[self._o_counts:self._o_backoff] += flags.ravel()
-        x[self._o_backoff:self._o_free] = backoff
-        x[self._o_free:] = free
+        x[self._o_backoff:] = backoff
         discrete_state.get_mutable_vector().SetFromVector(x)
 
     def CalcSafe(self, context, value):
@@ -387,16 +358,15 @@ class SafetyLayer(LeafSystem):
         action = self.action_input.Eval(context)
         safe = np.empty(self._o_counts)
         flags = np.zeros((self._n, len(EVENT_NAMES)))
-        backoff = np.array(x[self._o_backoff:self._o_free])
-        free = np.array(x[self._o_free:])
+        backoff = np.array(x[self._o_backoff:])
         for i, arm in enumerate(self._arms):
             sl = arm_slice(i)
             state = self.inputs[f"{arm}.state_estimated"].Eval(context)
             pose = self.inputs[f"{arm}.pose_measured"].Eval(context)
             wrench = self.inputs[f"{arm}.wrench_measured"].Eval(context)
-            safe[sl], backoff[i], free[i] = self.safe_arm_action(
-                i, action[sl], x[sl], state, pose, wrench, backoff[i], flags[i], free[i])
-        value.set_value((safe, flags, backoff, free))
+            safe[sl], backoff[i] = self.safe_arm_action(
+                i, action[sl], x[sl], state, pose, wrench, backoff[i], flags[i])
+        value.set_value((safe, flags, backoff))
 
     def _clamp_initial(self, a: np.ndarray, i: int) -> np.ndarray:
         out = np.array(a, dtype=float)
@@ -411,11 +381,9 @@ class SafetyLayer(LeafSystem):
         out[STIFFNESS] = np.clip(out[STIFFNESS], self._k_lo, self._k_hi)
         return out
 
-    def safe_arm_action(self, i: int, a, last, state, pose, wrench, backoff: float, flags,
-                        free: float = 0.0):
+    def safe_arm_action(self, i: int, a, last, state, pose, wrench, backoff: float, flags):
         """One arm's safe action from its commanded action `a`, its last safe action `last` and
-        its measurements; returns (safe action, remaining back-off time, time without contact)
-        and sets `flags`."""
+        its measurements; returns (safe action, remaining back-off time) and sets `flags`."""
         last = np.asarray(last)
         q = np.asarray(state[:6], dtype=float)
         if not (_all_finite(state) and _all_finite(pose) and _all_finite(wrench)) \
@@ -423,7 +391,7 @@ class SafetyLayer(LeafSystem):
                 or (np.abs(pose[POSITION]) > GLOBAL_POSITION_BOUND).any() \
                 or not is_orthonormal_r6(pose[ROT6D]):
             flags[_INVALID_MEASUREMENT] = 1
-            return np.array(last), backoff, free
+            return np.array(last), backoff
         # 1. Validity.
         R_last = robust_r6_to_matrix(last[ROT6D])  # always valid: outputs are orthonormal
         if not _all_finite(a):
@@ -445,8 +413,7 @@ class SafetyLayer(LeafSystem):
             flags[_GRIPPER_CLAMPED] = 1
         # 3. Contact-force limit with a hold time.
         p_meas = np.array(pose[POSITION], dtype=float)
-        force = math.hypot(*wrench[FORCE].tolist())
-        over = force > self._f_max
+        over = math.hypot(*wrench[FORCE].tolist()) > self._f_max
         if over:
             flags[_CONTACT_FORCE_LIMIT] = 1
             backoff = self._config.backoff_duration
@@ -457,14 +424,6 @@ class SafetyLayer(LeafSystem):
             k = np.minimum(k, self._k_backoff)
             R_meas = robust_r6_to_matrix(pose[ROT6D])
             p_d, R_d = p_meas, R_meas
-        # 3b. Guarded approach: in free air the target stays near the tcp in depth.
-        free = free + self._period if force < self._guard_force else 0.0
-        if self._guard_depth < math.inf and free >= self._guard_hold - 1e-12:
-            depth = max(self._guard_depth, 1.5 * self._guard_force / float(k[2]))
-            if p_d[2] < p_meas[2] - depth:
-                p_d = np.array(p_d)
-                p_d[2] = p_meas[2] - depth
-                flags[_APPROACH_GUARDED] = 1
         # 4. Workspace box (also before the joint-limit step, which is linearized).
         lo, hi = self._boxes[i]
         clipped = np.minimum(np.maximum(p_d, lo), hi)
@@ -498,7 +457,7 @@ class SafetyLayer(LeafSystem):
         out[ROT6D] = matrix_to_r6(R_d)
         out[GRIPPER] = width
         out[STIFFNESS] = k
-        return out, backoff, free
+        return out, backoff
 
     def _joint_limit_target(self, i, q, p_meas, R_meas, p_d, R_d):
         """Target whose joint-space step from q keeps joints out of the limit margins."""
