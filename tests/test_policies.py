@@ -266,8 +266,8 @@ def test_normalizer_range_floors_per_kind(spec, data):
 
 
 def test_checkpoints_from_before_the_floors_load_unfloored():
-    # The session-2 eraser DIPCOM's config.json predates norm_range_floors and timestep_spacing.
-    shipped = pathlib.Path(__file__).resolve().parents[1] / "models" / "policies" / "eraser_dipcom"
+    # The session-3 peg-cuboid DIPCOM's config.json predates norm_range_floors and timestep_spacing.
+    shipped = pathlib.Path(__file__).resolve().parents[1] / "models" / "policies" / "peg_cuboid_dipcom"
     assert "norm_range_floors" not in json.loads((shipped / "config.json").read_text())["config"]
     policy = load_policy(shipped)
     assert policy.config.norm_range_floors is None
