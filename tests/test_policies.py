@@ -488,6 +488,25 @@ def test_ddim_deterministic_with_fixed_noise_or_generator(spec, data):
         policy.predict_action_chunk(obs, noise=noise[:, :4])
 
 
+def test_init_noise_scale_scales_the_sampled_start(spec, data):
+    """init_noise_scale s: a generated start equals the given noise s * N(0, I) of the same draw;
+    s = 0 gives one chunk whatever the generator; s outside [0, 1] is refused."""
+    torch.manual_seed(2)
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data)).eval()
+    obs = observation(data)
+    batch = next(iter(obs.values())).shape[0]
+    noise = torch.randn(batch, spec.Tp, spec.action_dim, generator=torch.Generator().manual_seed(5))
+    policy.config.init_noise_scale = 0.5
+    scaled = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(5))
+    torch.testing.assert_close(scaled, policy.predict_action_chunk(obs, noise=0.5 * noise))
+    policy.config.init_noise_scale = 0.0
+    a = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(5))
+    b = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(6))
+    torch.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="init_noise_scale"):
+        make_config("dipcom", "tiny", init_noise_scale=1.5)
+
+
 @pytest.mark.parametrize("preset", sorted(PRESETS["dipcom"]))
 def test_ddim_first_inference_step_is_pure_noise(preset, spec, data, tmp_path):
     """The sampler starts from Gaussian noise, so the first DDIM step must be t = N - 1 (alpha_bar

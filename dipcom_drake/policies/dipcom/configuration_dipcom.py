@@ -34,6 +34,10 @@ class DipcomConfig(PolicyConfig):
     # encoder runs once per window and the decoder K times, so K > 1 averages the denoising
     # loss over K noise levels for less than K times the cost.
     noise_draws: int = 1
+    # Inference: the sampler starts from noise of this standard deviation (1: the trained
+    # distribution; below 1 the chunks concentrate on the likelier modes, a "temperature").
+    # Like Ta, a deployment setting that does not change the weights.
+    init_noise_scale: float = 1.0
 
     def __post_init__(self):
         super().__post_init__()
@@ -53,6 +57,8 @@ class DipcomConfig(PolicyConfig):
             )
         if not isinstance(self.noise_draws, int) or isinstance(self.noise_draws, bool) or self.noise_draws < 1:
             raise ValueError(f"noise_draws must be an int >= 1, got {self.noise_draws!r}")
+        if not (0.0 <= self.init_noise_scale <= 1.0):
+            raise ValueError(f"init_noise_scale must be in [0, 1], got {self.init_noise_scale!r}")
         if self.clip_sample_range <= 0:
             raise ValueError("clip_sample_range must be > 0")
 

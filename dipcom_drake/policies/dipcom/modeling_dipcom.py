@@ -145,6 +145,7 @@ class DipcomPolicy(TorchPolicy):
         if noise is None:
             sample_device = generator.device if generator is not None else device
             x = torch.randn(shape, generator=generator, device=sample_device).to(device, memory.dtype)
+            x = x * self.config.init_noise_scale
         else:
             if tuple(noise.shape) != shape:
                 raise ValueError(f"noise has shape {tuple(noise.shape)}, expected {shape}")
