@@ -58,11 +58,9 @@ with torch.no_grad():
     o = pol.prepare_observation(obs)
     mem = m.encode(o)
     B = mem.shape[0]
+    # (the denoiser's target: with relative_positions, positions relative to the tcp)
     a0 = pol.prepare_batch({**obs, "action": batch["action"],
                             "action_is_pad": torch.zeros(B, h.Tp, dtype=torch.bool)})["action"]
-    ref = pol.position_reference(obs["observation.state"]) if hasattr(pol, "position_reference") else None
-    if ref is not None:  # relative_positions: the denoiser works on positions relative to the tcp
-        a0 = a0 - ref
     n = torch.full((B,), pol.config.num_train_timesteps - 1)
     xt = pol.noise_scheduler.add_noise(a0, torch.randn(a0.shape, generator=torch.Generator().manual_seed(1)), n)
     own, other = m.denoise(xt, n, mem), m.denoise(xt, n, mem.roll(7, 0))
@@ -79,7 +77,7 @@ b2 = data2.get_batch(idx)
 with torch.no_grad():
     o2 = pol.prepare_observation({key: v for key, v in b2.items() if key.startswith("observation.")})
     mem2 = m.encode(o2).numpy().reshape(len(idx), -1)
-y = pol.prepare_batch({**b2, "action_is_pad": torch.zeros(len(idx), h.Tp, dtype=torch.bool)})["action"].numpy()[:, 0, :2]
+y = pol.normalizer.normalize("action", b2["action"]).numpy()[:, 0, :2]  # absolute x-y
 for name, F in (("normalized state", o2["observation.state"].numpy().reshape(len(idx), -1)), ("encoder memory", mem2)):
     F = np.c_[F, np.ones(len(idx))]
     tr = np.arange(len(idx)) % 2 == 0

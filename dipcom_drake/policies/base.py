@@ -219,10 +219,13 @@ class TorchPolicy(nn.Module, Policy):
         return out
 
     def prepare_batch(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """A training batch: observation (normalized), normalized action and the pad mask.
+        """A training batch: observation (normalized), the model's action target and the pad mask.
 
-        In training mode the observation gets the config's sensor-fault augmentation first
+        The target is the normalized action chunk, with ``relative_positions`` its positions
+        relative to each arm's tcp (``position_reference`` of the batch's state as given). In
+        training mode the observation gets the config's sensor-fault augmentation first
         (``augment_observation``); in eval mode (validation) it does not."""
+        ref = self.position_reference(batch[STATE_KEY])
         if self.training:
             batch = augment_observation(batch, self.config, self.spec.image_keys)
         out = self.prepare_observation(batch)
@@ -232,6 +235,8 @@ class TorchPolicy(nn.Module, Policy):
             raise ValueError(f"batch 'action' has shape {tuple(action.shape)}, expected "
                              f"(B, {self.spec.Tp}, {self.spec.action_dim})")
         out[ACTION_KEY] = self.normalizer.normalize(ACTION_KEY, action)
+        if ref is not None:
+            out[ACTION_KEY] = out[ACTION_KEY] - ref
         pad = batch.get(PAD_KEY)
         out[PAD_KEY] = (torch.zeros(action.shape[:2], dtype=torch.bool, device=device) if pad is None
                         else torch.as_tensor(pad, device=device, dtype=torch.bool))
@@ -250,8 +255,13 @@ class TorchPolicy(nn.Module, Policy):
             arm_block(mask, i)[POSITION] = 1.0
         return (self.normalizer.normalize(ACTION_KEY, tcp) * mask)[:, None, :]
 
-    def finalize_actions(self, normalized_actions: torch.Tensor) -> torch.Tensor:
-        """Unnormalize and re-orthonormalize the rotations: the chunk the simulation executes."""
+    def finalize_actions(self, normalized_actions: torch.Tensor, raw_state) -> torch.Tensor:
+        """The model's output chunk (``prepare_batch``'s target units) for the observation's
+        unnormalized state -> the chunk the simulation executes: the tcp added back with
+        ``relative_positions``, unnormalized, rotations re-orthonormalized."""
+        ref = self.position_reference(raw_state)
+        if ref is not None:
+            normalized_actions = normalized_actions + ref.to(normalized_actions.dtype)
         actions = self.normalizer.unnormalize(ACTION_KEY, normalized_actions)
         return orthonormalize_action_rotations(actions, self.spec.n_arms)
 

@@ -85,10 +85,7 @@ class CompactPolicy(TorchPolicy):
 
     def compute_loss(self, batch, generator: torch.Generator | None = None):
         b = self.prepare_batch(batch)
-        a0, pad = b[ACTION_KEY], b[PAD_KEY]
-        ref = self.position_reference(batch[STATE_KEY])
-        if ref is not None:  # the CVAE encoder and the L1 target see relative positions
-            a0 = a0 - ref
+        a0, pad = b[ACTION_KEY], b[PAD_KEY]  # relative positions with relative_positions
         mu, log_var = self.model.encode_latent(b[STATE_KEY][:, -1], a0, pad)
         eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
         z = mu + (0.5 * log_var).exp() * eps
@@ -106,8 +103,4 @@ class CompactPolicy(TorchPolicy):
         o = self.prepare_observation(obs)
         batch = next(iter(o.values())).shape[0]
         z = torch.zeros(batch, self.config.latent_dim, device=self.device)
-        chunk = self.model(o, z)
-        ref = self.position_reference(obs[STATE_KEY])
-        if ref is not None:
-            chunk = chunk + ref.to(chunk.dtype)
-        return self.finalize_actions(chunk)
+        return self.finalize_actions(self.model(o, z), obs[STATE_KEY])

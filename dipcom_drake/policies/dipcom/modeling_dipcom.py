@@ -110,9 +110,6 @@ class DipcomPolicy(TorchPolicy):
         """MSE of the denoiser's prediction; ``generator`` fixes the noise (validation)."""
         b = self.prepare_batch(batch)
         a0 = b[ACTION_KEY]
-        ref = self.position_reference(batch[STATE_KEY])
-        if ref is not None:
-            a0 = a0 - ref
         memory = self.model.encode(b)  # once per window; the decoder sees K noise draws of it
         pad = b[PAD_KEY]
         draws = self.config.noise_draws
@@ -155,7 +152,4 @@ class DipcomPolicy(TorchPolicy):
         for t in scheduler.timesteps:
             pred = self.model.denoise(x, t.expand(batch), memory)
             x = scheduler.step(pred, t, x).prev_sample
-        ref = self.position_reference(obs[STATE_KEY])
-        if ref is not None:
-            x = x + ref.to(x.dtype)
-        return self.finalize_actions(x)
+        return self.finalize_actions(x, obs[STATE_KEY])
