@@ -387,7 +387,57 @@ def round_hole_block_mesh() -> tuple[np.ndarray, np.ndarray]:
     depth = d["hole_depth"]
     profile = [(0.0, -height), (half, -height, "square"), (half, 0.0, "square"),
                (r_vertex, 0.0), (r_vertex, -depth), (0.0, -depth)]
-    return revolve_profile(profile, n)
+    vertices, faces = revolve_profile(profile, n)
+    return square_centred_floor(vertices, faces, pole=len(vertices) - 1,
+                                ring=range(len(vertices) - 1 - n, len(vertices) - 1))
+
+
+def square_centred_floor(vertices: np.ndarray, faces: np.ndarray, pole: int,
+                         ring: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """The same flat floor, triangulated around a central square instead of a fan.
+
+    ``revolve_profile`` closes a flat end with a fan of N triangles meeting at the axis. A
+    compliant part resting on it (the released peg on the bore floor) overlaps all N of them
+    near the axis, and the hydroelastic contact surface is clipped into a polygon for every
+    (tetrahedron, triangle) pair: 283 contact faces for the resting peg, against about 100
+    while it is carried. Here the middle of the floor is one square of two triangles (corners at
+    45, 135, 225 and 315 degrees, at 95 % of the ring's inscribed radius), joined to the ring
+    by one triangle per ring edge and one per square edge: the same surface (same plane, same
+    outline), so the same contact physics, with far fewer faces. ``pole`` is the fan's centre
+    vertex (dropped), ``ring`` the N vertices of the floor's outline in order of angle starting
+    at angle 0 (N a multiple of 4). Returns (vertices, faces) without the pole."""
+    ring = list(ring)
+    n = len(ring)
+    assert n % 4 == 0
+    z = float(vertices[pole, 2])
+    keep = ~np.any(faces == pole, axis=1)
+    r_in = float(np.min(np.hypot(vertices[ring, 0], vertices[ring, 1]))) * math.cos(math.pi / n)
+    # Reuse the pole's index for corner 0, append the other three corners.
+    h = 0.95 * r_in
+    corners = [pole] + [len(vertices) + i for i in range(3)]
+    new_vertices = [(h * math.cos(math.pi / 4 + m * math.pi / 2),
+                     h * math.sin(math.pi / 4 + m * math.pi / 2), z) for m in range(4)]
+    vertices = vertices.copy()
+    vertices[pole] = new_vertices[0]
+    vertices = np.vstack([vertices, np.array(new_vertices[1:])])
+    # Orientation: the fan's first face gives the floor's winding.
+    fan = faces[~keep][0]
+    sign = np.sign(np.cross(vertices[fan[1]] - vertices[fan[0]],
+                            vertices[fan[2]] - vertices[fan[0]])[2])
+    tri = []
+    q = n // 4
+    for m in range(4):
+        c = corners[m]
+        for j in range(m * q, (m + 1) * q):  # ring edges of corner m's quarter
+            tri.append((ring[j], ring[(j + 1) % n], c))
+        tri.append((corners[m - 1], ring[m * q], c))  # the square edge facing ring vertex m q
+    tri += [(corners[0], corners[1], corners[2]), (corners[0], corners[2], corners[3])]
+    out = []
+    for a, b, c in tri:
+        nz = np.cross(vertices[b] - vertices[a], vertices[c] - vertices[a])[2]
+        out.append((a, b, c) if np.sign(nz) == sign else (a, c, b))
+    faces = np.vstack([faces[keep], np.array(out, dtype=int)])
+    return np.round(vertices, OBJ_DECIMALS) + 0.0, faces
 
 
 def obj_text(vertices: np.ndarray, faces: np.ndarray, comment: Sequence[str]) -> str:

@@ -168,12 +168,45 @@ def test_round_hole_is_2mm_larger_than_round_peg():
     assert inscribed == pytest.approx(peg.radius() + 0.001, abs=1e-6)
     assert 2 * inscribed - 2 * peg.radius() == pytest.approx(0.002, abs=2e-6)
     assert max(edge_distances) - inscribed < 1e-6          # a regular polygon
-    # The bore walls go straight down to the floor at -hole_depth.
+    # The bore walls go straight down to a flat floor at -hole_depth: every vertex within the
+    # bore outline, between the opening and the block's bottom face, is on the floor.
+    r_vertex = max(r[np.abs(vertices[:, 2]) < 1e-9][r[np.abs(vertices[:, 2]) < 1e-9] < 0.02])
+    inside = vertices[(r < r_vertex + 1e-9) & (vertices[:, 2] < -1e-9)
+                      & (vertices[:, 2] > -D["hole_block_size"][2] + 1e-9)]
+    assert len(inside) >= D["round_hole_polygon_sides"]
+    np.testing.assert_allclose(inside[:, 2], -D["hole_depth"], atol=1e-9)
     on_axis = vertices[r < 1e-9, 2]
-    assert sorted(on_axis) == pytest.approx([-D["hole_block_size"][2], -D["hole_depth"]])
+    assert sorted(on_axis) == pytest.approx([-D["hole_block_size"][2]])
     assert vertices[:, 2].max() == pytest.approx(0.0)
     half = 0.5 * D["hole_block_size"][0]
     assert np.abs(vertices[:, :2]).max() == pytest.approx(half)
+
+
+def test_round_hole_floor_is_the_bore_polygon_in_few_large_triangles():
+    """The bore floor covers exactly the bore's polygon, faces up into the bore, and its middle
+    is one square of two triangles (a fan of 24 thin triangles meeting at the axis made the
+    resting peg's contact surface 283 faces; see assets.square_centred_floor)."""
+    vertices, faces = assets.round_hole_block_mesh()
+    depth, n = D["hole_depth"], D["round_hole_polygon_sides"]
+    tri = vertices[faces]
+    floor = tri[np.all(np.abs(tri[:, :, 2] + depth) < 1e-9, axis=1)]
+    normals = np.cross(floor[:, 1] - floor[:, 0], floor[:, 2] - floor[:, 0])
+    assert np.all(normals[:, 2] > 0)                       # up, out of the material
+    r_vertex = D["round_hole_radius"] / math.cos(math.pi / n)
+    polygon_area = 0.5 * n * r_vertex ** 2 * math.sin(2 * math.pi / n)
+    assert 0.5 * normals[:, 2].sum() == pytest.approx(polygon_area, rel=1e-4)  # rounded vertices
+    # Triangles reaching within 5 mm of the axis (a centred 10 mm disk): 2, not 24.
+    def distance_to_axis(t):
+        best = min(np.hypot(*p[:2]) for p in t)
+        for a, b in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0])):
+            d = b[:2] - a[:2]
+            s = np.clip(-a[:2] @ d / (d @ d), 0.0, 1.0)
+            best = min(best, np.hypot(*(a[:2] + s * d)))
+        inside = all(np.cross(b[:2] - a[:2], -a[:2]) >= 0
+                     for a, b in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0])))
+        return 0.0 if inside else best
+    assert sum(distance_to_axis(t) < 0.005 for t in floor) == 2
+    assert len(floor) == n + 4 + 2
 
 
 def test_cuboid_hole_is_2mm_larger_than_cuboid_peg():
