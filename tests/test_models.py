@@ -202,7 +202,7 @@ def test_round_hole_floor_is_the_bore_polygon_in_few_large_triangles():
             d = b[:2] - a[:2]
             s = np.clip(-a[:2] @ d / (d @ d), 0.0, 1.0)
             best = min(best, np.hypot(*(a[:2] + s * d)))
-        inside = all(np.cross(b[:2] - a[:2], -a[:2]) >= 0
+        inside = all((b[0] - a[0]) * -a[1] - (b[1] - a[1]) * -a[0] >= 0  # axis left of a->b
                      for a, b in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0])))
         return 0.0 if inside else best
     assert sum(distance_to_axis(t) < 0.005 for t in floor) == 2
