@@ -10,6 +10,7 @@ import json
 import math
 import pathlib
 import re
+import shutil
 import subprocess
 import sys
 
@@ -265,15 +266,22 @@ def test_normalizer_range_floors_per_kind(spec, data):
         make_config("dipcom", "tiny", norm_range_floors=(1.0, 2.0))
 
 
-def test_checkpoints_from_before_the_floors_load_unfloored():
-    # The session-3 peg-cuboid DIPCOM's config.json predates norm_range_floors and timestep_spacing.
-    shipped = pathlib.Path(__file__).resolve().parents[1] / "models" / "policies" / "peg_cuboid_dipcom"
-    assert "norm_range_floors" not in json.loads((shipped / "config.json").read_text())["config"]
-    policy = load_policy(shipped)
+def test_checkpoints_from_before_the_floors_load_unfloored(tmp_path):
+    # A checkpoint whose config.json predates norm_range_floors, timestep_spacing and
+    # temporal_ensemble (as the session-2/3 checkpoints did): the shipped peg DIPCOM with those
+    # fields taken out of its config.
+    shipped = pathlib.Path(__file__).resolve().parents[1] / "models" / "policies" / "peg_dipcom"
+    old = tmp_path / "old"
+    shutil.copytree(shipped, old)
+    saved = json.loads((old / "config.json").read_text())
+    for key in ("norm_range_floors", "timestep_spacing", "temporal_ensemble"):
+        saved["config"].pop(key, None)
+    (old / "config.json").write_text(json.dumps(saved))
+    policy = load_policy(old)
     assert policy.config.norm_range_floors is None
     assert policy.config.timestep_spacing == "trailing"
-    peg = load_policy(shipped.parent / "peg_dipcom")  # shipped as it was trained: no ensemble field
-    assert peg.config.temporal_ensemble == "step" and peg.config.horizons.Ta == 8
+    assert policy.config.temporal_ensemble == "step" and policy.config.horizons.Ta == 8
+    assert load_policy(shipped).config.temporal_ensemble == "chunk"  # as saved
 
 
 def test_horizons_validation():
