@@ -170,7 +170,7 @@ def test_round_hole_is_2mm_larger_than_round_peg():
     assert max(edge_distances) - inscribed < 1e-6          # a regular polygon
     # The bore walls go straight down to a flat floor at -hole_depth: every vertex within the
     # bore outline, between the opening and the block's bottom face, is on the floor.
-    r_vertex = max(r[np.abs(vertices[:, 2]) < 1e-9][r[np.abs(vertices[:, 2]) < 1e-9] < 0.02])
+    r_vertex = np.hypot(bore[:, 0], bore[:, 1]).max()
     inside = vertices[(r < r_vertex + 1e-9) & (vertices[:, 2] < -1e-9)
                       & (vertices[:, 2] > -D["hole_block_size"][2] + 1e-9)]
     assert len(inside) >= D["round_hole_polygon_sides"]

@@ -28,14 +28,12 @@ sim = Simulator(cell.diagram)
 ctx = sim.get_mutable_context()
 cell.diagram.SetRandomContext(ctx, RandomGenerator(a.seed))
 sim.Initialize()
-pc = plant.GetMyContextFromRoot(ctx)  # noqa: the plant's context in the cell
+pc = plant.GetMyContextFromRoot(ctx)
 t, window = 0.0, 0.5
 rows = []
 while t < a.duration - 1e-9:
-    faces = []
     w0, c0 = time.perf_counter(), time.process_time()
-    for k in range(10):
-        sim.AdvanceTo(t + (k + 1) * window / 10)
+    sim.AdvanceTo(t + window)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     res = plant.get_contact_results_output_port().Eval(pc)
     n = sum(res.hydroelastic_contact_info(i).contact_surface().num_faces()
