@@ -99,6 +99,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="bfloat16 autocast for forward and loss (about 1.5x on CPUs with "
                          "avx512_bf16 or AMX, and on GPUs; see benchmark train)")
     ap.add_argument("--resume", action="store_true", help="continue from DIR/last (config, weights, optimizer)")
+    ap.add_argument("--init-from", type=Path, default=None, metavar="CHECKPOINT",
+                    help="fine-tune: start from this policy checkpoint's config (then --set and the "
+                         "flags) and its weights, with a fresh optimizer and LR schedule over "
+                         "--steps. A state token widened by a new input (--set "
+                         "use_contact_clock=true) keeps its weights, zero on the new columns, so "
+                         "the first step computes what the checkpoint did. On --resume the run's "
+                         "own checkpoint is used instead")
     ap.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     return ap
 
@@ -371,6 +378,12 @@ def resolve_config(args, last: Path, is_main: bool):
                             ("grad_clip", "grad_clip_norm"), ("batch", "batch_size")):
             if getattr(args, flag) is not None:
                 overrides[field] = getattr(args, flag)
+        if args.init_from is not None:
+            meta = read_init_checkpoint(args)
+            config_class = POLICY_REGISTRY[args.policy].config_class
+            saved = saved_config_dict(meta["config"], config_class)
+            base = config_class.from_dict(saved)
+            return base.with_overrides(**overrides), meta.get("preset"), None
         return make_config(args.policy, args.preset, **overrides), args.preset, None
     resume_state = read_resume_state(last)
     meta = ckpt.read_json(last / ckpt.CONFIG_FILE)
@@ -386,6 +399,47 @@ def resolve_config(args, last: Path, is_main: bool):
     return cfg, meta.get("preset"), resume_state
 
 
+def read_init_checkpoint(args) -> dict:
+    """The config.json of --init-from, checked: a checkpoint of the same policy."""
+    directory = ckpt.check_checkpoint_dir(args.init_from)
+    meta = ckpt.read_json(directory / ckpt.CONFIG_FILE)
+    if meta.get("policy") != args.policy:
+        raise SystemExit(f"--init-from: {directory / ckpt.CONFIG_FILE} holds policy "
+                         f"{meta.get('policy')!r}, not {args.policy!r}")
+    return meta
+
+
+def init_weights_from(policy: TorchPolicy, path: Path) -> list[str]:
+    """Copy the checkpoint's weights (model.safetensors under `path`) into `policy`; return the
+    names of the tensors that were widened. Every tensor must exist with the same shape, except
+    a 2-D weight of the new model with more input columns (a state token reading a new input):
+    its first columns are copied and the new ones set to 0, so the model computes what the
+    checkpoint did. Anything else is an error that names the tensor."""
+    state = ckpt.read_tensors(Path(path) / ckpt.MODEL_FILE)
+    own = policy.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    if missing or unexpected:
+        raise SystemExit(f"--init-from {path}: weights do not fit the new model: missing "
+                         f"{missing[:8]}, unexpected {unexpected[:8]}")
+    widened, bad = [], []
+    with torch.no_grad():
+        for key, target in own.items():
+            source = state[key]
+            if tuple(source.shape) == tuple(target.shape):
+                target.copy_(source)
+            elif (source.dim() == target.dim() == 2 and source.shape[0] == target.shape[0]
+                  and source.shape[1] < target.shape[1]):
+                target.zero_()
+                target[:, :source.shape[1]] = source
+                widened.append(key)
+            else:
+                bad.append(f"{key}: checkpoint {tuple(source.shape)} vs model {tuple(target.shape)}")
+    if bad:
+        raise SystemExit(f"--init-from {path}: tensor shapes differ: {bad[:8]}")
+    return widened
+
+
 def build_training(args, cfg, preset, spec, stats, ranks: Ranks, resume_state, last: Path,
                    total_steps: int):
     """(policy, EMA or None, optimizer, LR scheduler, the module to call: DDP-wrapped or the
@@ -394,6 +448,12 @@ def build_training(args, cfg, preset, spec, stats, ranks: Ranks, resume_state, l
     if resume_state is not None:
         TorchPolicy.load(last, expected_spec=spec)  # checks task and spec, with clear errors
         ckpt.load_state_dict_strict(policy, last / TRAIN_STATE_DIR / ckpt.MODEL_FILE)
+    elif args.init_from is not None:
+        TorchPolicy.load(args.init_from, expected_spec=spec)  # same checks as --resume
+        widened = init_weights_from(policy, args.init_from)
+        if ranks.is_main:
+            print(f"--init-from {args.init_from}: weights copied"
+                  + (f"; widened with zero columns: {widened}" if widened else ""), file=sys.stderr)
     policy.to(ranks.device)
     ema = None
     if cfg.ema_decay is not None:
@@ -555,6 +615,18 @@ def main(argv: list[str] | None = None) -> int:
               f"{0 if val_ds is None else len(val_ds)} validation windows from {val_ids}; "
               f"steps {start_step}..{total_steps}, batch {cfg.batch_size}", file=sys.stderr)
     rows = read_curve(out / LOSS_CSV, up_to_step=start_step) if is_main and args.resume else []
+    init_from = None
+    if resume_state is not None:  # a resumed fine-tune keeps the record of where it started
+        saved_meta = ckpt.read_json(last / ckpt.TRAIN_META_FILE) if (last / ckpt.TRAIN_META_FILE).is_file() else {}
+        init_from = saved_meta.get("init_from")
+    elif args.init_from is not None:
+        init_meta = (ckpt.read_json(args.init_from / ckpt.TRAIN_META_FILE)
+                     if (args.init_from / ckpt.TRAIN_META_FILE).is_file() else {})
+        init_from = {"checkpoint": project_path(args.init_from), "step": init_meta.get("step"),
+                     "dataset_hash": init_meta.get("dataset_hash")}
+        if init_from["dataset_hash"] not in (None, data_hash) and is_main:
+            print(f"warning: --init-from a checkpoint trained on another dataset (hash "
+                  f"{init_from['dataset_hash']} vs {data_hash})", file=sys.stderr)
 
     def train_meta(step, train_loss, val_loss):
         return {
@@ -565,6 +637,7 @@ def main(argv: list[str] | None = None) -> int:
             "step": step, "total_steps": total_steps, "seed": args.seed, "batch_size": cfg.batch_size,
             "world_size": world, "device": str(ranks.device), "bf16": args.bf16, "data": args.data,
             "ema_decay": cfg.ema_decay, "train_loss": train_loss, "val_loss": val_loss,
+            "init_from": init_from,
             "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "versions": ckpt.versions(),
         }
 

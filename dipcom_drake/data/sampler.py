@@ -12,6 +12,9 @@ For every step t of every selected episode (length T), one sample:
     observation.prev_action      float32 (To, 16 * n_arms)  the action of the step before each
                                                             observation step (row 0 for step 0):
                                                             what the controller was commanded
+    observation.contact_clock    float32 (To, 2 * n_arms)   per arm seconds in / out of contact,
+                                                            from the wrench rows
+                                                            (dipcom_drake.contact_clock)
     action                       float32 (Tp, 16 * n_arms)  per arm pose 9, gripper 1, stiffness 6
     action_is_pad                bool    (Tp,)
     episode_index, frame_index   int64   ()                 which episode k and step t
@@ -36,6 +39,7 @@ import h5py
 import numpy as np
 import torch
 
+from dipcom_drake.contact_clock import contact_clock_series
 from dipcom_drake.data.reader import ACTION_KEY, STATE_KEY, WRENCH_KEY, DatasetReader
 from dipcom_drake.data.schema import DatasetError, DatasetSpec, episode_group_name
 
@@ -74,6 +78,9 @@ class WindowDataset(torch.utils.data.Dataset):
         self._state = [d[STATE_KEY].astype(np.float32) for d in lowdim]
         self._wrench = [d[WRENCH_KEY].astype(np.float32) for d in lowdim]
         self._action = [d[ACTION_KEY].astype(np.float32) for d in lowdim]
+        # The recorded (clean) wrench rows make the clock, as PolicySystem's readings do at run
+        # time; training's wrench augmentation does not reach it.
+        self._clock = [contact_clock_series(w, 1.0 / self.spec.action_rate_hz) for w in self._wrench]
         self.episode_lengths = [len(a) for a in self._action]
         self._starts = np.cumsum([0] + self.episode_lengths)
         stored = self.spec.image_shape
@@ -93,6 +100,7 @@ class WindowDataset(torch.utils.data.Dataset):
         self._lengths_arr = np.asarray(self.episode_lengths, dtype=np.int64)
         self._flat = {"observation.state": np.concatenate(self._state),
                       "observation.wrench": np.concatenate(self._wrench),
+                      "observation.contact_clock": np.concatenate(self._clock),
                       "action": np.concatenate(self._action)}
         self._images: dict[str, np.ndarray] | None = None
         if in_memory:
@@ -161,6 +169,7 @@ class WindowDataset(torch.utils.data.Dataset):
         sample["observation.wrench"] = torch.from_numpy(self._wrench[position][obs_steps])
         sample["observation.prev_action"] = torch.from_numpy(
             self._action[position][np.maximum(obs_steps - 1, 0)])
+        sample["observation.contact_clock"] = torch.from_numpy(self._clock[position][obs_steps])
         sample["action"] = torch.from_numpy(self._action[position][action_steps])
         sample["action_is_pad"] = torch.from_numpy(is_pad)
         sample["episode_index"] = torch.tensor(k, dtype=torch.int64)
@@ -193,6 +202,8 @@ class WindowDataset(torch.utils.data.Dataset):
         batch["observation.state"] = torch.from_numpy(self._flat["observation.state"][obs_rows])
         batch["observation.wrench"] = torch.from_numpy(self._flat["observation.wrench"][obs_rows])
         batch["observation.prev_action"] = torch.from_numpy(self._flat["action"][prev_rows])
+        batch["observation.contact_clock"] = torch.from_numpy(
+            self._flat["observation.contact_clock"][obs_rows])
         batch["action"] = torch.from_numpy(self._flat["action"][action_rows])
         batch["action_is_pad"] = torch.from_numpy(is_pad)
         batch["episode_index"] = torch.as_tensor(np.asarray(self.episode_ids)[position], dtype=torch.int64)

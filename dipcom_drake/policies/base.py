@@ -12,7 +12,9 @@ and the scripted expert all implement it::
 and a To time axis: ``observation.images.<camera>`` (B, To, 3, H, W) in [0, 1] (or uint8 frames, scaled by 1/255),
 ``observation.state`` (B, To, 10 n_arms), ``observation.wrench`` (B, To, 6 n_arms) and, for
 policies configured with ``use_prev_action``, ``observation.prev_action`` (B, To, 16 n_arms: the
-action commanded before each observation step); torch tensors or numpy arrays. The chunk's 6-D rotations are re-orthonormalized.
+action commanded before each observation step), for those with ``use_contact_clock``,
+``observation.contact_clock`` (B, To, 2 n_arms: seconds in and out of contact, see
+:mod:`dipcom_drake.contact_clock`); torch tensors or numpy arrays. The chunk's 6-D rotations are re-orthonormalized.
 
 ``TorchPolicy`` holds (config, spec, normalizer) and the model; it normalizes inputs,
 unnormalizes outputs, and saves/loads checkpoint directories (see ``checkpoint.py``).
@@ -30,6 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dipcom_drake.contact_clock import CLOCK_DIM_PER_ARM, CLOCK_MAX, normalize_clock
 from dipcom_drake.layout import ACTION_DIM_PER_ARM, POSITION, ROT6D, STATE_DIM_PER_ARM, arm_block
 from dipcom_drake.policies import checkpoint as ckpt
 from dipcom_drake.policies.config import Horizons, PolicyConfig, PolicySpec
@@ -40,6 +43,7 @@ from dipcom_drake.policies.vision import ImageEncoder
 STATE_KEY = "observation.state"
 WRENCH_KEY = "observation.wrench"
 PREV_ACTION_KEY = "observation.prev_action"  # (B, To, 16 n_arms): the action commanded before each step
+CLOCK_KEY = "observation.contact_clock"  # (B, To, 2 n_arms): seconds in / out of contact per arm
 ACTION_KEY = "action"
 PAD_KEY = "action_is_pad"
 NORMALIZED_KEYS = (STATE_KEY, WRENCH_KEY, ACTION_KEY)
@@ -195,6 +199,8 @@ class TorchPolicy(nn.Module, Policy):
         expected[WRENCH_KEY] = (spec.wrench_dim,)
         if self.config.use_prev_action:
             expected[PREV_ACTION_KEY] = (spec.action_dim,)
+        if self.config.use_contact_clock:
+            expected[CLOCK_KEY] = (CLOCK_DIM_PER_ARM * spec.n_arms,)
         device = self.device
         out = {}
         for key, tail in expected.items():
@@ -216,6 +222,8 @@ class TorchPolicy(nn.Module, Policy):
         out = self.normalizer.normalize_batch(out)
         if PREV_ACTION_KEY in out:  # commanded actions share the action statistics
             out[PREV_ACTION_KEY] = self.normalizer.normalize(ACTION_KEY, out[PREV_ACTION_KEY])
+        if CLOCK_KEY in out:  # a fixed scale, no statistics
+            out[CLOCK_KEY] = normalize_clock(out[CLOCK_KEY].clamp(0.0, CLOCK_MAX))
         return out
 
     def prepare_batch(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -163,6 +163,11 @@ class PolicyConfig:
     # Previous commanded action tokens (per arm: target pose 9, gripper 1, stiffness 6): row t-1
     # of the dataset's actions (row 0 for t = 0); at run time the ensemble's last output.
     use_prev_action: bool = False
+    # The contact clock (dipcom_drake.contact_clock): per arm seconds in and out of contact,
+    # from the F/T readings, appended to the arm's state token (its Linear widened by 2). The
+    # two-frame observation has no other sense of how long the arm has pressed, and the
+    # grinding demonstrators lift on such a timer (issue 12). False: checkpoints made before.
+    use_contact_clock: bool = False
     # Fixed sinusoidal encodings of the token index, added to the learned embeddings of the
     # action tokens (DIPCOM) and of the observation tokens' (step, slot): the learned ones alone
     # start at std 0.02 and stayed 8x smaller than the tokens' content after 8000 steps, so the

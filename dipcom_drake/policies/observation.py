@@ -5,7 +5,9 @@ Per observation step (To of them) the tokens are, in this order::
     [ image(cam_1) ... image(cam_C) | wrench(arm_1) ... wrench(arm_N) | state(arm_1) ... state(arm_N)
       | prev_action(arm_1) ... prev_action(arm_N) ]
 
-(wrench tokens only with ``use_wrench``, previous-action tokens only with ``use_prev_action``)
+(wrench tokens only with ``use_wrench``, previous-action tokens only with ``use_prev_action``;
+with ``use_contact_clock`` each state token also reads the arm's contact clock, normalized:
+Linear(10 + 2, d) instead of Linear(10, d))
 
 image tokens come from one ImageEncoder per camera; wrench (6) and state (10) tokens from one
 Linear per arm. A learned embedding per (step, slot) marks time and type, plus a fixed
@@ -18,6 +20,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from dipcom_drake.contact_clock import CLOCK_DIM_PER_ARM
 from dipcom_drake.layout import ACTION_DIM_PER_ARM, STATE_DIM_PER_ARM, WRENCH_DIM_PER_ARM
 from dipcom_drake.policies.config import PolicyConfig, PolicySpec
 from dipcom_drake.policies.layers import sinusoidal_table
@@ -45,7 +48,9 @@ class ObservationTokenizer(nn.Module):
             for _ in spec.cameras
         )
         self.wrench_proj = nn.ModuleList(nn.Linear(WRENCH_DIM_PER_ARM, d) for _ in spec.arms) if self.use_wrench else None
-        self.state_proj = nn.ModuleList(nn.Linear(STATE_DIM_PER_ARM, d) for _ in spec.arms)
+        self.use_contact_clock = config.use_contact_clock
+        state_in = STATE_DIM_PER_ARM + (CLOCK_DIM_PER_ARM if self.use_contact_clock else 0)
+        self.state_proj = nn.ModuleList(nn.Linear(state_in, d) for _ in spec.arms)
         self.use_prev_action = config.use_prev_action
         self.prev_action_proj = nn.ModuleList(
             nn.Linear(ACTION_DIM_PER_ARM, d) for _ in spec.arms) if self.use_prev_action else None
@@ -64,6 +69,9 @@ class ObservationTokenizer(nn.Module):
             wrench = obs["observation.wrench"].unflatten(-1, (self.n_arms, WRENCH_DIM_PER_ARM))
             tokens += [proj(wrench[..., i, :]) for i, proj in enumerate(self.wrench_proj)]
         state = obs["observation.state"].unflatten(-1, (self.n_arms, STATE_DIM_PER_ARM))
+        if self.use_contact_clock:
+            clock = obs["observation.contact_clock"].unflatten(-1, (self.n_arms, CLOCK_DIM_PER_ARM))
+            state = torch.cat([state, clock], dim=-1)
         tokens += [proj(state[..., i, :]) for i, proj in enumerate(self.state_proj)]
         if self.use_prev_action:
             prev = obs["observation.prev_action"].unflatten(-1, (self.n_arms, ACTION_DIM_PER_ARM))

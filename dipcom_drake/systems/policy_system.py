@@ -10,6 +10,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
+from dipcom_drake.contact_clock import clock_values, initial_clocks, step_clocks
 from dipcom_drake.systems.temporal_ensemble import EMPTY_CHUNK, ActionChunk
 
 
@@ -20,6 +21,7 @@ class _History:
     frames: tuple = ()
     pending: tuple = ()  # (release_step, ActionChunk), oldest first
     last_action: object = None  # previous_action as read at the last update (16 n), or None
+    clocks: tuple = ()  # one ContactClock per arm (empty before the first step)
 
 
 class PolicySystem(LeafSystem):
@@ -51,6 +53,11 @@ class PolicySystem(LeafSystem):
     output: the action being executed) at every step and gives frame n the value it read at
     step n - 1 as ``observation.prev_action`` (frame 0: the value at step 0, the initial
     action), as the datasets' row t holds actions[t - 1].
+
+    Every frame also holds ``observation.contact_clock``: each arm's seconds in and out of
+    contact from the wrench readings up to that step (:mod:`dipcom_drake.contact_clock`, the
+    same code the dataset sampler runs on the recorded rows), kept in the Context's state.
+    Policies without ``use_contact_clock`` ignore it.
 
     Works with any policy of :mod:`dipcom_drake.policies` (``predict_action_chunk`` taking the
     data-contract observation dict with a batch of 1). Its inference runs inside the event, so
@@ -132,6 +139,9 @@ class PolicySystem(LeafSystem):
         step = int(round((context.get_time() - self._offset) / self._period))
         history: _History = context.get_abstract_state(self._history_index).get_value()
         frame = self.read_frame(context, images=self.needs_images(step) or not history.frames)
+        clocks = (step_clocks(history.clocks, frame["observation.wrench"], self._period)
+                  if history.clocks else initial_clocks(len(self._arms)))
+        frame["observation.contact_clock"] = clock_values(clocks)
         last_action = None
         if self.previous_action_input is not None:
             last_action = np.array(self.previous_action_input.Eval(context), dtype=np.float32)
@@ -162,4 +172,5 @@ class PolicySystem(LeafSystem):
         if latency is not None:
             state.get_mutable_discrete_state(self._latency_index).set_value([latency])
         state.get_mutable_abstract_state(self._history_index).set_value(
-            _History(frames=tuple(frames), pending=tuple(pending), last_action=last_action))
+            _History(frames=tuple(frames), pending=tuple(pending), last_action=last_action,
+                     clocks=clocks))
