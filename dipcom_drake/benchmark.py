@@ -349,6 +349,45 @@ def profile_sim(task: str, duration: float, seed: int = 0) -> dict:
             "rows": rows}
 
 
+def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None:
+    """Per-system cost of `duration` s in closed loop with the task's shipped DIPCOM, built as
+    ``simulate --policy dipcom`` builds it (cameras render only the frames the policy reads,
+    safety layer on): the rows of :func:`profile_sim`, with the policy's inference inside
+    ``policy`` and the rest (plant step, rendering, dispatch) in one C++ row. None when the
+    task has no shipped checkpoint."""
+    from dipcom_drake.cell import build_cell
+    from dipcom_drake.policy_runner import load_policy_for
+    from dipcom_drake.rollout import needs_frame_hold
+    from dipcom_drake.scenario import load_scenario
+
+    here = Path(__file__).resolve().parents[1]
+    if not (here / "models" / "policies" / f"{task}_dipcom").is_dir():
+        return None
+    from dipcom_drake.policy_runner import checkpoint_name
+    from dipcom_drake.tasks import TASKS
+
+    scenario = load_scenario(task)
+    policy, checkpoint = load_policy_for(scenario, "dipcom")
+    scenario = TASKS[task].randomize(scenario, seed)  # as simulate --seed does
+    scenario.random_seed = seed
+    scenario.driver.kind = "policy"
+    scenario.driver.checkpoint = checkpoint_name(checkpoint)
+    timers = SystemTimers()
+    with timers:
+        cell = build_cell(scenario, frame_hold=needs_frame_hold(True, False), policy=policy)
+    wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=False, on_start=timers.reset)
+    seconds, calls = dict(timers.seconds), dict(timers.calls)
+    rows = [{"system": name, "ms_per_sim_s": 1e3 * t / duration,
+             "calls_per_sim_s": calls[name] / duration, "fraction": t / wall}
+            for name, t in sorted(seconds.items(), key=lambda kv: -kv[1])]
+    rest = wall - sum(seconds.values())
+    rows.append({"system": "Drake C++ (plant step, rendering the frames read, dispatch)",
+                 "ms_per_sim_s": 1e3 * rest / duration, "calls_per_sim_s": None,
+                 "fraction": rest / wall})
+    return {"task": task, "sim_s": duration, "wall_s": wall, "real_time_factor": duration / wall,
+            "rows": rows}
+
+
 def bench_sim(sizes: Sizes, reps: int, tasks=None) -> dict:
     from dipcom_drake.cell import build_cell, expert_action_source
     from dipcom_drake.scenario import load_scenario
@@ -875,6 +914,12 @@ def markdown(report: dict) -> str:
               ["system", "ms per simulated s", "calls per simulated s", "share of wall time"],
               [[r["system"], _fmt(r["ms_per_sim_s"]), _fmt(r["calls_per_sim_s"]),
                 f"{100 * r['fraction']:.1f} %"] for r in prof["rows"]])
+    for prof in s.get("shipped", {}).get("profile", []):
+        table(f"Where the time goes: {prof['task']}, closed loop with the shipped DIPCOM "
+              f"(real-time factor {_fmt(prof['real_time_factor'])} in this run)",
+              ["system", "ms per simulated s", "calls per simulated s", "share of wall time"],
+              [[r["system"], _fmt(r["ms_per_sim_s"]), _fmt(r["calls_per_sim_s"]),
+                f"{100 * r['fraction']:.1f} %"] for r in prof["rows"]])
     if "rows" in s.get("sim", {}) and s["sim"]["rows"] and "ratio" not in s["sim"]["rows"][0]:
         table("Simulation, scripted demonstrator: real-time factor",
               ["task", "arms", "cameras rendered", "episode [s]", "real-time factor",
@@ -1048,12 +1093,21 @@ def _sim_section(sizes: Sizes, reps: int, tasks, baseline, profile: bool) -> dic
     return result
 
 
+def _shipped_section(sizes: Sizes, reps: int, tasks, baseline, profile: bool) -> dict:
+    result = bench_shipped(sizes, reps, tasks, baseline)
+    if profile:
+        profiles = [profile_shipped(task, sizes.closed_loop_duration)
+                    for task in _progress(tuple(tasks or sizes.sim_tasks), "profile shipped")]
+        result["profile"] = [p for p in profiles if p is not None]
+    return result
+
+
 def run(sections, sizes: Sizes, reps: int, tasks=None, device: str = "cpu",
         baseline: str | None = None, profile: bool = False) -> dict:
     """Runs the sections; a section that fails records its error (the others still run)."""
     functions = {
         "sim": lambda: _sim_section(sizes, reps, tasks, baseline, profile),
-        "shipped": lambda: bench_shipped(sizes, reps, tasks, baseline),
+        "shipped": lambda: _shipped_section(sizes, reps, tasks, baseline, profile),
         "controller": lambda: bench_controller(sizes, reps),
         "policy": lambda: bench_policy(sizes, reps, device),
         "train": lambda: bench_train(sizes, reps, device),

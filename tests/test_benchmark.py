@@ -103,3 +103,20 @@ def test_a_failing_section_is_reported_and_the_others_still_written(tmp_path, mo
     assert report["sections"]["data"]["error"] == "RuntimeError: sampler exploded"
     assert report["sections"]["controller"]["rows"]
     assert "FAILED: `RuntimeError: sampler exploded`" in (tmp_path / "r.md").read_text()
+
+
+def test_closed_loop_profile_of_the_shipped_dipcom_names_the_loop_systems():
+    """`shipped --profile`: the per-system cost table of the closed loop (policy, ensemble,
+    safety layer, both arms' sensors and controllers), each system's time and calls per
+    simulated second, and the C++ rest; the shares add up to the wall time."""
+    prof = benchmark.profile_shipped("peg", 0.2)
+    rows = {r["system"]: r for r in prof["rows"]}
+    for name in ("policy", "temporal_ensemble", "safety_layer", "r1.wrench_sensor",
+                 "r2.impedance_controller"):
+        assert rows[name]["ms_per_sim_s"] > 0 and rows[name]["calls_per_sim_s"] > 0, name
+    assert sum(r["fraction"] for r in prof["rows"]) == pytest.approx(1.0, abs=1e-6)
+    assert prof["real_time_factor"] == pytest.approx(0.2 / prof["wall_s"])
+    # The F/T reading is cached until the plant steps (2 ms): 500 computations per simulated
+    # second, not one per 1 kHz reader.
+    assert rows["r1.wrench_sensor"]["calls_per_sim_s"] <= 1.05 * 500
+    assert benchmark.profile_shipped("no_such_task", 0.1) is None

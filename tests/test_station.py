@@ -51,6 +51,37 @@ def test_wrench_sensor_reads_the_held_peg_weight():
     assert np.linalg.norm(wrench[:2]) < 0.02 * peg_mass * G
 
 
+def test_gripper_weight_compensation_is_the_per_body_gravity_wrench_at_any_pose():
+    """The sensor subtracts, body by body, each gripper body's weight acting at its centre of
+    mass, about the sensor origin, in the sensor frame (the reference below); checked at a
+    tilted arm pose, where the torque part is not zero."""
+    scenario, cell, simulator, ctx = _run("peg", 0.1)
+    plant = cell.info.plant
+    root = simulator.get_mutable_context()
+    plant_context = plant.GetMyMutableContextFromRoot(root)
+    arm = cell.info.arm_instances["r1"]
+    rng = np.random.default_rng(3)
+    q_arm = plant.GetPositions(plant_context, arm) + rng.uniform(-0.6, 0.6, plant.num_positions(arm))
+    plant.SetPositions(plant_context, arm, q_arm)
+    sensor = cell.station.GetSubsystemByName("r1.wrench_sensor")
+    sctx = sensor.GetMyContextFromRoot(root)
+    poses = sensor.body_poses_input.Eval(sctx)
+    F = sensor.reaction_forces_input.Eval(sctx)[sensor._joint_index]
+    raw = -np.concatenate([F.translational(), F.rotational()])
+    X_WS = poses[sensor._sensor_body_index] @ sensor._X_BS
+    R_SW = X_WS.rotation().inverse()
+    expected = raw.copy()
+    for index, mass, com in sensor._bodies:
+        p_SBcm_S = X_WS.inverse() @ (poses[index] @ com)
+        f_S = R_SW @ (mass * np.asarray(scenario.plant.gravity))
+        expected[:3] -= f_S
+        expected[3:] -= np.cross(p_SBcm_S, f_S)
+    expected += sensor._bias
+    got = sensor.wrench_output.Eval(sctx)
+    np.testing.assert_allclose(got, expected, atol=1e-9)
+    assert np.abs(expected[3:] - raw[3:]).max() > 1e-3  # the tilt gives the torque a part
+
+
 def test_raw_wrench_includes_the_gripper():
     scenario, cell, simulator, ctx = _run(
         "peg", 1.0, overrides="wrench_sensor: {compensate_gripper_weight: false}")

@@ -41,13 +41,15 @@ class WrenchSensor(LeafSystem):
     def __init__(self, plant, weld_joint, gripper_bodies, gravity, config):
         super().__init__()
         self._joint_index = int(weld_joint.index())
-        self._sensor_body_index = weld_joint.child_body().index()
+        self._sensor_body_index = int(weld_joint.child_body().index())
         # X_BS: sensor frame S in the child body frame B.
         self._X_BS = weld_joint.frame_on_child().GetFixedPoseInBodyFrame()
-        self._bodies = [(b.index(), b.default_mass(), np.asarray(b.default_com()))
+        self._bodies = [(int(b.index()), b.default_mass(), np.asarray(b.default_com()))
                         for b in gripper_bodies]
+        self._mass = sum(m for _, m, _ in self._bodies)
         self._gravity = np.asarray(gravity, dtype=float)
-        self._compensate = bool(config.compensate_gripper_weight)
+        # (Massless or no gripper bodies: nothing to subtract.)
+        self._compensate = bool(config.compensate_gripper_weight) and self._mass > 0
         self._bias = np.concatenate([config.force_bias, config.torque_bias]).astype(float)
         self._std = np.array([config.force_noise_std] * 3 + [config.torque_noise_std] * 3)
         self.reaction_forces_input = self.DeclareAbstractInputPort(
@@ -57,7 +59,13 @@ class WrenchSensor(LeafSystem):
         self.noise_input = None
         if np.any(self._std > 0):
             self.noise_input = self.DeclareVectorInputPort("noise", 6)
-        self.wrench_output = self.DeclareVectorOutputPort("wrench", 6, self.CalcWrench)
+        # The reading depends on its inputs only (not on time): cached until the plant steps
+        # (its sampled reaction forces and poses change once per plant step), instead of
+        # recomputed at every 1 kHz controller and safety-layer evaluation (issue 13).
+        inputs = [self.reaction_forces_input, self.body_poses_input, self.noise_input]
+        self.wrench_output = self.DeclareVectorOutputPort(
+            "wrench", 6, self.CalcWrench,
+            prerequisites_of_calc={p.ticket() for p in inputs if p is not None})
 
     def CalcWrench(self, context, output: BasicVector):
         F_CJc_Jc: SpatialForce = self.reaction_forces_input.Eval(context)[self._joint_index]
@@ -65,19 +73,21 @@ class WrenchSensor(LeafSystem):
         # frame on the child) about S's origin; the sensor feels the opposite.
         wrench = -np.concatenate([F_CJc_Jc.translational(), F_CJc_Jc.rotational()])
         if self._compensate:
+            # The gripper bodies' gravity wrench about S: the total weight M g acting at their
+            # combined centre of mass c (sum of m_i (p_i - p_S) x g = M (c - p_S) x g),
+            # expressed in S. (One cross product instead of one per body: np.cross on 3-vectors
+            # was most of this sensor's cost at 1 kHz.)
             poses = self.body_poses_input.Eval(context)
-            X_WS = poses[int(self._sensor_body_index)] @ self._X_BS
-            R_SW = X_WS.rotation().inverse()
-            force = np.zeros(3)
-            torque = np.zeros(3)
+            X_WS = poses[self._sensor_body_index] @ self._X_BS
+            R_SW = X_WS.rotation().inverse().matrix()
+            moment = np.zeros(3)
             for index, mass, p_BoBcm_B in self._bodies:
-                X_WB = poses[int(index)]
-                p_WBcm = X_WB @ p_BoBcm_B
-                p_SBcm_S = X_WS.inverse() @ p_WBcm
-                f_S = R_SW @ (mass * self._gravity)
-                force += f_S
-                torque += np.cross(p_SBcm_S, f_S)
-            wrench -= np.concatenate([force, torque])
+                moment += mass * (poses[index] @ p_BoBcm_B)
+            r = moment / self._mass - X_WS.translation()
+            g = self._mass * self._gravity
+            t_W = (r[1] * g[2] - r[2] * g[1], r[2] * g[0] - r[0] * g[2], r[0] * g[1] - r[1] * g[0])
+            wrench[:3] -= R_SW @ g
+            wrench[3:] -= R_SW @ np.asarray(t_W)
         wrench += self._bias
         if self.noise_input is not None:
             wrench += self._std * self.noise_input.Eval(context)
@@ -100,7 +110,8 @@ class FramePoseSensor(LeafSystem):
         self._X_BF = frame.GetFixedPoseInBodyFrame()
         self.body_poses_input = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate())
-        self.pose_output = self.DeclareVectorOutputPort("pose", 9, self.CalcPose)
+        self.pose_output = self.DeclareVectorOutputPort(
+            "pose", 9, self.CalcPose, prerequisites_of_calc={self.body_poses_input.ticket()})
 
     def CalcPose(self, context, output: BasicVector):
         X_WB = self.body_poses_input.Eval(context)[self._body_index]
