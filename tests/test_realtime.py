@@ -113,3 +113,27 @@ def test_profile_table_names_the_systems_and_the_rest():
     assert any(n.startswith("Drake C++") for n in names)
     assert any(n.startswith("rendering") for n in names)
     assert sum(r["fraction"] for r in report["rows"]) == pytest.approx(1.0, abs=0.2)
+
+
+def test_interpolator_outputs_depend_on_time_and_state_only():
+    """The interpolated targets are a function of time and the sampled segment: no direct
+    feedthrough of the action input (so a new upstream action does not recompute them between
+    samples), and the value is the interpolation of the samples, not of the live input."""
+    from dipcom_drake.systems.action_interpolator import ActionInterpolator
+
+    scenario = load_scenario("peg")
+    a0 = initial_action(scenario)
+    interp = ActionInterpolator(scenario.active_arms, 1.0 / 30.0, a0)
+    action = interp.action_input.get_index()
+    for port in [interp.action_output, *interp.ports.values()]:
+        assert not interp.HasDirectFeedthrough(action, port.get_index()), port.get_name()
+    simulator = Simulator(interp)
+    ctx = simulator.get_mutable_context()
+    interp.action_input.FixValue(ctx, a0)
+    simulator.Initialize()
+    target = a0.copy()
+    target[0] += 0.03
+    interp.action_input.FixValue(ctx, target)  # a new action arrives between samples
+    assert interp.action_output.Eval(ctx)[0] == pytest.approx(a0[0], abs=1e-12)
+    simulator.AdvanceTo(0.5 / 30.0)  # sampled as the simulator leaves t = 0; halfway through
+    assert interp.action_output.Eval(ctx)[0] == pytest.approx(a0[0] + 0.015, abs=1e-9)

@@ -74,9 +74,13 @@ class ActionInterpolator(LeafSystem):
             for name, part in ACTION_TARGETS.items():
                 n = part.stop - part.start
                 self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
-                    f"{arm}.{name}", n, self._slice_calc(o + part.start, n))
+                    f"{arm}.{name}", n, self._slice_calc(o + part.start, n),
+                    prerequisites_of_calc={self._interp_cache.ticket()})
+        # (The outputs depend on time and the state only: no direct feedthrough of the input,
+        # and no recomputation when only the upstream action changes.)
         self.action_output = self.DeclareVectorOutputPort(
-            "interpolated_action", size, self._slice_calc(0, size))
+            "interpolated_action", size, self._slice_calc(0, size),
+            prerequisites_of_calc={self._interp_cache.ticket()})
         self.rejected_output = self.DeclareStateOutputPort("rejected", self._rejected)
 
     def Sample(self, context, discrete_state):
