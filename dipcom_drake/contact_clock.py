@@ -6,7 +6,7 @@ timer that nothing in a two-frame observation encodes, so a deterministic sample
 reproduces the lifts (issue 12). This clock is that missing state, computed from the same
 wrench readings the policy already gets, so a real robot has it too:
 
-    per arm, 2 values      [ t_contact, t_free ]     [s], each clipped at CLOCK_MAX
+    per arm, 2 values      [ t_contact, t_free ]     [s], each clipped at CLOCK_LIMIT
 
 At every action step the wrist force magnitude |f| is compared with two thresholds, debounced
 over DEBOUNCE_STEPS consecutive readings (so one noisy reading does not reset it)::
@@ -20,8 +20,9 @@ the episode began (0 while in contact). Step 0 of an episode is free with both a
 
 The same code makes the dataset's series (``contact_clock_series``, used by the sampler on the
 recorded wrench rows) and the value at run time (``ContactClock.step``, kept in PolicySystem's
-Context state), so the two agree to the bit. ``normalize_clock`` maps [0, CLOCK_MAX] s to
-[-1, 1] (a fixed scale: no statistics to fit). numpy only.
+Context state), so the two agree to the bit. A policy saturates it at its config's
+``contact_clock_max`` and ``normalize_clock`` maps [0, that] s to [-1, 1] (a fixed scale: no
+statistics to fit). numpy only.
 """
 
 from __future__ import annotations
@@ -33,7 +34,12 @@ import numpy as np
 from dipcom_drake.layout import WRENCH_DIM_PER_ARM
 
 CLOCK_DIM_PER_ARM = 2  # t_contact, t_free
-CLOCK_MAX = 15.0  # [s]; the demonstrators' longest press is 11.5 s, their longest pause 4 s
+CLOCK_LIMIT = 600.0  # [s]; what the clock reports at most (a policy saturates it far lower)
+# The policies' default saturation [s] (PolicyConfig.contact_clock_max): below the
+# demonstrators' longest press (11.1 s in grinding40.h5; their pauses: at most 4.7 s), so a press
+# that has gone on too long reads as one the data knows, one the demonstrators were about to
+# end, not as an input never seen in training.
+CLOCK_MAX = 10.0
 ON_FORCE = 8.0  # [N]; the pestle's weight alone reads about 2 N, a press 10-30 N
 OFF_FORCE = 4.0  # [N]
 DEBOUNCE_STEPS = 3  # 0.1 s at 30 Hz
@@ -67,8 +73,8 @@ class ContactClock:
 
     @property
     def value(self) -> tuple[float, float]:
-        """(t_contact, t_free) [s], clipped at CLOCK_MAX."""
-        t = min(self.elapsed, CLOCK_MAX)
+        """(t_contact, t_free) [s], clipped at CLOCK_LIMIT."""
+        t = min(self.elapsed, CLOCK_LIMIT)
         return (t, 0.0) if self.in_contact else (0.0, t)
 
 
@@ -107,6 +113,6 @@ def initial_clocks(n_arms: int) -> tuple:
     return tuple(ContactClock() for _ in range(n_arms))
 
 
-def normalize_clock(values):
-    """[0, CLOCK_MAX] s -> [-1, 1] (numpy arrays or torch tensors)."""
-    return values * (2.0 / CLOCK_MAX) - 1.0
+def normalize_clock(values, clock_max: float = CLOCK_MAX):
+    """[0, clock_max] s -> [-1, 1] (numpy arrays or torch tensors; clip them first)."""
+    return values * (2.0 / clock_max) - 1.0

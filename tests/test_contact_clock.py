@@ -14,7 +14,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
 from dipcom_drake import train
-from dipcom_drake.contact_clock import (CLOCK_MAX, DEBOUNCE_STEPS, OFF_FORCE, ON_FORCE,
+from dipcom_drake.contact_clock import (CLOCK_LIMIT, CLOCK_MAX, DEBOUNCE_STEPS, OFF_FORCE, ON_FORCE,
                                         contact_clock_series, normalize_clock)
 from dipcom_drake.data.sampler import WindowDataset
 from dipcom_drake.data.schema import DatasetSpec
@@ -58,9 +58,13 @@ def test_clock_clips_and_normalizes_and_keeps_arms_apart():
     forces = np.stack([np.full(steps, 20.0), np.full(steps, 2.0)], axis=1)  # r1 presses, r2 free
     clock = contact_clock_series(_wrench(forces, n_arms=2), DT)
     assert clock.shape == (steps, 4) and clock.dtype == np.float32
-    assert clock[:, 0].max() == pytest.approx(CLOCK_MAX) and clock[:, 3].max() == pytest.approx(CLOCK_MAX)
-    assert (clock[:, 1] == 0).sum() == steps - 2 and (clock[:, 2] == 0).all()
+    # r1: contact confirmed at step 3, dated from step 1; r2 free from the start. The clock
+    # reports seconds (a policy saturates them at its contact_clock_max, below).
+    assert clock[-1, 0] == pytest.approx((steps - 2) * DT, abs=1e-4)
+    assert clock[-1, 3] == pytest.approx((steps - 1) * DT, abs=1e-4)
+    assert (clock[:, 1] == 0).sum() == steps - 2 and (clock[:, 2] == 0).all()  # free 0, 1, 2
     np.testing.assert_allclose(normalize_clock(np.array([0.0, CLOCK_MAX / 2, CLOCK_MAX])), [-1, 0, 1])
+    assert CLOCK_LIMIT >= 60 * CLOCK_MAX
     # A NaN reading keeps the state and the streak, and the time runs on.
     nan = contact_clock_series(_wrench([2, 20, 20, np.nan, 20, 2]), DT)
     np.testing.assert_allclose(nan[4] / DT, [3, 0], atol=1e-4)  # confirmed at step 4, from step 1
@@ -145,7 +149,7 @@ def test_policy_reads_the_clock_only_when_configured(name, tmp_path):
     torch.manual_seed(0)
     spec = tiny_spec()
     data = _fake(spec)
-    clock = torch.rand(8, spec.To, 2) * CLOCK_MAX
+    clock = torch.rand(8, spec.To, 2) * CLOCK_MAX  # within the default saturation
     policy = make_policy(name, spec, "tiny", stats_of(data), use_contact_clock=True)
     assert policy.model.tokenizer.state_proj[0].in_features == 12
     batch = dict(data, **{"observation.contact_clock": clock})
@@ -158,6 +162,11 @@ def test_policy_reads_the_clock_only_when_configured(name, tmp_path):
     a = policy.predict_action_chunk(obs, **kwargs)
     later = dict(obs, **{"observation.contact_clock": clock + 3.0})
     assert not torch.allclose(a, policy.predict_action_chunk(later, **kwargs))
+    # Saturated at contact_clock_max: any longer press reads the same.
+    m = policy.config.contact_clock_max
+    at_max = policy.predict_action_chunk(dict(obs, **{"observation.contact_clock": clock * 0 + m}), **kwargs)
+    beyond = policy.predict_action_chunk(dict(obs, **{"observation.contact_clock": clock * 0 + 5 * m}), **kwargs)
+    torch.testing.assert_close(at_max, beyond)
     with pytest.raises(KeyError, match="observation.contact_clock"):
         policy.predict_action_chunk(observation(data))
     policy.save(tmp_path / "ckpt")

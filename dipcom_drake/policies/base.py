@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from dipcom_drake.contact_clock import CLOCK_DIM_PER_ARM, CLOCK_MAX, normalize_clock
+from dipcom_drake.contact_clock import CLOCK_DIM_PER_ARM, normalize_clock
 from dipcom_drake.layout import ACTION_DIM_PER_ARM, POSITION, ROT6D, STATE_DIM_PER_ARM, arm_block
 from dipcom_drake.policies import checkpoint as ckpt
 from dipcom_drake.policies.config import Horizons, PolicyConfig, PolicySpec
@@ -223,7 +223,8 @@ class TorchPolicy(nn.Module, Policy):
         if PREV_ACTION_KEY in out:  # commanded actions share the action statistics
             out[PREV_ACTION_KEY] = self.normalizer.normalize(ACTION_KEY, out[PREV_ACTION_KEY])
         if CLOCK_KEY in out:  # a fixed scale, no statistics
-            out[CLOCK_KEY] = normalize_clock(out[CLOCK_KEY].clamp(0.0, CLOCK_MAX))
+            m = float(self.config.contact_clock_max)
+            out[CLOCK_KEY] = normalize_clock(out[CLOCK_KEY].clamp(0.0, m), m)
         return out
 
     def prepare_batch(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -168,6 +168,7 @@ class PolicyConfig:
     # two-frame observation has no other sense of how long the arm has pressed, and the
     # grinding demonstrators lift on such a timer (issue 12). False: checkpoints made before.
     use_contact_clock: bool = False
+    contact_clock_max: float = 10.0  # [s] the clock saturates at (then scaled to [-1, 1])
     # Fixed sinusoidal encodings of the token index, added to the learned embeddings of the
     # action tokens (DIPCOM) and of the observation tokens' (step, slot): the learned ones alone
     # start at std 0.02 and stayed 8x smaller than the tokens' content after 8000 steps, so the
@@ -241,6 +242,8 @@ class PolicyConfig:
             raise ValueError(f"d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
         if self.n_encoder_layers < 1 or self.n_decoder_layers < 1:
             raise ValueError("n_encoder_layers and n_decoder_layers must be >= 1")
+        if not self.contact_clock_max > 0:
+            raise ValueError(f"contact_clock_max must be > 0 s, got {self.contact_clock_max}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
         if self.actions_per_token < 1 or self.horizons.Tp % self.actions_per_token:
