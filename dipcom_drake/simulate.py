@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake.progress import redraw_interval
 from dipcom_drake.media import aim_meshcat_at_task, save_recording, start_recording, write_video
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
 
@@ -270,8 +271,10 @@ def simulate_run(args: argparse.Namespace, scenario, policy, frame_hold: bool):
     except ImportError:  # pragma: no cover
         tqdm = None
     duration = args.duration if args.duration is not None else scenario.task_config.episode_duration
+    # (In a log file at most every LOG_REDRAW_S: see dipcom_drake.progress.)
     bar = tqdm(total=int(round(duration * scenario.controller.action_rate)), unit="step",
-               desc=f"{scenario.task} {args.policy}", file=sys.stderr, leave=False) if tqdm else None
+               desc=f"{scenario.task} {args.policy}", file=sys.stderr, leave=False,
+               mininterval=redraw_interval(sys.stderr)) if tqdm else None
     log = run_episode(scenario, duration=duration, cameras=not args.no_cameras,
                       record_images=args.video is not None, meshcat=meshcat,
                       progress=progress_with_rtf(bar, scenario.controller.action_rate)

@@ -524,8 +524,10 @@ def run_steps(args, cfg, ranks: Ranks, schedule: Schedule, policy, model, ema, o
     if is_main and not args.no_progress:
         from tqdm import tqdm
 
+        from dipcom_drake.progress import redraw_interval
+
         progress = tqdm(total=total_steps, initial=schedule.start_step, desc=f"train {args.policy}",
-                        dynamic_ncols=True)
+                        dynamic_ncols=True, mininterval=redraw_interval(sys.stderr))
     window_losses, window_norms, window_time = [], [], 0.0
     train_loss = val_loss = None
     step = schedule.start_step

@@ -137,3 +137,19 @@ def test_interpolator_outputs_depend_on_time_and_state_only():
     assert interp.action_output.Eval(ctx)[0] == pytest.approx(a0[0], abs=1e-12)
     simulator.AdvanceTo(0.5 / 30.0)  # sampled as the simulator leaves t = 0; halfway through
     assert interp.action_output.Eval(ctx)[0] == pytest.approx(a0[0] + 0.015, abs=1e-9)
+
+
+def test_progress_bars_redraw_rarely_into_log_files():
+    """In a terminal a bar redraws in place; into a file or pipe every redraw is a line, so
+    there it redraws at most every LOG_REDRAW_S."""
+    import io
+
+    from dipcom_drake.progress import LOG_REDRAW_S, redraw_interval
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    assert redraw_interval(io.StringIO()) == LOG_REDRAW_S >= 10
+    assert redraw_interval(Terminal()) < 1
+    assert redraw_interval(object()) == LOG_REDRAW_S
