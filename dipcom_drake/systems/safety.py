@@ -27,7 +27,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dipcom_drake.kinematics import make_arm_control_model, rotation_exp, rotation_log
 from dipcom_drake.layout import (
-    ACTION_DIM_PER_ARM, ACTION_TARGETS, FORCE, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
+    ACTION_DIM_PER_ARM, ACTION_TARGETS, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
     WRENCH_DIM_PER_ARM, arm_slice, is_orthonormal_r6, matrix_to_r6, robust_r6_to_matrix,
 )
 
@@ -275,6 +275,14 @@ class SafetyLayer(LeafSystem):
                             for m in self._models]
         self._q_valid_hi = [np.asarray(m.q_upper, float) + JOINT_READING_TOLERANCE
                             for m in self._models]
+        # (The same bounds as lists, for the scalar arithmetic of safe_arm_action.)
+        self._k_lo_l, self._k_hi_l = self._k_lo.tolist(), self._k_hi.tolist()
+        self._k_backoff_l = np.asarray(self._k_backoff, float).tolist()
+        self._boxes_l = [(lo.tolist(), hi.tolist()) for lo, hi in self._boxes]
+        self._q_lo_l = [x.tolist() for x in self._q_lo]
+        self._q_hi_l = [x.tolist() for x in self._q_hi]
+        self._q_valid_lo_l = [x.tolist() for x in self._q_valid_lo]
+        self._q_valid_hi_l = [x.tolist() for x in self._q_valid_hi]
         self._max_step = config.max_target_speed * self._period
         self._max_turn = config.max_target_angular_speed * self._period
         self._cos_max_turn = math.cos(min(self._max_turn, math.pi)) + 1e-12
@@ -383,37 +391,51 @@ class SafetyLayer(LeafSystem):
 
     def safe_arm_action(self, i: int, a, last, state, pose, wrench, backoff: float, flags):
         """One arm's safe action from its commanded action `a`, its last safe action `last` and
-        its measurements; returns (safe action, remaining back-off time) and sets `flags`."""
+        its measurements; returns (safe action, remaining back-off time) and sets `flags`.
+
+        (Scalar Python arithmetic on lists: at 1 kHz on 3- and 6-vectors numpy's per-call
+        overhead was most of this layer's cost. The rare paths, a joint near its limit and a
+        turn over the rate limit, use the numpy helpers.)"""
+        state_l = np.asarray(state, dtype=float).tolist()
+        pose_l = np.asarray(pose, dtype=float).tolist()
+        wrench_l = np.asarray(wrench, dtype=float).tolist()
         last = np.asarray(last)
-        q = np.asarray(state[:6], dtype=float)
-        if not (_all_finite(state) and _all_finite(pose) and _all_finite(wrench)) \
-                or (q < self._q_valid_lo[i]).any() or (q > self._q_valid_hi[i]).any() \
-                or (np.abs(pose[POSITION]) > GLOBAL_POSITION_BOUND).any() \
-                or not is_orthonormal_r6(pose[ROT6D]):
+        q = state_l[:6]
+        q_lo_valid, q_hi_valid = self._q_valid_lo_l[i], self._q_valid_hi_l[i]
+        isfinite = math.isfinite
+        bound = GLOBAL_POSITION_BOUND
+        if not (all(map(isfinite, state_l)) and all(map(isfinite, pose_l))
+                and all(map(isfinite, wrench_l))) \
+                or any(qj < lo for qj, lo in zip(q, q_lo_valid)) \
+                or any(qj > hi for qj, hi in zip(q, q_hi_valid)) \
+                or abs(pose_l[0]) > bound or abs(pose_l[1]) > bound or abs(pose_l[2]) > bound \
+                or not is_orthonormal_r6(pose_l[3:9]):
             flags[_INVALID_MEASUREMENT] = 1
             return np.array(last), backoff
         # 1. Validity.
         R_last = robust_r6_to_matrix(last[ROT6D])  # always valid: outputs are orthonormal
-        if not _all_finite(a):
+        a_l = np.asarray(a, dtype=float).tolist()
+        if not all(map(isfinite, a_l)):
             flags[_NON_FINITE_ACTION] = 1
-            a = last
-        R_d = robust_r6_to_matrix(a[ROT6D])
+            a_l = last.tolist()
+        R_d = robust_r6_to_matrix(a_l[3:9])
         if R_d is None:
             flags[_INVALID_ROTATION] = 1
-            a, R_d = last, R_last
+            a_l, R_d = last.tolist(), R_last
         # (Positions beyond GLOBAL_POSITION_BOUND are garbage; bounding them keeps the arithmetic
         # below finite for an arm without a workspace box.)
-        p_d = np.minimum(np.maximum(a[POSITION], -GLOBAL_POSITION_BOUND), GLOBAL_POSITION_BOUND)
+        p_d = [min(max(x, -bound), bound) for x in a_l[0:3]]
         # 2. Stiffness and gripper bounds.
-        k = np.minimum(np.maximum(a[STIFFNESS], self._k_lo), self._k_hi)
-        if (k != a[STIFFNESS]).any():
+        k_cmd = a_l[10:16]
+        k = [min(max(x, lo), hi) for x, lo, hi in zip(k_cmd, self._k_lo_l, self._k_hi_l)]
+        if k != k_cmd:
             flags[_STIFFNESS_CLAMPED] = 1
-        width = min(max(float(a[GRIPPER]), GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
-        if width != a[GRIPPER]:
+        width = min(max(a_l[9], GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
+        if width != a_l[9]:
             flags[_GRIPPER_CLAMPED] = 1
         # 3. Contact-force limit with a hold time.
-        p_meas = np.array(pose[POSITION], dtype=float)
-        over = math.hypot(*wrench[FORCE].tolist()) > self._f_max
+        p_meas = pose_l[0:3]
+        over = math.hypot(wrench_l[0], wrench_l[1], wrench_l[2]) > self._f_max
         if over:
             flags[_CONTACT_FORCE_LIMIT] = 1
             backoff = self._config.backoff_duration
@@ -421,29 +443,35 @@ class SafetyLayer(LeafSystem):
             backoff = max(0.0, backoff - self._period)
         R_meas = None  # (computed when needed)
         if over or backoff > 0:
-            k = np.minimum(k, self._k_backoff)
-            R_meas = robust_r6_to_matrix(pose[ROT6D])
-            p_d, R_d = p_meas, R_meas
+            k = [min(x, kb) for x, kb in zip(k, self._k_backoff_l)]
+            R_meas = robust_r6_to_matrix(pose_l[3:9])
+            p_d, R_d = list(p_meas), R_meas
         # 4. Workspace box (also before the joint-limit step, which is linearized).
-        lo, hi = self._boxes[i]
-        clipped = np.minimum(np.maximum(p_d, lo), hi)
-        if (clipped != p_d).any():
+        lo, hi = self._boxes_l[i]
+        clipped = [min(max(x, l_), h_) for x, l_, h_ in zip(p_d, lo, hi)]
+        if clipped != p_d:
             flags[_WORKSPACE_CLAMPED] = 1
         p_d = clipped
         # 5. Joint-limit margin.
-        if (q < self._q_lo[i]).any() or (q > self._q_hi[i]).any():
+        q_lo, q_hi = self._q_lo_l[i], self._q_hi_l[i]
+        if any(qj < l_ for qj, l_ in zip(q, q_lo)) or any(qj > h_ for qj, h_ in zip(q, q_hi)):
             if R_meas is None:
-                R_meas = robust_r6_to_matrix(pose[ROT6D])
-            p_d, R_d, changed = self._joint_limit_target(i, q, p_meas, R_meas, p_d, R_d)
+                R_meas = robust_r6_to_matrix(pose_l[3:9])
+            p_new, R_d, changed = self._joint_limit_target(
+                i, np.array(q), np.array(p_meas), R_meas, np.array(p_d), R_d)
             if changed:
                 flags[_JOINT_LIMIT_MARGIN] = 1
-                p_d = np.minimum(np.maximum(p_d, lo), hi)
+                p_d = [min(max(x, l_), h_) for x, l_, h_ in zip(p_new.tolist(), lo, hi)]
         # 6. Rate limits against the last safe target.
-        step = p_d - last[POSITION]
-        dist = math.sqrt(step @ step)
-        if dist > self._max_step:
-            p_d = last[POSITION] + step * (self._max_step / dist)
-            flags[_POSITION_RATE_LIMITED] = 1
+        lx, ly, lz = last[0:3].tolist()
+        sx, sy, sz = p_d[0] - lx, p_d[1] - ly, p_d[2] - lz
+        if math.sqrt(sx * sx + sy * sy + sz * sz) > self._max_step:
+            # (The limited step in numpy, as before this path was made scalar.)
+            step = np.array(p_d) - last[POSITION]
+            dist = math.sqrt(step @ step)
+            if dist > self._max_step:
+                p_d = (last[POSITION] + step * (self._max_step / dist)).tolist()
+                flags[_POSITION_RATE_LIMITED] = 1
         # (cos of the turn from the trace of R_d R_last^T; the log only when it is limited.)
         if 0.5 * (float((R_d * R_last).sum()) - 1.0) < self._cos_max_turn:
             w = rotation_log(R_d @ R_last.T)
@@ -453,7 +481,7 @@ class SafetyLayer(LeafSystem):
                 flags[_ROTATION_RATE_LIMITED] = 1
         out = np.empty(ACTION_DIM_PER_ARM)
         # (The rate-limited step stays in the convex box; the clamp only removes rounding.)
-        out[POSITION] = np.minimum(np.maximum(p_d, lo), hi)
+        out[POSITION] = [min(max(x, l_), h_) for x, l_, h_ in zip(p_d, lo, hi)]
         out[ROT6D] = matrix_to_r6(R_d)
         out[GRIPPER] = width
         out[STIFFNESS] = k
