@@ -1093,11 +1093,25 @@ def _sim_section(sizes: Sizes, reps: int, tasks, baseline, profile: bool) -> dic
     return result
 
 
+_PROFILE_SHIPPED_PROBE = (
+    "import json, sys\n"
+    "from dipcom_drake.benchmark import profile_shipped\n"
+    "json.dump(profile_shipped(sys.argv[1], float(sys.argv[2])), open(sys.argv[3], 'w'))\n")
+
+
 def _shipped_section(sizes: Sizes, reps: int, tasks, baseline, profile: bool) -> dict:
     result = bench_shipped(sizes, reps, tasks, baseline)
     if profile:
-        profiles = [profile_shipped(task, sizes.closed_loop_duration)
-                    for task in _progress(tuple(tasks or sizes.sim_tasks), "profile shipped")]
+        # One subprocess per task: many VTK render engines built in one process after the
+        # sim section's profiles crashed it (a segfault in libc, session 9).
+        here = Path(__file__).resolve().parents[1]
+        profiles = []
+        with tempfile.TemporaryDirectory() as folder:
+            for task in _progress(tuple(tasks or sizes.sim_tasks), "profile shipped"):
+                out = Path(folder) / f"{task}.json"
+                profiles.append(_subprocess_json(
+                    ["-c", _PROFILE_SHIPPED_PROBE, task, str(sizes.closed_loop_duration),
+                     str(out)], here, out))
         result["profile"] = [p for p in profiles if p is not None]
     return result
 
