@@ -311,6 +311,14 @@ class SystemTimers:
         self.calls.clear()
 
 
+def _system_rows(seconds: dict, calls: dict, duration: float, wall: float) -> list[dict]:
+    """The per-system rows of a profile, most expensive first: time and calls per simulated
+    second and the share of the wall time, from a SystemTimers run."""
+    return [{"system": name, "ms_per_sim_s": 1e3 * t / duration,
+             "calls_per_sim_s": calls[name] / duration, "fraction": t / wall}
+            for name, t in sorted(seconds.items(), key=lambda kv: -kv[1])]
+
+
 def profile_sim(task: str, duration: float, seed: int = 0) -> dict:
     """Per-system cost of `duration` s of the task's scripted demonstrator with its cameras at
     their frame rate: {"rows": [{system, ms_per_sim_s, calls_per_sim_s, fraction}], ...}, the
@@ -335,9 +343,7 @@ def profile_sim(task: str, duration: float, seed: int = 0) -> dict:
     wall_nc, seconds_nc, _ = out[False]
     python = sum(seconds.values())
     rest_nc = wall_nc - sum(seconds_nc.values())
-    rows = [{"system": name, "ms_per_sim_s": 1e3 * t / duration,
-             "calls_per_sim_s": calls[name] / duration, "fraction": t / wall}
-            for name, t in sorted(seconds.items(), key=lambda kv: -kv[1])]
+    rows = _system_rows(seconds, calls, duration, wall)
     rest = wall - python
     rows.append({"system": "Drake C++ without cameras (plant step: contact geometry + SAP; "
                            "dispatch)", "ms_per_sim_s": 1e3 * min(rest, rest_nc) / duration,
@@ -355,15 +361,12 @@ def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None
     safety layer on): the rows of :func:`profile_sim`, with the policy's inference inside
     ``policy`` and the rest (plant step, rendering, dispatch) in one C++ row. None when the
     task has no shipped checkpoint."""
+    if not _has_shipped_dipcom(task):
+        return None
     from dipcom_drake.cell import build_cell
-    from dipcom_drake.policy_runner import load_policy_for
+    from dipcom_drake.policy_runner import checkpoint_name, load_policy_for
     from dipcom_drake.rollout import needs_frame_hold
     from dipcom_drake.scenario import load_scenario
-
-    here = Path(__file__).resolve().parents[1]
-    if not (here / "models" / "policies" / f"{task}_dipcom").is_dir():
-        return None
-    from dipcom_drake.policy_runner import checkpoint_name
     from dipcom_drake.tasks import TASKS
 
     scenario = load_scenario(task)
@@ -376,11 +379,8 @@ def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None
     with timers:
         cell = build_cell(scenario, frame_hold=needs_frame_hold(True, False), policy=policy)
     wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=False, on_start=timers.reset)
-    seconds, calls = dict(timers.seconds), dict(timers.calls)
-    rows = [{"system": name, "ms_per_sim_s": 1e3 * t / duration,
-             "calls_per_sim_s": calls[name] / duration, "fraction": t / wall}
-            for name, t in sorted(seconds.items(), key=lambda kv: -kv[1])]
-    rest = wall - sum(seconds.values())
+    rows = _system_rows(timers.seconds, timers.calls, duration, wall)
+    rest = wall - sum(timers.seconds.values())
     rows.append({"system": "Drake C++ (plant step, rendering the frames read, dispatch)",
                  "ms_per_sim_s": 1e3 * rest / duration, "calls_per_sim_s": None,
                  "fraction": rest / wall})
@@ -491,6 +491,11 @@ def _side_by_side_rows(values: dict, sim_s: float, policy: str) -> list[dict]:
     return rows
 
 
+def _has_shipped_dipcom(task: str) -> bool:
+    """Whether this checkout ships a DIPCOM checkpoint for `task` (models/policies/<task>_dipcom)."""
+    return (Path(__file__).resolve().parents[1] / "models" / "policies" / f"{task}_dipcom").is_dir()
+
+
 def bench_shipped(sizes: Sizes, reps: int, tasks=None, baseline: str | None = None) -> dict:
     """Real-time factor of every task in closed loop with its shipped DIPCOM checkpoint, as a
     user runs it (``python -m dipcom_drake.simulate --task T --policy dipcom --no-meshcat``:
@@ -498,9 +503,7 @@ def bench_shipped(sizes: Sizes, reps: int, tasks=None, baseline: str | None = No
     with a baseline checkout, alternating with it run by run. Tasks without a shipped
     checkpoint are left out. The factor is simulate's own (timed after the build; it includes
     the first camera render, about 1 s)."""
-    here = Path(__file__).resolve().parents[1]
-    tasks = [t for t in (tasks or sizes.sim_tasks)
-             if (here / "models" / "policies" / f"{t}_dipcom").is_dir()]
+    tasks = [t for t in (tasks or sizes.sim_tasks) if _has_shipped_dipcom(t)]
     values = {}
     with tempfile.TemporaryDirectory() as folder:
         jobs = [(rep, task) for rep in range(reps) for task in tasks]
@@ -908,18 +911,14 @@ def markdown(report: dict) -> str:
                    + ([_range(r["cpu_baseline_real_time_factor"]),
                        _range(r["cpu_real_time_factor"]), _fmt(r["cpu_ratio"], 3)] if cpu else [])
                    for r in rows])
-    for prof in s.get("sim", {}).get("profile", []):
-        table(f"Where the time goes: {prof['task']}, scripted, cameras on "
-              f"(real-time factor {_fmt(prof['real_time_factor'])} in this run)",
-              ["system", "ms per simulated s", "calls per simulated s", "share of wall time"],
-              [[r["system"], _fmt(r["ms_per_sim_s"]), _fmt(r["calls_per_sim_s"]),
-                f"{100 * r['fraction']:.1f} %"] for r in prof["rows"]])
-    for prof in s.get("shipped", {}).get("profile", []):
-        table(f"Where the time goes: {prof['task']}, closed loop with the shipped DIPCOM "
-              f"(real-time factor {_fmt(prof['real_time_factor'])} in this run)",
-              ["system", "ms per simulated s", "calls per simulated s", "share of wall time"],
-              [[r["system"], _fmt(r["ms_per_sim_s"]), _fmt(r["calls_per_sim_s"]),
-                f"{100 * r['fraction']:.1f} %"] for r in prof["rows"]])
+    for name, run_kind in (("sim", "scripted, cameras on"),
+                           ("shipped", "closed loop with the shipped DIPCOM")):
+        for prof in s.get(name, {}).get("profile", []):
+            table(f"Where the time goes: {prof['task']}, {run_kind} "
+                  f"(real-time factor {_fmt(prof['real_time_factor'])} in this run)",
+                  ["system", "ms per simulated s", "calls per simulated s", "share of wall time"],
+                  [[r["system"], _fmt(r["ms_per_sim_s"]), _fmt(r["calls_per_sim_s"]),
+                    f"{100 * r['fraction']:.1f} %"] for r in prof["rows"]])
     if "rows" in s.get("sim", {}) and s["sim"]["rows"] and "ratio" not in s["sim"]["rows"][0]:
         table("Simulation, scripted demonstrator: real-time factor",
               ["task", "arms", "cameras rendered", "episode [s]", "real-time factor",

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dipcom_drake.layout import WRENCH_DIM_PER_ARM
+from dipcom_drake.layout import FORCE, WRENCH_DIM_PER_ARM
 
 CLOCK_DIM_PER_ARM = 2  # t_contact, t_free
 CLOCK_LIMIT = 600.0  # [s]; what the clock reports at most (a policy saturates it far lower)
@@ -90,7 +90,9 @@ def step_clocks(clocks, wrench, dt: float) -> tuple:
     if wrench.size != WRENCH_DIM_PER_ARM * n:
         raise ValueError(f"wrench has {wrench.size} values, expected {WRENCH_DIM_PER_ARM * n} "
                          f"for {n} arms")
-    return tuple(c.step(np.linalg.norm(wrench[6 * i:6 * i + 3]), dt) for i, c in enumerate(clocks))
+    d = WRENCH_DIM_PER_ARM
+    return tuple(c.step(np.linalg.norm(wrench[d * i:d * (i + 1)][FORCE]), dt)
+                 for i, c in enumerate(clocks))
 
 
 def contact_clock_series(wrench: np.ndarray, dt: float) -> np.ndarray:
@@ -101,7 +103,7 @@ def contact_clock_series(wrench: np.ndarray, dt: float) -> np.ndarray:
         raise ValueError(f"wrench rows must be (T, 6 n_arms), got {wrench.shape}")
     n = wrench.shape[1] // WRENCH_DIM_PER_ARM
     out = np.zeros((len(wrench), CLOCK_DIM_PER_ARM * n), dtype=np.float32)
-    clocks = tuple(ContactClock() for _ in range(n))
+    clocks = initial_clocks(n)
     for t, row in enumerate(wrench):
         if t > 0:  # step 0 is the episode's start: free, 0 s
             clocks = step_clocks(clocks, row, dt)

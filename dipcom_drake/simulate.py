@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dipcom_drake.progress import redraw_interval
 from dipcom_drake.media import aim_meshcat_at_task, save_recording, start_recording, write_video
+from dipcom_drake.progress import redraw_interval
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
 
 

@@ -409,13 +409,18 @@ def read_init_checkpoint(args) -> dict:
     return meta
 
 
-def init_weights_from(policy: TorchPolicy, path: Path) -> list[str]:
-    """Copy the checkpoint's weights (model.safetensors under `path`) into `policy`; return the
-    names of the tensors that were widened. Every tensor must exist with the same shape, except
-    a 2-D weight of the new model with more input columns (a state token reading a new input):
-    its first columns are copied and the new ones set to 0, so the model computes what the
-    checkpoint did. Anything else is an error that names the tensor."""
-    state = ckpt.read_tensors(Path(path) / ckpt.MODEL_FILE)
+def read_train_meta(directory: Path) -> dict:
+    """A checkpoint's train_meta.json, or {} when it has none."""
+    path = Path(directory) / ckpt.TRAIN_META_FILE
+    return ckpt.read_json(path) if path.is_file() else {}
+
+
+def init_weights_from(policy: TorchPolicy, state: dict, path: Path) -> list[str]:
+    """Copy the weights `state` (the state dict of the checkpoint at `path`, named in errors)
+    into `policy`; return the names of the tensors that were widened. Every tensor must exist
+    with the same shape, except a 2-D weight of the new model with more input columns (a state
+    token reading a new input): its first columns are copied and the new ones set to 0, so the
+    model computes what the checkpoint did. Anything else is an error that names the tensor."""
     own = policy.state_dict()
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
@@ -449,8 +454,8 @@ def build_training(args, cfg, preset, spec, stats, ranks: Ranks, resume_state, l
         TorchPolicy.load(last, expected_spec=spec)  # checks task and spec, with clear errors
         ckpt.load_state_dict_strict(policy, last / TRAIN_STATE_DIR / ckpt.MODEL_FILE)
     elif args.init_from is not None:
-        TorchPolicy.load(args.init_from, expected_spec=spec)  # same checks as --resume
-        widened = init_weights_from(policy, args.init_from)
+        source = TorchPolicy.load(args.init_from, expected_spec=spec)  # same checks as --resume
+        widened = init_weights_from(policy, source.state_dict(), args.init_from)
         if ranks.is_main:
             print(f"--init-from {args.init_from}: weights copied"
                   + (f"; widened with zero columns: {widened}" if widened else ""), file=sys.stderr)
@@ -596,11 +601,20 @@ def main(argv: list[str] | None = None) -> int:
     per_rank_batch = cfg.batch_size // world
 
     train_ds, val_ds, stats, spec, data_hash, train_ids, val_ids = load_data(args, cfg)
+    init_from = None  # where a fine-tune started (train_meta's "init_from")
     if resume_state is not None:
-        saved_meta = ckpt.read_json(last / ckpt.TRAIN_META_FILE) if (last / ckpt.TRAIN_META_FILE).is_file() else {}
+        saved_meta = read_train_meta(last)
         if saved_meta.get("dataset_hash") not in (None, data_hash) and is_main:
             print(f"warning: --resume with a different dataset (hash {data_hash} vs "
                   f"{saved_meta.get('dataset_hash')} in {last / ckpt.TRAIN_META_FILE})", file=sys.stderr)
+        init_from = saved_meta.get("init_from")  # a resumed fine-tune keeps its record
+    elif args.init_from is not None:
+        init_meta = read_train_meta(args.init_from)
+        init_from = {"checkpoint": project_path(args.init_from), "step": init_meta.get("step"),
+                     "dataset_hash": init_meta.get("dataset_hash")}
+        if init_from["dataset_hash"] not in (None, data_hash) and is_main:
+            print(f"warning: --init-from a checkpoint trained on another dataset (hash "
+                  f"{init_from['dataset_hash']} vs {data_hash})", file=sys.stderr)
     start_step = resume_state["step"] if resume_state else 0
     schedule = Schedule(start_step=start_step, total_steps=total_steps, save_every=save_every,
                         val_every=args.val_every or save_every, log_every=args.log_every)
@@ -617,18 +631,6 @@ def main(argv: list[str] | None = None) -> int:
               f"{0 if val_ds is None else len(val_ds)} validation windows from {val_ids}; "
               f"steps {start_step}..{total_steps}, batch {cfg.batch_size}", file=sys.stderr)
     rows = read_curve(out / LOSS_CSV, up_to_step=start_step) if is_main and args.resume else []
-    init_from = None
-    if resume_state is not None:  # a resumed fine-tune keeps the record of where it started
-        saved_meta = ckpt.read_json(last / ckpt.TRAIN_META_FILE) if (last / ckpt.TRAIN_META_FILE).is_file() else {}
-        init_from = saved_meta.get("init_from")
-    elif args.init_from is not None:
-        init_meta = (ckpt.read_json(args.init_from / ckpt.TRAIN_META_FILE)
-                     if (args.init_from / ckpt.TRAIN_META_FILE).is_file() else {})
-        init_from = {"checkpoint": project_path(args.init_from), "step": init_meta.get("step"),
-                     "dataset_hash": init_meta.get("dataset_hash")}
-        if init_from["dataset_hash"] not in (None, data_hash) and is_main:
-            print(f"warning: --init-from a checkpoint trained on another dataset (hash "
-                  f"{init_from['dataset_hash']} vs {data_hash})", file=sys.stderr)
 
     def train_meta(step, train_loss, val_loss):
         return {
