@@ -27,6 +27,7 @@ world. The wrench is expressed in the sensor frame at the flange (z out of the f
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,6 +60,11 @@ from dipcom_drake.systems.sensors import (
 
 TABLE_SDF = MODELS_DIR / "scene" / "table.sdf"
 RENDERER_NAME = "vtk"
+# Cameras of at most this many pixels render faster with Mesa's llvmpipe rasterizing in the
+# calling thread (LP_NUM_THREADS=0) than with its worker threads: 96 x 96 frames 2.3 against
+# 2.7 ms (peg, 3 cameras), 2.8 against 3.6 ms (grinding); from 128 x 128 up the threads win
+# (benchmarks/realtime/README.md, session 10). Images are bit-identical either way.
+SINGLE_THREAD_RASTER_PIXELS = 100 * 100
 FINGER_PD = PdControllerGains(p=1e4, d=40.0)
 
 
@@ -298,6 +304,10 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
                              f"{n}.gripper_state")
 
     if cameras and scenario.cameras:
+        if max(c.width * c.height for c in scenario.cameras) <= SINGLE_THREAD_RASTER_PIXELS:
+            # (Read by Mesa when the first GL context is made, so it holds for the process;
+            # a value the user set is kept.)
+            os.environ.setdefault("LP_NUM_THREADS", "0")
         scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
         for cam in scenario.cameras:
             if cam.parent == "world":

@@ -31,8 +31,9 @@ from dipcom_drake.layout import (
     WRENCH_DIM_PER_ARM, arm_slice, is_orthonormal_r6, matrix_to_r6, robust_r6_to_matrix,
 )
 
-# Indices of the event counters on the `events` outputs. Each counts CONTROL PERIODS in which
-# the layer did that (summed over arms on `events`, per arm on `<arm>.events`).
+# Indices of the event counters on the `events` outputs. Each counts UPDATE PERIODS (in a cell
+# the plant step, see SafetyLayer) in which the layer did that (summed over arms on `events`,
+# per arm on `<arm>.events`).
 EVENT_NAMES = (
     "non_finite_action",       # action not finite: the arm's last safe action was used instead
     "invalid_rotation",        # 6-D rotation degenerate (zero or parallel columns): last safe used
@@ -232,10 +233,17 @@ class SafetyLayer(LeafSystem):
                                 └─────────────┘─► <arm>.events (10)
     ```
 
-    The outputs are a direct-feedthrough function of the inputs and of the state (the last safe
-    action, the event counters and the back-off timers), so the layer adds no delay; a periodic
-    discrete update every ``config.period`` stores what was output (and the counters). Per arm,
-    in this order:
+    The target pose and stiffness outputs are a direct-feedthrough function of the inputs and of
+    the state (the last safe action, the event counters and the back-off timers), so the layer
+    adds no delay to the controllers; a periodic discrete update every ``config.period`` stores
+    what was output (and the counters). With ``plant_time_step`` longer than the period (a
+    multiple of it), the layer updates as the controllers do: once per plant step, at the
+    controllers' update just before it (period = the plant step, offset = one control period
+    less; the updates in between reach no controller), and the rate limits and back-off timer
+    use that period (the same limits per second). The gripper-width outputs are the stored
+    safe width of the last update: the plant's finger controllers read them at the plant step,
+    one control period after that update, as a gripper command streamed at the control rate
+    (and the plant's read then costs no second evaluation of the law). Per arm, in this order:
 
     1. A non-finite action (or a degenerate 6-D rotation) is replaced by the arm's last safe
        action. The rotation is re-orthonormalized.
@@ -258,12 +266,22 @@ class SafetyLayer(LeafSystem):
     """
 
     def __init__(self, arm_names, control_models: dict, config: SafetyConfig,
-                 initial_action: np.ndarray):
+                 initial_action: np.ndarray, plant_time_step: float | None = None):
         super().__init__()
         self._arms = list(arm_names)
         self._n = len(self._arms)
         self._config = config
         self._period = float(config.period)
+        offset = 0.0
+        if plant_time_step is not None and plant_time_step > self._period * (1 + 1e-9):
+            # (As CartesianImpedanceController: only the update just before each plant step,
+            # the one the controllers read, is run.)
+            steps = plant_time_step / self._period
+            if abs(steps - round(steps)) > 1e-6:
+                raise ValueError(f"plant time step {plant_time_step} is not a multiple of the "
+                                 f"safety period {self._period}")
+            offset = plant_time_step - self._period
+            self._period = float(plant_time_step)
         self._k_lo, self._k_hi = config.stiffness_lower, config.stiffness_upper
         self._k_backoff = config.backoff_stiffness
         self._boxes = [config.box(a) for a in self._arms]
@@ -301,7 +319,7 @@ class SafetyLayer(LeafSystem):
         x0 = np.zeros(self._o_backoff + self._n)
         x0[:size] = a0
         self.DeclareDiscreteState(x0)
-        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self.Update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._period, offset, self.Update)
         self.DeclareInitializationDiscreteUpdateEvent(self.Update)
 
         self.action_input = self.DeclareVectorInputPort("action", size)
@@ -321,6 +339,11 @@ class SafetyLayer(LeafSystem):
             o = arm_slice(i).start
             for name, part in ACTION_TARGETS.items():
                 n = part.stop - part.start
+                if name == "gripper_width":  # (the stored width: see the class comment)
+                    self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
+                        f"{arm}.{name}", n, self._state_slice_calc(o + part.start, n),
+                        prerequisites_of_calc={self.xd_ticket()})
+                    continue
                 self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
                     f"{arm}.{name}", n, self._slice_calc(o + part.start, n),
                     prerequisites_of_calc={self._cache.ticket()})
@@ -338,6 +361,16 @@ class SafetyLayer(LeafSystem):
         def calc(context, output: BasicVector):
             output.SetFromVector(self._cache.Eval(context)[0][offset:offset + n])
         return calc
+
+    def _state_slice_calc(self, offset: int, n: int):
+        def calc(context, output: BasicVector):
+            output.SetFromVector(context.get_discrete_state_vector().value()[offset:offset + n])
+        return calc
+
+    @property
+    def update_period(self) -> float:
+        """Seconds between the layer's updates (the plant step in a cell; see the class comment)."""
+        return self._period
 
     def _counts(self, context) -> np.ndarray:
         x = context.get_discrete_state_vector().value()
@@ -510,7 +543,8 @@ def add_safety_layer(builder, station, action_port, scenario, config: SafetyConf
     ``ports`` dict has the same keys as ActionInterpolator.ports."""
     arms = scenario.active_arms
     models = {a: make_arm_control_model(scenario, a) for a in arms}
-    layer = builder.AddNamedSystem(name, SafetyLayer(arms, models, config, initial_action))
+    layer = builder.AddNamedSystem(name, SafetyLayer(arms, models, config, initial_action,
+                                                     plant_time_step=scenario.plant.time_step))
     builder.Connect(action_port, layer.action_input)
     for key, port in layer.inputs.items():
         builder.Connect(station.GetOutputPort(key), port)
