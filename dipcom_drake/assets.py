@@ -152,7 +152,11 @@ PART_DIMENSIONS = {
 }
 
 # Contact materials: (mu, Hunt-Crossley dissipation [s/m], hydroelastic modulus [Pa] or
-# None for rigid, mesh resolution hint [m] or None).
+# None for rigid, mesh resolution hint [m] or None). The pegs' hint is 5 mm (2.5 mm up to
+# session 9): the round peg's contact surfaces were the largest cost of the peg tasks' plant
+# step; at 5 mm the scripted peg episode runs 1.27x faster, its physics tests and the
+# demonstrators' scores unchanged (benchmarks/realtime/README.md, session 10). Drake ignores
+# the hint for a compliant box, so the cuboid peg is the same at any hint.
 MATERIALS = {
     "table": (0.5, 5.0, None, None),
     "ceramic": (0.5, 3.0, None, None),
@@ -160,7 +164,7 @@ MATERIALS = {
     "finger_pad": (1.0, 8.0, 2e6, 0.005),
     "eraser": (0.9, 8.0, 3e6, 0.004),
     "notepad": (0.6, 5.0, 5e6, 0.015),
-    "peg": (0.5, 5.0, 5e6, 0.0025),
+    "peg": (0.5, 5.0, 5e6, 0.005),
     "hole_block": (0.3, 3.0, None, None),
 }
 

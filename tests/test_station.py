@@ -135,3 +135,21 @@ def test_the_graphviz_picture_draws_the_cell_that_runs(tmp_path):
         assert name in names["dipcom"], name
     assert "scripted_expert" in names["scripted"]
     assert "safety_layer" not in names["scripted"] and "policy" not in names["scripted"]
+
+
+def test_a_policy_loads_after_the_cameras_rendered():
+    """Rendering first and then importing torchvision (which imports triton) used to segfault:
+    Mesa's llvmpipe and triton both carry an LLVM. Importing dipcom_drake loads triton first."""
+    import subprocess
+    import sys
+
+    code = ("from pydrake.systems.analysis import Simulator\n"
+            "from dipcom_drake.cell import build_cell, expert_action_source\n"
+            "from dipcom_drake.scenario import load_scenario\n"
+            "sc = load_scenario('peg')\n"
+            "cell = build_cell(sc, cameras=True, action_source=expert_action_source(sc, 0, 0))\n"
+            "sim = Simulator(cell.diagram); sim.Initialize(); sim.AdvanceTo(0.07)\n"
+            "import torchvision\n"
+            "print('loaded')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and "loaded" in out.stdout, out.stderr[-2000:]
