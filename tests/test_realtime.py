@@ -153,3 +153,39 @@ def test_progress_bars_redraw_rarely_into_log_files():
     assert redraw_interval(io.StringIO()) == LOG_REDRAW_S >= 10
     assert redraw_interval(Terminal()) < 1
     assert redraw_interval(object()) == LOG_REDRAW_S
+
+
+def test_safety_layer_runs_once_per_plant_step_in_the_cell(monkeypatch):
+    """In a cell the layer updates at the controllers' update just before each plant step
+    (every 2 ms, 1 ms in) and evaluates its law once there: the plant's step reads the stored
+    gripper width, not a second evaluation. Its gripper output is the width of that update."""
+    from dipcom_drake.systems.safety import SafetyLayer
+
+    calls = []
+    original = SafetyLayer.CalcSafe
+
+    def counting(self, context, value):
+        calls.append(context.get_time())
+        return original(self, context, value)
+
+    monkeypatch.setattr(SafetyLayer, "CalcSafe", counting)
+    scenario = load_scenario("peg")
+    scenario.driver.kind = "scripted"
+    scenario.safety.enabled = True
+    cell = build_cell(scenario, cameras=False)
+    layer = cell.systems["safety_layer"]
+    assert layer.update_period == pytest.approx(scenario.plant.time_step)
+    simulator = Simulator(cell.diagram)
+    simulator.Initialize()
+    calls.clear()
+    simulator.AdvanceTo(0.1)
+    # 50 plant steps, one evaluation at each update (1, 3, 5, ... ms); at 1 kHz with the
+    # plant's re-read it was 150.
+    assert 50 <= len(calls) <= 52, len(calls)
+    updates = sorted({round(t * 1e3, 6) for t in calls})
+    assert all(round(t) % 2 == 1 for t in updates[:20]), updates[:20]
+    context = layer.GetMyContextFromRoot(simulator.get_context())
+    stored = context.get_discrete_state_vector().value()
+    for i, arm in enumerate(scenario.active_arms):
+        width = layer.ports[f"{arm}.gripper_width"].Eval(context)[0]
+        assert width == stored[16 * i + 9]
