@@ -411,10 +411,18 @@ def bench_sim(sizes: Sizes, reps: int, tasks=None) -> dict:
     return {"rows": rows}
 
 
+# LP_NUM_THREADS as the user set it (None: unset) when this module was imported.
+_USER_LP_NUM_THREADS = os.environ.get("LP_NUM_THREADS")
+
+
 def _subprocess_json(command, tree: Path, out: Path) -> dict:
     """Runs `command` (a list, after the python executable) in `tree` with only that tree's
     package importable; returns the JSON it wrote to `out`."""
     env = dict(os.environ, PYTHONPATH=str(tree))
+    if _USER_LP_NUM_THREADS is None:
+        # (Each checkout picks its own rasterizer threads: station sets LP_NUM_THREADS in this
+        # process once it has built cameras, which must not leak into the baseline's runs.)
+        env.pop("LP_NUM_THREADS", None)
     subprocess.run([sys.executable, *command], cwd=str(tree), env=env, check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     return json.loads(out.read_text())
