@@ -9,11 +9,12 @@ def _load_triton_before_mesa() -> None:
     first, a later ``import triton`` (``import torchvision`` does it, through torch._dynamo)
     segfaults the process, so a run that rendered and then loaded a policy crashed. (About
     0.1 s; triton does not import torch.)"""
+    import importlib
     import importlib.util
     import sys
 
     if "triton" not in sys.modules and importlib.util.find_spec("triton") is not None:
-        import triton  # noqa: F401
+        importlib.import_module("triton")
 
 
 _load_triton_before_mesa()
