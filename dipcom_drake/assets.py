@@ -154,9 +154,9 @@ PART_DIMENSIONS = {
 # Contact materials: (mu, Hunt-Crossley dissipation [s/m], hydroelastic modulus [Pa] or
 # None for rigid, mesh resolution hint [m] or None). The pegs' hint is 5 mm (2.5 mm up to
 # session 9): the round peg's contact surfaces were the largest cost of the peg tasks' plant
-# step; at 5 mm the scripted peg episode runs 1.31x faster without cameras, its physics
-# tests and the demonstrators' scores unchanged (benchmarks/realtime/README.md, session 10). Drake ignores
-# the hint for a compliant box, so the cuboid peg is the same at any hint.
+# step; at 5 mm the scripted peg episode runs 1.31x faster without cameras, its physics tests
+# and the demonstrators' scores unchanged (benchmarks/realtime/README.md, session 10). Drake
+# ignores the hint for a compliant box, so the cuboid peg is the same at any hint.
 MATERIALS = {
     "table": (0.5, 5.0, None, None),
     "ceramic": (0.5, 3.0, None, None),

@@ -159,6 +159,7 @@ def test_safety_layer_runs_once_per_plant_step_in_the_cell(monkeypatch):
     """In a cell the layer updates at the controllers' update just before each plant step
     (every 2 ms, 1 ms in) and evaluates its law once there: the plant's step reads the stored
     gripper width, not a second evaluation. Its gripper output is the width of that update."""
+    from dipcom_drake.layout import GRIPPER, arm_slice
     from dipcom_drake.systems.safety import SafetyLayer
 
     calls = []
@@ -188,4 +189,4 @@ def test_safety_layer_runs_once_per_plant_step_in_the_cell(monkeypatch):
     stored = context.get_discrete_state_vector().value()
     for i, arm in enumerate(scenario.active_arms):
         width = layer.ports[f"{arm}.gripper_width"].Eval(context)[0]
-        assert width == stored[16 * i + 9]
+        assert width == stored[arm_slice(i).start + GRIPPER]
