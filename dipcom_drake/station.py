@@ -32,9 +32,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import (
-    AddRigidHydroelasticProperties, ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, MakeRenderEngineVtk, Meshcat,
-    MeshcatVisualizer, MeshcatVisualizerParams, ProximityProperties,
-    RenderCameraCore, RenderEngineVtkParams, Role, RoleAssign,
+    AddRigidHydroelasticProperties, ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, FramePoseVector, GeometryFrame,
+    GeometryInstance, MakeRenderEngineVtk, Meshcat, MeshcatVisualizer, MeshcatVisualizerParams,
+    PerceptionProperties, ProximityProperties, RenderCameraCore, RenderEngineVtkParams, Role,
+    RoleAssign, SceneGraph,
 )
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
@@ -43,7 +44,7 @@ from pydrake.multibody.plant import (
     AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig,
 )
 from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, RandomSource, ZeroOrderHold
 from pydrake.common.value import AbstractValue
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
@@ -83,6 +84,15 @@ class StationInfo:
     ft_joints: dict = field(default_factory=dict)
     camera_names: list = field(default_factory=list)
     meshcat: Meshcat | None = None
+    # The SceneGraph the cameras render from (holds the perception geometry; None without
+    # cameras). See make_station.
+    perception_scene_graph: object = None
+
+    @property
+    def visual_scene_graphs(self) -> list:
+        """The SceneGraphs that task visuals register in: the plant's (Meshcat) and, with
+        cameras, the perception one."""
+        return [g for g in (self.scene_graph, self.perception_scene_graph) if g is not None]
 
 
 def _camera_pose(cam: CameraConfig) -> RigidTransform:
@@ -244,6 +254,78 @@ def squeeze_width(scenario: Scenario, arm_name: str) -> float:
     return width
 
 
+class PerceptionPoseMirror(LeafSystem):
+    """The plant's body poses as the pose input of the perception SceneGraph.
+
+    ```
+               ┌──────────────────────┐
+    body_poses ┤ PerceptionPoseMirror ├─► poses (FramePoseVector of the mirrored frames)
+               └──────────────────────┘
+    ```
+
+    Its output depends on its input only and is evaluated when a camera renders, so the
+    perception SceneGraph's pose update (and its render engine's) runs once per rendered
+    frame, not at every plant step (see ``_add_perception_scene_graph``)."""
+
+    def __init__(self, plant, frames: dict):
+        super().__init__()
+        self._pairs = [(frame_id, index) for index, frame_id in frames.items()]
+        self.body_poses_input = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate())
+        self.poses_output = self.DeclareAbstractOutputPort(
+            "poses", lambda: AbstractValue.Make(FramePoseVector()), self.CalcPoses,
+            prerequisites_of_calc={self.body_poses_input.ticket()})
+
+    def CalcPoses(self, context, output):
+        poses = self.body_poses_input.Eval(context)
+        value = output.get_mutable_value()
+        for frame_id, index in self._pairs:
+            value.set_value(frame_id, poses[index])
+
+
+def _add_perception_scene_graph(builder, plant, scene_graph):
+    """A second SceneGraph, with the render engine, that holds the perception geometry.
+
+    The plant's SceneGraph updates the poses of every engine it holds whenever its poses are
+    queried, and the contact query does that at every 2 ms plant step: with the VTK engine in
+    it, that pose update cost about 75 ms per simulated second in the peg tasks (0.47 s of a
+    6 s episode against 0.02 s without cameras), for frames needed at 30 Hz at most. Here each
+    body with perception geometry gets a frame in the perception SceneGraph, its perception
+    geometries are registered there (same shapes, poses and properties, in the same order) and
+    lose that role in the plant's, and a PerceptionPoseMirror feeds the frames the body poses.
+    The cameras render the same images except where two surfaces coincide (a pad flat on a
+    box peg, the eraser on the paper): there the renderer's draw order, which follows the
+    geometry ids, picks the winner (scripted episodes, seed 0: grinding 300 frames and peg
+    270 bit-identical; cuboid peg 7 pixels in 1 of 270 frames, eraser 26 pixels in 5 of 840).
+    Returns (perception SceneGraph, {body index: frame id})."""
+    perception = builder.AddNamedSystem("perception_scene_graph", SceneGraph())
+    source = perception.RegisterSource("plant_mirror")
+    inspector = scene_graph.model_inspector()
+    frames = {}
+    for geometry_id in inspector.GetAllGeometryIds(Role.kPerception):
+        body = plant.GetBodyFromFrameId(inspector.GetFrameId(geometry_id))
+        instance = GeometryInstance(inspector.GetPoseInFrame(geometry_id),
+                                    inspector.GetShape(geometry_id),
+                                    inspector.GetName(geometry_id))
+        instance.set_perception_properties(
+            PerceptionProperties(inspector.GetPerceptionProperties(geometry_id)))
+        if body.index() == plant.world_body().index():
+            perception.RegisterAnchoredGeometry(source, instance)
+        else:
+            index = int(body.index())
+            if index not in frames:
+                frames[index] = perception.RegisterFrame(
+                    source, GeometryFrame(f"{body.name()}_{index}"))
+            perception.RegisterGeometry(source, frames[index], instance)
+        scene_graph.RemoveRole(plant.get_source_id(), geometry_id, Role.kPerception)
+    # (The engine after the geometry, as the plant's SceneGraph got it: it takes them in.)
+    perception.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
+    mirror = builder.AddNamedSystem("perception_pose_mirror", PerceptionPoseMirror(plant, frames))
+    builder.Connect(plant.get_body_poses_output_port(), mirror.body_poses_input)
+    builder.Connect(mirror.poses_output, perception.get_source_pose_port(source))
+    return perception, frames
+
+
 def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
                  cameras: bool = True, frame_hold: bool = True) -> tuple[Diagram, StationInfo]:
     """Builds the station diagram for `scenario`; returns (diagram, info).
@@ -308,19 +390,20 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
             # (Read by Mesa when the first GL context is made, so it holds for the process;
             # a value the user set is kept.)
             os.environ.setdefault("LP_NUM_THREADS", "0")
-        scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
+        perception, frames = _add_perception_scene_graph(builder, plant, scene_graph)
+        info.perception_scene_graph = perception
         for cam in scenario.cameras:
             if cam.parent == "world":
-                parent_id = scene_graph.world_frame_id()
+                parent_id = perception.world_frame_id()
             else:
                 arm_name = cam.parent.split(".")[0]
                 base = plant.GetBodyByName("gripper_base", info.gripper_instances[arm_name])
-                parent_id = plant.GetBodyFrameIdOrThrow(base.index())
+                parent_id = frames[int(base.index())]
             sensor = builder.AddNamedSystem(
                 f"{cam.name}.camera",
                 RgbdSensor(parent_id, _camera_pose(cam), _color_camera(cam),
                            _depth_camera(cam)))
-            builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+            builder.Connect(perception.get_query_output_port(), sensor.query_object_input_port())
             info.camera_names.append(cam.name)
             if not frame_hold:
                 builder.ExportOutput(sensor.color_image_output_port(), f"{cam.name}.rgb_image")

@@ -82,7 +82,7 @@ def add_systems(builder, cell) -> dict:
         "pencil_marks",
         PencilMarks(plant, plant.GetCollisionGeometriesForBody(eraser),
                     plant.GetCollisionGeometriesForBody(notepad), X_WP, PAPER_SIZE,
-                    params=scenario.task_config.params, scene_graph=cell.info.scene_graph))
+                    params=scenario.task_config.params, scene_graph=cell.info.visual_scene_graphs))
     connect_contact_inputs(builder, station, marks)
     observer = builder.AddNamedSystem("marks_observer", MarksObserver(marks, X_WP))
     builder.Connect(marks.graphite_output, observer.graphite_input)

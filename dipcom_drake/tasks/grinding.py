@@ -71,7 +71,7 @@ def add_systems(builder, cell) -> dict:
         "powder_bed",
         PowderBed(plant, plant.GetCollisionGeometriesForBody(pestle),
                   plant.GetCollisionGeometriesForBody(mortar), X_WM, FLOOR,
-                  params=scenario.task_config.params, scene_graph=cell.info.scene_graph))
+                  params=scenario.task_config.params, scene_graph=cell.info.visual_scene_graphs))
     connect_contact_inputs(builder, station, bed)
     observer = builder.AddNamedSystem("grinding_observer",
                                       GrindingObserver(X_WM @ np.array([0.0, 0.0, FLOOR])))

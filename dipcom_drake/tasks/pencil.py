@@ -531,12 +531,17 @@ class PencilMarks(ContactGridSystem):
                 f"{params.text_width:g} m, visible_graphite {params.visible_graphite:g}): no "
                 f"cell holds visible graphite, so there is nothing to erase; check "
                 f"task_config.params")
-        self._scene_graph = scene_graph
+        # (One SceneGraph or several: the plant's, for Meshcat, and the cameras' perception one;
+        # the visuals are registered in each, the first one's source is visual_source_id.)
+        self._scene_graphs = ([] if scene_graph is None else list(scene_graph)
+                              if isinstance(scene_graph, (list, tuple)) else [scene_graph])
+        self._visual_sources = []
         initial = initial_marks_state(self.layout)
         self.visual_source_id = None
-        if scene_graph is not None:
-            self.visual_source_id = register_marks_visuals(scene_graph, self.layout, initial,
-                                                           params)
+        for graph in self._scene_graphs:
+            self._visual_sources.append(register_marks_visuals(graph, self.layout, initial, params))
+        if self._visual_sources:
+            self.visual_source_id = self._visual_sources[0]
         band = params.marks_zone_height
         self._DeclareContactGrid(plant, eraser_geometry_ids, notepad_geometry_ids,
                                  self.layout.grid, params.marks_supersample, (-band, band),
@@ -583,9 +588,12 @@ class PencilMarks(ContactGridSystem):
         """Redraw the marks from this system's state in ``root_context`` (the simulator's
         context); returns the number of boxes removed plus added. Call between AdvanceTo
         steps."""
-        if self._scene_graph is None:
+        if not self._scene_graphs:
             raise RuntimeError("PencilMarks.UpdateVisuals: built without a scene_graph")
         state = self.get_state_vector(self.GetMyContextFromRoot(root_context))
-        sg_context = self._scene_graph.GetMyMutableContextFromRoot(root_context)
-        return update_marks_visuals(self._scene_graph, sg_context, self.visual_source_id,
-                                    self.layout, state, self.params)
+        changed = 0
+        for graph, source_id in zip(self._scene_graphs, self._visual_sources):
+            sg_context = graph.GetMyMutableContextFromRoot(root_context)
+            changed = update_marks_visuals(graph, sg_context, source_id, self.layout, state,
+                                           self.params)
+        return changed

@@ -469,12 +469,17 @@ class PowderBed(ContactGridSystem):
             params = PowderParams.from_params(params)
         self.params = params
         self.layout = make_powder_layout(X_WM, floor_height, params)
-        self._scene_graph = scene_graph
+        # (One SceneGraph or several: the plant's, for Meshcat, and the cameras' perception one;
+        # the visuals are registered in each, the first one's source is visual_source_id.)
+        self._scene_graphs = ([] if scene_graph is None else list(scene_graph)
+                              if isinstance(scene_graph, (list, tuple)) else [scene_graph])
+        self._visual_sources = []
         initial = initial_powder_state(self.layout, params)
         self.visual_source_id = None
-        if scene_graph is not None:
-            self.visual_source_id = register_powder_visuals(scene_graph, self.layout, initial,
-                                                            params)
+        for graph in self._scene_graphs:
+            self._visual_sources.append(register_powder_visuals(graph, self.layout, initial, params))
+        if self._visual_sources:
+            self.visual_source_id = self._visual_sources[0]
         self._DeclareContactGrid(
             plant, pestle_geometry_ids, mortar_geometry_ids, self.layout.grid,
             params.powder_supersample,
@@ -499,9 +504,12 @@ class PowderBed(ContactGridSystem):
     def UpdateVisuals(self, root_context) -> int:
         """Redraw the tiles from this system's state in ``root_context`` (the simulator's
         context); returns the number of tiles changed. Call between AdvanceTo steps."""
-        if self._scene_graph is None:
+        if not self._scene_graphs:
             raise RuntimeError("PowderBed.UpdateVisuals: built without a scene_graph")
         state = self.get_state_vector(self.GetMyContextFromRoot(root_context))
-        sg_context = self._scene_graph.GetMyMutableContextFromRoot(root_context)
-        return update_powder_visuals(self._scene_graph, sg_context, self.visual_source_id,
-                                     self.layout, state, self.params)
+        changed = 0
+        for graph, source_id in zip(self._scene_graphs, self._visual_sources):
+            sg_context = graph.GetMyMutableContextFromRoot(root_context)
+            changed = update_powder_visuals(graph, sg_context, source_id, self.layout, state,
+                                            self.params)
+        return changed
