@@ -2,9 +2,11 @@
 ``MakeHardwareStation`` of the MIT manipulation course).
 
 ``make_station(scenario, meshcat=None)`` builds the MultibodyPlant (two UR5e arms with wrist F/T
-sensors and parallel grippers, the table and the task's parts, hydroelastic contact), the
-SceneGraph with a VTK render engine, the cameras, and optional Meshcat visualization. Policies and
-controllers connect only to the exported ports, so a hardware station can export the same ones:
+sensors and parallel grippers, the table and the task's parts, hydroelastic contact), its
+SceneGraph, the cameras (they render from a second, perception-only SceneGraph with the VTK
+engine, fed the plant's body poses; see ``_add_perception_scene_graph``), and optional Meshcat
+visualization. Policies and controllers connect only to the exported ports, so a hardware
+station can export the same ones:
 
 ```
                     ┌───────────────────────────────┐
