@@ -190,3 +190,38 @@ def test_safety_layer_runs_once_per_plant_step_in_the_cell(monkeypatch):
     for i, arm in enumerate(scenario.active_arms):
         width = layer.ports[f"{arm}.gripper_width"].Eval(context)[0]
         assert width == stored[arm_slice(i).start + GRIPPER]
+
+
+def test_cameras_render_from_a_perception_scene_graph(monkeypatch):
+    """The perception geometry lives in a second SceneGraph that only the cameras query, so
+    its render engine's poses update when a frame is rendered, not at every plant step."""
+    from pydrake.geometry import Role
+
+    from dipcom_drake.station import PerceptionPoseMirror
+
+    calls = []
+    original = PerceptionPoseMirror.CalcPoses
+
+    def counting(self, context, output):
+        calls.append(context.get_time())
+        return original(self, context, output)
+
+    monkeypatch.setattr(PerceptionPoseMirror, "CalcPoses", counting)
+    scenario = load_scenario("peg")
+    scenario.driver.kind = "scripted"
+    cell = build_cell(scenario, cameras=True, frame_hold=False)
+    info = cell.info
+    plant_graph, perception = info.scene_graph, info.perception_scene_graph
+    assert perception is not None and info.visual_scene_graphs == [plant_graph, perception]
+    assert plant_graph.model_inspector().GetAllGeometryIds(Role.kPerception) == []
+    assert len(perception.model_inspector().GetAllGeometryIds(Role.kPerception)) > 40
+    simulator = Simulator(cell.diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.1)  # 50 plant steps, no image read
+    assert calls == []
+    station_context = cell.station.GetMyContextFromRoot(simulator.get_context())
+    image = cell.station.GetOutputPort("front.rgb_image").Eval(station_context)
+    assert len(calls) == 1
+    rgb = np.asarray(image.data)[:, :, :3].reshape(-1, 3)
+    assert len(np.unique(rgb, axis=0)) > 50  # the scene, not an empty frame
+    assert build_cell(scenario, cameras=False).info.perception_scene_graph is None
