@@ -285,7 +285,7 @@ class PerceptionPoseMirror(LeafSystem):
             value.set_value(frame_id, poses[index])
 
 
-def _add_perception_scene_graph(builder, plant, scene_graph):
+def _add_perception_scene_graph(builder, plant, scene_graph, camera_bodies=()):
     """A second SceneGraph, with the render engine, that holds the perception geometry.
 
     The plant's SceneGraph updates the poses of every engine it holds whenever its poses are
@@ -299,11 +299,20 @@ def _add_perception_scene_graph(builder, plant, scene_graph):
     box peg, the eraser on the paper): there the renderer's draw order, which follows the
     geometry ids, picks the winner (scripted episodes, seed 0: grinding 300 frames and peg
     270 bit-identical; cuboid peg 7 pixels in 1 of 270 frames, eraser 26 pixels in 5 of 840).
+    ``camera_bodies`` (the bodies cameras are mounted on) get a frame even without geometry.
     Returns (perception SceneGraph, {body index: frame id})."""
     perception = builder.AddNamedSystem("perception_scene_graph", SceneGraph())
     source = perception.RegisterSource("plant_mirror")
     inspector = scene_graph.model_inspector()
     frames = {}
+
+    def frame_of(body):
+        index = int(body.index())
+        if index not in frames:
+            frames[index] = perception.RegisterFrame(
+                source, GeometryFrame(f"{body.name()}_{index}"))
+        return frames[index]
+
     for geometry_id in inspector.GetAllGeometryIds(Role.kPerception):
         body = plant.GetBodyFromFrameId(inspector.GetFrameId(geometry_id))
         instance = GeometryInstance(inspector.GetPoseInFrame(geometry_id),
@@ -314,12 +323,10 @@ def _add_perception_scene_graph(builder, plant, scene_graph):
         if body.index() == plant.world_body().index():
             perception.RegisterAnchoredGeometry(source, instance)
         else:
-            index = int(body.index())
-            if index not in frames:
-                frames[index] = perception.RegisterFrame(
-                    source, GeometryFrame(f"{body.name()}_{index}"))
-            perception.RegisterGeometry(source, frames[index], instance)
+            perception.RegisterGeometry(source, frame_of(body), instance)
         scene_graph.RemoveRole(plant.get_source_id(), geometry_id, Role.kPerception)
+    for body in camera_bodies:
+        frame_of(body)
     # (The engine after the geometry, as the plant's SceneGraph got it: it takes them in.)
     perception.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
     mirror = builder.AddNamedSystem("perception_pose_mirror", PerceptionPoseMirror(plant, frames))
@@ -392,7 +399,10 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
             # (Read by Mesa when the first GL context is made, so it holds for the process;
             # a value the user set is kept.)
             os.environ.setdefault("LP_NUM_THREADS", "0")
-        perception, frames = _add_perception_scene_graph(builder, plant, scene_graph)
+        mounts = [plant.GetBodyByName("gripper_base",
+                                      info.gripper_instances[c.parent.split(".")[0]])
+                  for c in scenario.cameras if c.parent != "world"]
+        perception, frames = _add_perception_scene_graph(builder, plant, scene_graph, mounts)
         info.perception_scene_graph = perception
         for cam in scenario.cameras:
             if cam.parent == "world":
