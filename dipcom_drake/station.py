@@ -399,18 +399,17 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
             # (Read by Mesa when the first GL context is made, so it holds for the process;
             # a value the user set is kept.)
             os.environ.setdefault("LP_NUM_THREADS", "0")
-        mounts = [plant.GetBodyByName("gripper_base",
-                                      info.gripper_instances[c.parent.split(".")[0]])
-                  for c in scenario.cameras if c.parent != "world"]
-        perception, frames = _add_perception_scene_graph(builder, plant, scene_graph, mounts)
+        # The body each camera is mounted on (its arm's gripper base), None on the world.
+        mounts = {c.name: None if c.parent == "world" else plant.GetBodyByName(
+                      "gripper_base", info.gripper_instances[c.parent.split(".")[0]])
+                  for c in scenario.cameras}
+        perception, frames = _add_perception_scene_graph(
+            builder, plant, scene_graph, [b for b in mounts.values() if b is not None])
         info.perception_scene_graph = perception
         for cam in scenario.cameras:
-            if cam.parent == "world":
-                parent_id = perception.world_frame_id()
-            else:
-                arm_name = cam.parent.split(".")[0]
-                base = plant.GetBodyByName("gripper_base", info.gripper_instances[arm_name])
-                parent_id = frames[int(base.index())]
+            mount = mounts[cam.name]
+            parent_id = (perception.world_frame_id() if mount is None
+                         else frames[int(mount.index())])
             sensor = builder.AddNamedSystem(
                 f"{cam.name}.camera",
                 RgbdSensor(parent_id, _camera_pose(cam), _color_camera(cam),

@@ -155,6 +155,20 @@ def test_progress_bars_redraw_rarely_into_log_files():
     assert redraw_interval(object()) == LOG_REDRAW_S
 
 
+def _record_call_times(monkeypatch, cls, method: str) -> list:
+    """Patches ``cls.method(self, context, value)`` (a calc declared after this) to append the
+    context's time to the returned list on every call."""
+    calls = []
+    original = getattr(cls, method)
+
+    def recording(self, context, value):
+        calls.append(context.get_time())
+        return original(self, context, value)
+
+    monkeypatch.setattr(cls, method, recording)
+    return calls
+
+
 def test_safety_layer_runs_once_per_plant_step_in_the_cell(monkeypatch):
     """In a cell the layer updates at the controllers' update just before each plant step
     (every 2 ms, 1 ms in) and evaluates its law once there: the plant's step reads the stored
@@ -162,14 +176,7 @@ def test_safety_layer_runs_once_per_plant_step_in_the_cell(monkeypatch):
     from dipcom_drake.layout import GRIPPER, arm_slice
     from dipcom_drake.systems.safety import SafetyLayer
 
-    calls = []
-    original = SafetyLayer.CalcSafe
-
-    def counting(self, context, value):
-        calls.append(context.get_time())
-        return original(self, context, value)
-
-    monkeypatch.setattr(SafetyLayer, "CalcSafe", counting)
+    calls = _record_call_times(monkeypatch, SafetyLayer, "CalcSafe")
     scenario = load_scenario("peg")
     scenario.driver.kind = "scripted"
     scenario.safety.enabled = True
@@ -199,14 +206,7 @@ def test_cameras_render_from_a_perception_scene_graph(monkeypatch):
 
     from dipcom_drake.station import PerceptionPoseMirror
 
-    calls = []
-    original = PerceptionPoseMirror.CalcPoses
-
-    def counting(self, context, output):
-        calls.append(context.get_time())
-        return original(self, context, output)
-
-    monkeypatch.setattr(PerceptionPoseMirror, "CalcPoses", counting)
+    calls = _record_call_times(monkeypatch, PerceptionPoseMirror, "CalcPoses")
     scenario = load_scenario("peg")
     scenario.driver.kind = "scripted"
     cell = build_cell(scenario, cameras=True, frame_hold=False)

@@ -31,6 +31,25 @@ _ANGULAR_FIRST = np.array([3, 4, 5, 0, 1, 2])
 TARGET_TWIST_TIME_CONSTANT = 0.05
 
 
+def plant_step_schedule(period: float, plant_time_step: float | None,
+                        what: str) -> tuple[float, float]:
+    """(update period, offset) of a system updating every `period` s in front of a plant that
+    steps every `plant_time_step` s (a multiple of it; `what` names the period in the error).
+
+    The plant reads its inputs only at its own steps and its state changes only there: of the
+    updates between two plant steps only the last one reaches it (computed from the newest
+    state, with the newest target). So only that one runs: period = the plant step, offset =
+    one `period` less. Without a plant step (or one not longer): (period, 0)."""
+    period = float(period)
+    if plant_time_step is None or plant_time_step <= period * (1 + 1e-9):
+        return period, 0.0
+    steps = plant_time_step / period
+    if abs(steps - round(steps)) > 1e-6:
+        raise ValueError(f"plant time step {plant_time_step} is not a multiple of the "
+                         f"{what} {period}")
+    return float(plant_time_step), plant_time_step - period
+
+
 class CartesianImpedanceController(LeafSystem):
     r"""Cartesian impedance control of the tool centre point at a scheduled stiffness.
 
@@ -89,18 +108,8 @@ class CartesianImpedanceController(LeafSystem):
                  plant_time_step: float | None = None):
         super().__init__()
         self._model = control_model
-        self._period = float(config.period)
-        offset = 0.0
-        if plant_time_step is not None and plant_time_step > self._period * (1 + 1e-9):
-            # The plant reads the actuation only at its own steps and its state changes only
-            # there: of the updates between two plant steps only the last one reaches it
-            # (computed from the newest state, with the newest target). Run just that one.
-            steps = plant_time_step / self._period
-            if abs(steps - round(steps)) > 1e-6:
-                raise ValueError(f"plant time step {plant_time_step} is not a multiple of the "
-                                 f"control period {self._period}")
-            offset = plant_time_step - self._period
-            self._period = float(plant_time_step)
+        self._period, offset = plant_step_schedule(config.period, plant_time_step,
+                                                   "control period")
         self._zeta = float(config.damping_ratio)
         self._k_min = np.array([config.min_translational_stiffness] * 3
                                + [config.min_rotational_stiffness] * 3)

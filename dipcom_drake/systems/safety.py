@@ -26,6 +26,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dipcom_drake.kinematics import make_arm_control_model, rotation_exp, rotation_log
+from dipcom_drake.systems.impedance_controller import plant_step_schedule
 from dipcom_drake.layout import (
     ACTION_DIM_PER_ARM, ACTION_TARGETS, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
     WRENCH_DIM_PER_ARM, arm_slice, is_orthonormal_r6, matrix_to_r6, robust_r6_to_matrix,
@@ -271,17 +272,9 @@ class SafetyLayer(LeafSystem):
         self._arms = list(arm_names)
         self._n = len(self._arms)
         self._config = config
-        self._period = float(config.period)
-        offset = 0.0
-        if plant_time_step is not None and plant_time_step > self._period * (1 + 1e-9):
-            # (As CartesianImpedanceController: only the update just before each plant step,
-            # the one the controllers read, is run.)
-            steps = plant_time_step / self._period
-            if abs(steps - round(steps)) > 1e-6:
-                raise ValueError(f"plant time step {plant_time_step} is not a multiple of the "
-                                 f"safety period {self._period}")
-            offset = plant_time_step - self._period
-            self._period = float(plant_time_step)
+        # (As the controllers: only the update just before each plant step, the one they read.)
+        self._period, offset = plant_step_schedule(config.period, plant_time_step,
+                                                   "safety period")
         self._k_lo, self._k_hi = config.stiffness_lower, config.stiffness_upper
         self._k_backoff = config.backoff_stiffness
         self._boxes = [config.box(a) for a in self._arms]

@@ -551,6 +551,30 @@ class ContactGridSystem(LeafSystem):
         return sample_patches_on_grid(patches, self._grid, self._supersample,
                                       z_range=self._z_range)
 
+    def _RegisterVisuals(self, scene_graph, register, initial_state) -> None:
+        """Registers the task's visuals, ``register(graph, initial_state) -> source id``, in
+        `scene_graph`: one SceneGraph or several (the plant's, for Meshcat, and the cameras'
+        perception one), or None. Sets ``visual_source_id`` (the first graph's source, or
+        None)."""
+        self._scene_graphs = ([] if scene_graph is None else list(scene_graph)
+                              if isinstance(scene_graph, (list, tuple)) else [scene_graph])
+        self._visual_sources = [register(graph, initial_state) for graph in self._scene_graphs]
+        self.visual_source_id = self._visual_sources[0] if self._visual_sources else None
+
+    def _UpdateVisuals(self, root_context, update) -> int:
+        """Redraws the visuals in every graph from this system's state in `root_context`,
+        ``update(graph, sg_context, source_id, state) -> count``; returns the count (the same
+        in every graph)."""
+        if not self._scene_graphs:
+            raise RuntimeError(f"{type(self).__name__}.UpdateVisuals: built without a "
+                               "scene_graph")
+        state = self.get_state_vector(self.GetMyContextFromRoot(root_context))
+        changed = 0
+        for graph, source_id in zip(self._scene_graphs, self._visual_sources):
+            changed = update(graph, graph.GetMyMutableContextFromRoot(root_context), source_id,
+                             state)
+        return changed
+
     def step_state(self, state: np.ndarray, samples: GridSamples,
                    dt: float) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -531,17 +531,10 @@ class PencilMarks(ContactGridSystem):
                 f"{params.text_width:g} m, visible_graphite {params.visible_graphite:g}): no "
                 f"cell holds visible graphite, so there is nothing to erase; check "
                 f"task_config.params")
-        # (One SceneGraph or several: the plant's, for Meshcat, and the cameras' perception one;
-        # the visuals are registered in each, the first one's source is visual_source_id.)
-        self._scene_graphs = ([] if scene_graph is None else list(scene_graph)
-                              if isinstance(scene_graph, (list, tuple)) else [scene_graph])
-        self._visual_sources = []
         initial = initial_marks_state(self.layout)
-        self.visual_source_id = None
-        for graph in self._scene_graphs:
-            self._visual_sources.append(register_marks_visuals(graph, self.layout, initial, params))
-        if self._visual_sources:
-            self.visual_source_id = self._visual_sources[0]
+        self._RegisterVisuals(scene_graph,
+                              lambda graph, state: register_marks_visuals(graph, self.layout, state, params),
+                              initial)
         band = params.marks_zone_height
         self._DeclareContactGrid(plant, eraser_geometry_ids, notepad_geometry_ids,
                                  self.layout.grid, params.marks_supersample, (-band, band),
@@ -588,12 +581,6 @@ class PencilMarks(ContactGridSystem):
         """Redraw the marks from this system's state in ``root_context`` (the simulator's
         context); returns the number of boxes removed plus added. Call between AdvanceTo
         steps."""
-        if not self._scene_graphs:
-            raise RuntimeError("PencilMarks.UpdateVisuals: built without a scene_graph")
-        state = self.get_state_vector(self.GetMyContextFromRoot(root_context))
-        changed = 0
-        for graph, source_id in zip(self._scene_graphs, self._visual_sources):
-            sg_context = graph.GetMyMutableContextFromRoot(root_context)
-            changed = update_marks_visuals(graph, sg_context, source_id, self.layout, state,
-                                           self.params)
-        return changed
+        return self._UpdateVisuals(
+            root_context, lambda graph, sg_context, source_id, state: update_marks_visuals(
+                graph, sg_context, source_id, self.layout, state, self.params))

@@ -469,17 +469,10 @@ class PowderBed(ContactGridSystem):
             params = PowderParams.from_params(params)
         self.params = params
         self.layout = make_powder_layout(X_WM, floor_height, params)
-        # (One SceneGraph or several: the plant's, for Meshcat, and the cameras' perception one;
-        # the visuals are registered in each, the first one's source is visual_source_id.)
-        self._scene_graphs = ([] if scene_graph is None else list(scene_graph)
-                              if isinstance(scene_graph, (list, tuple)) else [scene_graph])
-        self._visual_sources = []
         initial = initial_powder_state(self.layout, params)
-        self.visual_source_id = None
-        for graph in self._scene_graphs:
-            self._visual_sources.append(register_powder_visuals(graph, self.layout, initial, params))
-        if self._visual_sources:
-            self.visual_source_id = self._visual_sources[0]
+        self._RegisterVisuals(scene_graph,
+                              lambda graph, state: register_powder_visuals(graph, self.layout, state, params),
+                              initial)
         self._DeclareContactGrid(
             plant, pestle_geometry_ids, mortar_geometry_ids, self.layout.grid,
             params.powder_supersample,
@@ -504,12 +497,6 @@ class PowderBed(ContactGridSystem):
     def UpdateVisuals(self, root_context) -> int:
         """Redraw the tiles from this system's state in ``root_context`` (the simulator's
         context); returns the number of tiles changed. Call between AdvanceTo steps."""
-        if not self._scene_graphs:
-            raise RuntimeError("PowderBed.UpdateVisuals: built without a scene_graph")
-        state = self.get_state_vector(self.GetMyContextFromRoot(root_context))
-        changed = 0
-        for graph, source_id in zip(self._scene_graphs, self._visual_sources):
-            sg_context = graph.GetMyMutableContextFromRoot(root_context)
-            changed = update_powder_visuals(graph, sg_context, source_id, self.layout, state,
-                                            self.params)
-        return changed
+        return self._UpdateVisuals(
+            root_context, lambda graph, sg_context, source_id, state: update_powder_visuals(
+                graph, sg_context, source_id, self.layout, state, self.params))
