@@ -54,6 +54,10 @@ MESH_FILES = {
     "mortar_bowl": "grinding/mortar_bowl.obj",
     "round_hole_block": "peg/round_hole_block.obj",
 }
+# Generated collision-only meshes (not watertight; see round_hole_block_collision_mesh).
+COLLISION_MESH_FILES = {
+    "round_hole_block": "peg/round_hole_block_collision.obj",
+}
 
 # ---------------------------------------------------------------------------------------
 # UR5e: Universal Robots' published standard DH parameters and link data.
@@ -394,6 +398,41 @@ def round_hole_block_mesh() -> tuple[np.ndarray, np.ndarray]:
     vertices, faces = revolve_profile(profile, n)
     return square_centred_floor(vertices, faces, pole=len(vertices) - 1,
                                 ring=range(len(vertices) - 1 - n, len(vertices) - 1))
+
+
+def round_hole_block_collision_mesh() -> tuple[np.ndarray, np.ndarray]:
+    """The round-hole block's collision surface: the visual mesh with the bore floor replaced by
+    ONE square of two triangles that reaches under the walls into the block's material.
+
+    Inside the bore it is the same surface as the visual mesh (the floor plane z = -hole_depth
+    within the bore polygon, the same walls and outside), so the peg meets the same geometry.
+    But a compliant part resting on the floor meets 2 rigid triangles instead of the 30 of
+    ``square_centred_floor``: the hydroelastic contact surface has one polygon per
+    (tetrahedron, triangle) pair, and the 28 thin triangles of the ring under the peg's rim
+    cut its tetrahedra into many small pieces. The resting 10 mm peg's contact surface is 48
+    faces here against 102 there, the same area and force. (The force is the same up to
+    rounding: the pressure field is linear in each tetrahedron and each polygon's centroid
+    integrates it exactly.) The parts of the square under the walls lie inside the material,
+    where a peg never gets. The mesh is not watertight (the square's outer edges and the walls'
+    bottom edges are each used by one face). That is fine for a rigid hydroelastic surface;
+    the mass properties and the visual come from the watertight ``round_hole_block_mesh``."""
+    d = PART_DIMENSIONS
+    vertices, faces = round_hole_block_mesh()
+    depth = d["hole_depth"]
+    half = 0.5 * d["hole_block_size"][0]
+    r_vertex = d["round_hole_radius"] / math.cos(math.pi / d["round_hole_polygon_sides"])
+    on_floor = np.all(np.abs(vertices[faces][:, :, 2] + depth) < 1e-9, axis=1)
+    faces = faces[~on_floor]
+    used = np.unique(faces)  # drop the floor's own vertices (the centre square's corners)
+    index = np.full(len(vertices), -1)
+    index[used] = np.arange(len(used))
+    vertices, faces = vertices[used], index[faces]
+    h = 0.5 * (r_vertex + half)  # contains the bore polygon, inside the block outline
+    base = len(vertices)
+    square = np.array([(-h, -h, -depth), (h, -h, -depth), (h, h, -depth), (-h, h, -depth)])
+    vertices = np.vstack([vertices, square])
+    faces = np.vstack([faces, [(base, base + 1, base + 2), (base, base + 2, base + 3)]])  # up
+    return np.round(vertices, OBJ_DECIMALS) + 0.0, faces
 
 
 def square_centred_floor(vertices: np.ndarray, faces: np.ndarray, pole: int,
@@ -829,6 +868,13 @@ def round_hole_block_obj() -> str:
         "of the hole opening (top face), z out of the hole. Units: m."])
 
 
+def round_hole_block_collision_obj() -> str:
+    return obj_text(*round_hole_block_collision_mesh(), [
+        "Round-hole block, collision surface only (NOT watertight): the visual mesh with the",
+        "bore floor as one square of two triangles reaching under the walls (see",
+        "dipcom_drake.assets.round_hole_block_collision_mesh). Units: m."])
+
+
 def mortar_sdf() -> str:
     d = PART_DIMENSIONS
     vertices, faces = mortar_mesh()
@@ -938,12 +984,14 @@ def round_hole_block_sdf() -> str:
     volume = mesh_signed_volume(vertices, faces)
     mass, com, inertia = mesh_mass_properties(vertices, faces, d["hole_block_mass"] / volume)
     mesh = Path(MESH_FILES["round_hole_block"]).name
+    collision_mesh = Path(COLLISION_MESH_FILES["round_hole_block"]).name
     body = _sdf_inertial(mass, com, inertia)
     body += _sdf_visual("visual", "mesh", mesh, (0, 0, 0), (0.70, 0.72, 0.75, 1.0))
-    body += _sdf_collision("collision", "mesh", mesh, (0, 0, 0), "hole_block")
+    body += _sdf_collision("collision", "mesh", collision_mesh, (0, 0, 0), "hole_block")
     return _sdf_model(
         "round_hole_block",
-        f"Round-hole block {_v(d['hole_block_size'])} m, rigid hydroelastic watertight OBJ. The "
+        f"Round-hole block {_v(d['hole_block_size'])} m, rigid hydroelastic OBJ (visual and mass: "
+        f"the watertight mesh; collision: the same surface with the floor as one square). The "
         f"bore is a regular {d['round_hole_polygon_sides']}-gon with INSCRIBED radius "
         f"{_f(d['round_hole_radius'])} m (1 mm radial clearance to the 10 mm peg), depth "
         f"{_f(d['hole_depth'])} m, flat floor, no chamfer (a compliant peg with 1 mm clearance "
@@ -982,6 +1030,7 @@ def generate_all() -> dict[str, str]:
         MODEL_FILES["table"]: table_sdf(),
         MESH_FILES["mortar_bowl"]: mortar_obj(),
         MESH_FILES["round_hole_block"]: round_hole_block_obj(),
+        COLLISION_MESH_FILES["round_hole_block"]: round_hole_block_collision_obj(),
         MODEL_FILES["mortar"]: mortar_sdf(),
         MODEL_FILES["pestle"]: pestle_sdf(),
         MODEL_FILES["eraser"]: eraser_sdf(),

@@ -209,6 +209,85 @@ def test_round_hole_floor_is_the_bore_polygon_in_few_large_triangles():
     assert len(floor) == n + 4 + 2
 
 
+def test_round_hole_collision_surface_is_the_visual_one_with_a_one_square_floor():
+    """The collision OBJ is the watertight visual mesh with the bore floor as one square of two
+    triangles that covers the bore polygon and ends inside the block's outline."""
+    depth, n = D["hole_depth"], D["round_hole_polygon_sides"]
+    half = 0.5 * D["hole_block_size"][0]
+    r_vertex = D["round_hole_radius"] / math.cos(math.pi / n)
+    v, f = assets.read_obj(MODELS_DIR / assets.COLLISION_MESH_FILES["round_hole_block"])
+    tri = v[f]
+    on_floor = np.all(np.abs(tri[:, :, 2] + depth) < 1e-9, axis=1)
+    floor = tri[on_floor]
+    assert len(floor) == 2
+    normals = np.cross(floor[:, 1] - floor[:, 0], floor[:, 2] - floor[:, 0])
+    assert np.all(normals[:, 2] > 0)                       # up, into the bore
+    corners = np.unique(floor.reshape(-1, 3), axis=0)
+    assert len(corners) == 4
+    assert np.all(np.abs(corners[:, :2]) > r_vertex)       # the square holds the bore polygon
+    assert np.all(np.abs(corners[:, :2]) < half)           # and stays inside the block
+    # Every other face is a face of the visual mesh, and the visual mesh has no other faces
+    # off the floor.
+    def face_set(triangles):
+        return {tuple(sorted(map(tuple, np.round(t, 9)))) for t in triangles}
+    v_vis, f_vis = assets.round_hole_block_mesh()
+    tri_vis = v_vis[f_vis]
+    vis_off_floor = tri_vis[~np.all(np.abs(tri_vis[:, :, 2] + depth) < 1e-9, axis=1)]
+    assert face_set(tri[~on_floor]) == face_set(vis_off_floor)
+    # Edges used once: the square's 4 outer edges and the n bottom edges of the bore walls.
+    counts = assets.mesh_edge_use_counts(f)
+    assert set(counts.values()) == {1, 2}
+    assert sum(c == 1 for c in counts.values()) == 4 + n
+
+
+@pytest.mark.parametrize("surface", ["visual", "collision"])
+def test_round_peg_resting_on_the_bore_floor_weighs_its_weight(surface, tmp_path):
+    """The released peg standing on the bore floor: the same contact force and area on the
+    watertight mesh and on the collision mesh, in far fewer contact faces on the latter."""
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlantConfig
+    from pydrake.multibody.plant import ApplyMultibodyPlantConfig
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=2e-3)
+    ApplyMultibodyPlantConfig(MultibodyPlantConfig(
+        time_step=2e-3, contact_model="hydroelastic_with_fallback",
+        discrete_contact_approximation="lagged"), plant)
+    sdf = (MODELS_DIR / MODEL_FILES["round_hole_block"]).read_text()
+    obj = (assets.MESH_FILES if surface == "visual" else assets.COLLISION_MESH_FILES)[
+        "round_hole_block"]
+    sdf = sdf.replace(f"<uri>{Path(assets.COLLISION_MESH_FILES['round_hole_block']).name}</uri>",
+                      f"<uri>{MODELS_DIR / obj}</uri>")
+    sdf = sdf.replace(f"<uri>{Path(assets.MESH_FILES['round_hole_block']).name}</uri>",
+                      f"<uri>{MODELS_DIR / assets.MESH_FILES['round_hole_block']}</uri>")
+    (tmp_path / "block.sdf").write_text(sdf)
+    (block,) = Parser(plant).AddModels(str(tmp_path / "block.sdf"))
+    (peg,) = Parser(plant).AddModels(str(MODELS_DIR / MODEL_FILES["round_peg"]))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("round_hole_block", block))
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    # Standing on the floor, off the axis (as released: within the 1 mm clearance).
+    plant.SetFreeBodyPose(plant_context, plant.GetBodyByName("round_peg", peg),
+                          RigidTransform([0.0004, -0.0003, -D["hole_depth"]]))
+    Simulator(diagram, context).AdvanceTo(0.3)
+    results = plant.get_contact_results_output_port().Eval(plant_context)
+    assert results.num_hydroelastic_contacts() == 1
+    info = results.hydroelastic_contact_info(0)
+    contact = info.contact_surface()
+    weight = plant.GetBodyByName("round_peg", peg).default_mass() * 9.81
+    assert abs(info.F_Ac_W().translational()[2]) == pytest.approx(weight, rel=0.01)
+    area = sum(contact.area(i) for i in range(contact.num_faces()))
+    assert area == pytest.approx(math.pi * 0.01 ** 2, rel=0.05)
+    if surface == "collision":
+        assert contact.num_faces() < 60
+    else:
+        assert contact.num_faces() > 80
+
+
 def test_cuboid_hole_is_2mm_larger_than_cuboid_peg():
     plant, scene_graph, _ = load("cuboid_peg")
     ((peg, _),) = collision_shapes(plant, scene_graph, "cuboid_peg")
