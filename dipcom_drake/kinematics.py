@@ -188,7 +188,7 @@ def rotation_log(R: np.ndarray) -> np.ndarray:
 
 def rotation_exp(w: np.ndarray) -> np.ndarray:
     """3x3 rotation matrix of a rotation vector (Rodrigues)."""
-    wx, wy, wz = (float(x) for x in w[0:3])
+    wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
     angle = math.sqrt(wx * wx + wy * wy + wz * wz)
     if angle < 1e-12:
         return np.eye(3)

@@ -65,18 +65,23 @@ def test_gripper_weight_compensation_is_the_per_body_gravity_wrench_at_any_pose(
     plant.SetPositions(plant_context, arm, q_arm)
     sensor = cell.station.GetSubsystemByName("r1.wrench_sensor")
     sctx = sensor.GetMyContextFromRoot(root)
-    poses = sensor.body_poses_input.Eval(sctx)
-    F = sensor.reaction_forces_input.Eval(sctx)[sensor._joint_index]
+    # The reference, from the plant: the weld's frame on the gripper is S, the gripper's bodies.
+    joint = cell.info.ft_joints["r1"]
+    F = sensor.reaction_forces_input.Eval(sctx)[int(joint.index())]
     raw = -np.concatenate([F.translational(), F.rotational()])
-    X_WS = poses[sensor._sensor_body_index] @ sensor._X_BS
+    X_WS = joint.frame_on_child().CalcPoseInWorld(plant_context)
     R_SW = X_WS.rotation().inverse()
     expected = raw.copy()
-    for index, mass, com in sensor._bodies:
-        p_SBcm_S = X_WS.inverse() @ (poses[index] @ com)
+    for index in plant.GetBodyIndices(cell.info.gripper_instances["r1"]):
+        body = plant.get_body(index)
+        mass = body.default_mass()
+        p_SBcm_S = X_WS.inverse() @ (body.body_frame().CalcPoseInWorld(plant_context)
+                                     @ body.default_com())
         f_S = R_SW @ (mass * np.asarray(scenario.plant.gravity))
         expected[:3] -= f_S
         expected[3:] -= np.cross(p_SBcm_S, f_S)
-    expected += sensor._bias
+    expected += np.concatenate([scenario.wrench_sensor.force_bias,
+                                scenario.wrench_sensor.torque_bias])
     got = sensor.wrench_output.Eval(sctx)
     np.testing.assert_allclose(got, expected, atol=1e-9)
     assert np.abs(expected[3:] - raw[3:]).max() > 1e-3  # the tilt gives the torque a part

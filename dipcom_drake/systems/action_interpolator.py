@@ -100,26 +100,31 @@ class ActionInterpolator(LeafSystem):
     def CalcSegment(self, context, value):
         a0 = np.array(context.get_discrete_state(self._prev).get_value())
         a1 = np.array(context.get_discrete_state(self._next).get_value())
+        t0 = float(context.get_discrete_state(self._t).get_value()[0])
         rotations = []
         for i in range(self._n):
             o = arm_slice(i).start + ROT6D.start
             R0 = r6_to_matrix(a0[o:o + 6])
             w01 = rotation_log(R0.T @ r6_to_matrix(a1[o:o + 6]))
-            rotations.append((o, R0, w01))
-        value.set_value((a0, a1 - a0, a1, tuple(rotations)))
+            # (A segment without a turn keeps R0: rotation_exp(0) is the identity.)
+            rotations.append((o, R0, tuple(float(w) for w in w01) if w01.any() else None))
+        value.set_value((t0, a0, a1 - a0, a1, tuple(rotations)))
 
     def _interpolate(self, context) -> np.ndarray:
         """Linear in position, gripper and stiffness, slerp in rotation (as
         ``interpolate_arm_action``, which the tests compare against), from the cached segment."""
-        t0 = context.get_discrete_state(self._t).get_value()[0]
+        t0, a0, delta, a1, rotations = self._segment_cache.Eval(context)
         s = (context.get_time() - t0) / self._T
-        a0, delta, a1, rotations = self._segment_cache.Eval(context)
         if s >= 1.0:
             return a1.copy()
         s = max(s, 0.0)
         out = a0 + s * delta
         for o, R0, w01 in rotations:  # o: where the arm's 6-D rotation starts
-            R = R0 @ rotation_exp(s * w01)
+            if w01 is None:
+                R = R0
+            else:
+                wx, wy, wz = w01
+                R = R0 @ rotation_exp((s * wx, s * wy, s * wz))
             out[o:o + 3] = R[:, 0]
             out[o + 3:o + 6] = R[:, 1]
         return out

@@ -19,6 +19,17 @@ def pose_to_vector9(X: RigidTransform) -> np.ndarray:
     return np.concatenate([X.translation(), matrix_to_r6(X.rotation().matrix())])
 
 
+# Rows of the transposed 3x4 pose matrix [R | p] that make the 9-D pose: p, R[:, 0], R[:, 1].
+_POSE9_ROWS = np.array([3, 0, 1])
+# [force; torque] from a SpatialForce's coefficients [torque; force].
+_FORCE_FIRST = np.array([3, 4, 5, 0, 1, 2])
+
+
+def _fixed_pose_or_none(X: RigidTransform) -> RigidTransform | None:
+    """None for the identity (the sensors then skip a product that changes nothing)."""
+    return None if X.IsExactlyIdentity() else X
+
+
 class WrenchSensor(LeafSystem):
     """The wrist F/T sensor: the reaction wrench of the weld between flange and gripper.
 
@@ -43,11 +54,14 @@ class WrenchSensor(LeafSystem):
         self._joint_index = int(weld_joint.index())
         self._sensor_body_index = int(weld_joint.child_body().index())
         # X_BS: sensor frame S in the child body frame B.
-        self._X_BS = weld_joint.frame_on_child().GetFixedPoseInBodyFrame()
-        self._bodies = [(int(b.index()), b.default_mass(), np.asarray(b.default_com()))
-                        for b in gripper_bodies]
-        self._mass = sum(m for _, m, _ in self._bodies)
+        self._X_BS = _fixed_pose_or_none(weld_joint.frame_on_child().GetFixedPoseInBodyFrame())
+        bodies = [(int(b.index()), b.default_mass(), np.asarray(b.default_com()))
+                  for b in gripper_bodies]
+        self._mass = sum(m for _, m, _ in bodies)
+        # (Massless bodies, such as the tcp frame's, add nothing to the moment.)
+        self._bodies = [b for b in bodies if b[1] != 0.0]
         self._gravity = np.asarray(gravity, dtype=float)
+        self._weight = self._mass * self._gravity  # M g, world axes
         # (Massless or no gripper bodies: nothing to subtract.)
         self._compensate = bool(config.compensate_gripper_weight) and self._mass > 0
         self._bias = np.concatenate([config.force_bias, config.torque_bias]).astype(float)
@@ -71,20 +85,23 @@ class WrenchSensor(LeafSystem):
         F_CJc_Jc: SpatialForce = self.reaction_forces_input.Eval(context)[self._joint_index]
         # Force on the child (gripper) by the parent (flange), expressed in Jc = S (the weld's
         # frame on the child) about S's origin; the sensor feels the opposite.
-        wrench = -np.concatenate([F_CJc_Jc.translational(), F_CJc_Jc.rotational()])
+        wrench = -F_CJc_Jc.get_coeffs()[_FORCE_FIRST]
         if self._compensate:
             # The gripper bodies' gravity wrench about S: the total weight M g acting at their
             # combined centre of mass c (sum of m_i (p_i - p_S) x g = M (c - p_S) x g),
             # expressed in S. (One cross product instead of one per body: np.cross on 3-vectors
-            # was most of this sensor's cost at 1 kHz.)
+            # was most of this sensor's cost at 1 kHz. The pose is read as one 3x4 matrix.)
             poses = self.body_poses_input.Eval(context)
-            X_WS = poses[self._sensor_body_index] @ self._X_BS
-            R_SW = X_WS.rotation().inverse().matrix()
+            X_WS = poses[self._sensor_body_index]
+            if self._X_BS is not None:
+                X_WS = X_WS @ self._X_BS
+            M_WS = X_WS.GetAsMatrix34()
+            R_SW = np.asfortranarray(M_WS[:, :3].T)  # (the layout RotationMatrix.matrix() has)
             moment = np.zeros(3)
             for index, mass, p_BoBcm_B in self._bodies:
                 moment += mass * (poses[index] @ p_BoBcm_B)
-            r = moment / self._mass - X_WS.translation()
-            g = self._mass * self._gravity
+            r = moment / self._mass - M_WS[:, 3]
+            g = self._weight
             t_W = (r[1] * g[2] - r[2] * g[1], r[2] * g[0] - r[0] * g[2], r[0] * g[1] - r[1] * g[0])
             wrench[:3] -= R_SW @ g
             wrench[3:] -= R_SW @ np.asarray(t_W)
@@ -107,15 +124,18 @@ class FramePoseSensor(LeafSystem):
     def __init__(self, plant, frame):
         super().__init__()
         self._body_index = int(frame.body().index())
-        self._X_BF = frame.GetFixedPoseInBodyFrame()
+        self._X_BF = _fixed_pose_or_none(frame.GetFixedPoseInBodyFrame())
         self.body_poses_input = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate())
         self.pose_output = self.DeclareVectorOutputPort(
             "pose", 9, self.CalcPose, prerequisites_of_calc={self.body_poses_input.ticket()})
 
     def CalcPose(self, context, output: BasicVector):
-        X_WB = self.body_poses_input.Eval(context)[self._body_index]
-        output.SetFromVector(pose_to_vector9(X_WB @ self._X_BF))
+        X_WF = self.body_poses_input.Eval(context)[self._body_index]
+        if self._X_BF is not None:
+            X_WF = X_WF @ self._X_BF
+        # (pose_to_vector9 from the 3x4 matrix [R | p] in one call: the same numbers.)
+        output.SetFromVector(X_WF.GetAsMatrix34().T[_POSE9_ROWS].ravel())
 
 
 class GripperWidthSensor(LeafSystem):
