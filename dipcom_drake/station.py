@@ -58,7 +58,7 @@ from dipcom_drake.kinematics import (
 )
 from dipcom_drake.scenario import MODELS_DIR, CameraConfig, Scenario
 from dipcom_drake.systems.sensors import (
-    FramePoseSensor, GripperCommand, GripperWidthSensor, WrenchSensor,
+    ArmSensors, GripperCommand, GripperWidthSensor,
 )
 
 TABLE_SDF = MODELS_DIR / "scene" / "table.sdf"
@@ -361,27 +361,6 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
         builder.ExportOutput(demux.get_output_port(0), f"{n}.position_measured")
         builder.ExportOutput(demux.get_output_port(1), f"{n}.velocity_estimated")
 
-        pose = builder.AddNamedSystem(
-            f"{n}.tcp_pose_sensor",
-            FramePoseSensor(plant, plant.GetFrameByName("tcp", gripper_instance)))
-        builder.Connect(plant.get_body_poses_output_port(), pose.body_poses_input)
-        builder.ExportOutput(pose.pose_output, f"{n}.pose_measured")
-
-        gripper_bodies = [plant.get_body(i) for i in plant.GetBodyIndices(gripper_instance)]
-        wrench = builder.AddNamedSystem(
-            f"{n}.wrench_sensor",
-            WrenchSensor(plant, info.ft_joints[n], gripper_bodies, scenario.plant.gravity,
-                         scenario.wrench_sensor))
-        builder.Connect(plant.get_reaction_forces_output_port(), wrench.reaction_forces_input)
-        builder.Connect(plant.get_body_poses_output_port(), wrench.body_poses_input)
-        if wrench.noise_input is not None:
-            noise = builder.AddNamedSystem(
-                f"{n}.wrench_noise",
-                RandomSource(RandomDistribution.kGaussian, 6,
-                             scenario.wrench_sensor.noise_period))
-            builder.Connect(noise.get_output_port(), wrench.noise_input)
-        builder.ExportOutput(wrench.wrench_output, f"{n}.wrench_measured")
-
         width = builder.AddNamedSystem(f"{n}.gripper_width_sensor", GripperWidthSensor())
         builder.Connect(plant.get_state_output_port(gripper_instance), width.state_input)
         builder.ExportOutput(width.width_output, f"{n}.gripper_width_measured")
@@ -393,6 +372,27 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
         builder.ExportInput(command.width_input, f"{n}.gripper_width_command")
         builder.ExportOutput(plant.get_state_output_port(gripper_instance),
                              f"{n}.gripper_state")
+
+    # Every arm's tcp pose and wrist F/T reading, from one read of the plant's outputs.
+    sensors = builder.AddNamedSystem("arm_sensors", ArmSensors(
+        plant,
+        [(arm.name, plant.GetFrameByName("tcp", info.gripper_instances[arm.name]),
+          info.ft_joints[arm.name],
+          [plant.get_body(i) for i in plant.GetBodyIndices(info.gripper_instances[arm.name])])
+         for arm in scenario.arms],
+        scenario.plant.gravity, scenario.wrench_sensor))
+    builder.Connect(plant.get_reaction_forces_output_port(), sensors.reaction_forces_input)
+    builder.Connect(plant.get_body_poses_output_port(), sensors.body_poses_input)
+    for arm in scenario.arms:
+        n = arm.name
+        if sensors.noise_inputs:
+            noise = builder.AddNamedSystem(
+                f"{n}.wrench_noise",
+                RandomSource(RandomDistribution.kGaussian, 6,
+                             scenario.wrench_sensor.noise_period))
+            builder.Connect(noise.get_output_port(), sensors.noise_inputs[n])
+        builder.ExportOutput(sensors.pose_outputs[n], f"{n}.pose_measured")
+        builder.ExportOutput(sensors.wrench_outputs[n], f"{n}.wrench_measured")
 
     if cameras and scenario.cameras:
         if max(c.width * c.height for c in scenario.cameras) <= SINGLE_THREAD_RASTER_PIXELS:

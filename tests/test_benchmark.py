@@ -111,12 +111,13 @@ def test_closed_loop_profile_of_the_shipped_dipcom_names_the_loop_systems():
     simulated second, and the C++ rest; the shares add up to the wall time."""
     prof = benchmark.profile_shipped("peg", 0.2)
     rows = {r["system"]: r for r in prof["rows"]}
-    for name in ("policy", "temporal_ensemble", "safety_layer", "r1.wrench_sensor",
+    for name in ("policy", "temporal_ensemble", "safety_layer", "arm_sensors",
                  "r2.impedance_controller"):
         assert rows[name]["ms_per_sim_s"] > 0 and rows[name]["calls_per_sim_s"] > 0, name
     assert sum(r["fraction"] for r in prof["rows"]) == pytest.approx(1.0, abs=1e-6)
     assert prof["real_time_factor"] == pytest.approx(0.2 / prof["wall_s"])
-    # The F/T reading is cached until the plant steps (2 ms): 500 computations per simulated
-    # second, not one per 1 kHz reader.
-    assert rows["r1.wrench_sensor"]["calls_per_sim_s"] <= 1.05 * 500
+    # The arms' readings are cached until the plant steps (2 ms): 500 computations per
+    # simulated second, plus one copy per output read (2 arms x pose and wrench), not one
+    # computation per 1 kHz reader.
+    assert rows["arm_sensors"]["calls_per_sim_s"] <= 1.05 * 500 * (1 + 4)
     assert benchmark.profile_shipped("no_such_task", 0.1) is None

@@ -199,6 +199,33 @@ def test_safety_layer_runs_once_per_plant_step_in_the_cell(monkeypatch):
         assert width == stored[arm_slice(i).start + GRIPPER]
 
 
+def test_arm_sensors_read_the_plant_once_per_plant_step(monkeypatch):
+    """Both arms' tcp poses and F/T readings come from one computation per plant step (the
+    plant's sampled outputs change only there), however many systems read them how often."""
+    from dipcom_drake.systems.sensors import ArmSensors
+
+    calls = _record_call_times(monkeypatch, ArmSensors, "CalcReadings")
+    scenario = load_scenario("peg")
+    scenario.driver.kind = "scripted"
+    scenario.safety.enabled = True
+    cell = build_cell(scenario, cameras=False)
+    simulator = Simulator(cell.diagram)
+    simulator.Initialize()
+    calls.clear()
+    simulator.AdvanceTo(0.1)
+    # Read by the safety layer at its update (1, 3, 5 ... ms) and by nobody else in between.
+    assert 50 <= len(calls) <= 52, len(calls)
+    assert len(set(calls)) == len(calls)
+    # The exported ports are the readings' slices.
+    context = cell.station.GetMyContextFromRoot(simulator.get_context())
+    sensors = cell.station.GetSubsystemByName("arm_sensors")
+    for arm in scenario.arms:
+        np.testing.assert_array_equal(
+            cell.station.GetOutputPort(f"{arm.name}.wrench_measured").Eval(context),
+            sensors.wrench_outputs[arm.name].Eval(sensors.GetMyContextFromRoot(
+                simulator.get_context())))
+
+
 def test_cameras_render_from_a_perception_scene_graph(monkeypatch):
     """The perception geometry lives in a second SceneGraph that only the cameras query, so
     its render engine's poses update when a frame is rendered, not at every plant step."""

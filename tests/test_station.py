@@ -63,7 +63,7 @@ def test_gripper_weight_compensation_is_the_per_body_gravity_wrench_at_any_pose(
     rng = np.random.default_rng(3)
     q_arm = plant.GetPositions(plant_context, arm) + rng.uniform(-0.6, 0.6, plant.num_positions(arm))
     plant.SetPositions(plant_context, arm, q_arm)
-    sensor = cell.station.GetSubsystemByName("r1.wrench_sensor")
+    sensor = cell.station.GetSubsystemByName("arm_sensors")
     sctx = sensor.GetMyContextFromRoot(root)
     # The reference, from the plant: the weld's frame on the gripper is S, the gripper's bodies.
     joint = cell.info.ft_joints["r1"]
@@ -82,7 +82,7 @@ def test_gripper_weight_compensation_is_the_per_body_gravity_wrench_at_any_pose(
         expected[3:] -= np.cross(p_SBcm_S, f_S)
     expected += np.concatenate([scenario.wrench_sensor.force_bias,
                                 scenario.wrench_sensor.torque_bias])
-    got = sensor.wrench_output.Eval(sctx)
+    got = sensor.wrench_outputs["r1"].Eval(sctx)
     np.testing.assert_allclose(got, expected, atol=1e-9)
     assert np.abs(expected[3:] - raw[3:]).max() > 1e-3  # the tilt gives the torque a part
 

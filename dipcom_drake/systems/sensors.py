@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialForce
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dipcom_drake.layout import matrix_to_r6
 
@@ -30,28 +31,20 @@ def _fixed_pose_or_none(X: RigidTransform) -> RigidTransform | None:
     return None if X.IsExactlyIdentity() else X
 
 
-class WrenchSensor(LeafSystem):
-    """The wrist F/T sensor: the reaction wrench of the weld between flange and gripper.
-
-    ```
-                      ┌──────────────┐
-    reaction_forces ─►│              │
-         body_poses ─►│ WrenchSensor ├─► wrench  [fx fy fz tx ty tz]
-     noise (opt.)   ─►│              │
-                      └──────────────┘
-    ```
+class WristFtReading:
+    """How one arm's wrist F/T sensor reads: the reaction wrench of the weld between flange and
+    gripper (the computation of one arm's ``<arm>.wrench`` in ArmSensors).
 
     The reading is the wrench that the gripper side (gripper, held tool and whatever touches
     them) exerts ON the sensor, expressed in the sensor frame S (= the gripper base frame at the
     flange, z out of the flange), about S's origin: a tool hanging below a flange that points down
     reads +z force equal to its weight. With ``compensate_gripper_weight`` the gravity wrench of
     the gripper's own bodies is subtracted (the UR5e payload setting). Bias and the optional
-    ``noise`` input (unit white noise, scaled by the std values) are added last.
+    noise (unit white noise, scaled by the std values) are added last.
     """
 
-    def __init__(self, plant, weld_joint, gripper_bodies, gravity, config):
-        super().__init__()
-        self._joint_index = int(weld_joint.index())
+    def __init__(self, weld_joint, gripper_bodies, gravity, config):
+        self.joint_index = int(weld_joint.index())
         self._sensor_body_index = int(weld_joint.child_body().index())
         # X_BS: sensor frame S in the child body frame B.
         self._X_BS = _fixed_pose_or_none(weld_joint.frame_on_child().GetFixedPoseInBodyFrame())
@@ -65,24 +58,16 @@ class WrenchSensor(LeafSystem):
         # (Massless or no gripper bodies: nothing to subtract.)
         self._compensate = bool(config.compensate_gripper_weight) and self._mass > 0
         self._bias = np.concatenate([config.force_bias, config.torque_bias]).astype(float)
-        self._std = np.array([config.force_noise_std] * 3 + [config.torque_noise_std] * 3)
-        self.reaction_forces_input = self.DeclareAbstractInputPort(
-            "reaction_forces", plant.get_reaction_forces_output_port().Allocate())
-        self.body_poses_input = self.DeclareAbstractInputPort(
-            "body_poses", plant.get_body_poses_output_port().Allocate())
-        self.noise_input = None
-        if np.any(self._std > 0):
-            self.noise_input = self.DeclareVectorInputPort("noise", 6)
-        # The reading depends on its inputs only (not on time): cached until the plant steps
-        # (its sampled reaction forces and poses change once per plant step), instead of
-        # recomputed at every 1 kHz controller and safety-layer evaluation (issue 13).
-        inputs = [self.reaction_forces_input, self.body_poses_input, self.noise_input]
-        self.wrench_output = self.DeclareVectorOutputPort(
-            "wrench", 6, self.CalcWrench,
-            prerequisites_of_calc={p.ticket() for p in inputs if p is not None})
+        self.std = np.array([config.force_noise_std] * 3 + [config.torque_noise_std] * 3)
 
-    def CalcWrench(self, context, output: BasicVector):
-        F_CJc_Jc: SpatialForce = self.reaction_forces_input.Eval(context)[self._joint_index]
+    @property
+    def noisy(self) -> bool:
+        return bool(np.any(self.std > 0))
+
+    def read(self, forces, poses, noise=None) -> np.ndarray:
+        """[fx fy fz tx ty tz] from the plant's reaction forces and body poses (the lists its
+        output ports give) and unit noise (6) or None."""
+        F_CJc_Jc: SpatialForce = forces[self.joint_index]
         # Force on the child (gripper) by the parent (flange), expressed in Jc = S (the weld's
         # frame on the child) about S's origin; the sensor feels the opposite.
         wrench = -F_CJc_Jc.get_coeffs()[_FORCE_FIRST]
@@ -91,7 +76,6 @@ class WrenchSensor(LeafSystem):
             # combined centre of mass c (sum of m_i (p_i - p_S) x g = M (c - p_S) x g),
             # expressed in S. (One cross product instead of one per body: np.cross on 3-vectors
             # was most of this sensor's cost at 1 kHz. The pose is read as one 3x4 matrix.)
-            poses = self.body_poses_input.Eval(context)
             X_WS = poses[self._sensor_body_index]
             if self._X_BS is not None:
                 X_WS = X_WS @ self._X_BS
@@ -106,36 +90,94 @@ class WrenchSensor(LeafSystem):
             wrench[:3] -= R_SW @ g
             wrench[3:] -= R_SW @ np.asarray(t_W)
         wrench += self._bias
-        if self.noise_input is not None:
-            wrench += self._std * self.noise_input.Eval(context)
-        output.SetFromVector(wrench)
+        if noise is not None:
+            wrench += self.std * noise
+        return wrench
 
 
-class FramePoseSensor(LeafSystem):
-    """Pose of a fixed frame on a body, as the 9-D vector [p_WF (3), R_WF 6-D (6)].
+class FramePoseReading:
+    """The pose of a fixed frame on a body as the 9-D vector [p_WF (3), R_WF 6-D (6)] (one
+    arm's ``<arm>.pose`` in ArmSensors: its tcp frame)."""
 
-    ```
-               ┌─────────────────┐
-    body_poses ┤ FramePoseSensor ├─► pose  (9)
-               └─────────────────┘
-    ```
-    """
-
-    def __init__(self, plant, frame):
-        super().__init__()
+    def __init__(self, frame):
         self._body_index = int(frame.body().index())
         self._X_BF = _fixed_pose_or_none(frame.GetFixedPoseInBodyFrame())
-        self.body_poses_input = self.DeclareAbstractInputPort(
-            "body_poses", plant.get_body_poses_output_port().Allocate())
-        self.pose_output = self.DeclareVectorOutputPort(
-            "pose", 9, self.CalcPose, prerequisites_of_calc={self.body_poses_input.ticket()})
 
-    def CalcPose(self, context, output: BasicVector):
-        X_WF = self.body_poses_input.Eval(context)[self._body_index]
+    def read(self, poses) -> np.ndarray:
+        X_WF = poses[self._body_index]
         if self._X_BF is not None:
             X_WF = X_WF @ self._X_BF
         # (pose_to_vector9 from the 3x4 matrix [R | p] in one call: the same numbers.)
-        output.SetFromVector(X_WF.GetAsMatrix34().T[_POSE9_ROWS].ravel())
+        return X_WF.GetAsMatrix34().T[_POSE9_ROWS].ravel()
+
+
+class ArmSensors(LeafSystem):
+    """What each arm reports: its tcp pose and its wrist F/T reading (as a UR5e reports its
+    tool pose and its built-in wrist force/torque sensor).
+
+    ```
+                          ┌────────────┐
+        reaction_forces ─►│            ├─► <arm>.pose    (9: p_WT, R_WT 6-D), per arm
+             body_poses ─►│ ArmSensors ├─► <arm>.wrench  (6: f, tau in the sensor frame)
+    <arm>.noise (opt., 6) ─►│            │
+                          └────────────┘
+    ```
+
+    The pose is that of ``tcp_frame`` in the world (FramePoseReading), the wrench the reaction
+    wrench of the arm's flange weld (WristFtReading). One system for all arms, and every reading
+    is computed in one cache entry that depends on the inputs only (not on time), so it is
+    recomputed once per plant step (its sampled reaction forces and poses change only there),
+    whoever reads it how often; and the plant's pose and reaction-force vectors are turned into
+    Python lists once per step for all arms. (Four separate sensors did that six times per step,
+    and it was most of their cost in the 500 Hz loop; issue 13.)
+
+    ``arms``: (name, tcp frame, flange weld joint, gripper bodies) per arm. The ``<arm>.noise``
+    inputs exist when the config's noise std is not zero (unit white noise).
+    """
+
+    def __init__(self, plant, arms, gravity, config):
+        super().__init__()
+        self._names = [name for name, *_ in arms]
+        self._poses = [FramePoseReading(frame) for _, frame, _, _ in arms]
+        self._wrenches = [WristFtReading(joint, bodies, gravity, config)
+                          for _, _, joint, bodies in arms]
+        self.reaction_forces_input = self.DeclareAbstractInputPort(
+            "reaction_forces", plant.get_reaction_forces_output_port().Allocate())
+        self.body_poses_input = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate())
+        self.noise_inputs = {}
+        if self._wrenches and self._wrenches[0].noisy:
+            self.noise_inputs = {n: self.DeclareVectorInputPort(f"{n}.noise", 6)
+                                 for n in self._names}
+        inputs = [self.reaction_forces_input, self.body_poses_input, *self.noise_inputs.values()]
+        n = len(self._names)
+        self._readings = self.DeclareCacheEntry(
+            "readings", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(15 * n)),
+                                      calc=self.CalcReadings),
+            prerequisites_of_calc={p.ticket() for p in inputs})
+        self.pose_outputs, self.wrench_outputs = {}, {}
+        for i, name in enumerate(self._names):
+            self.pose_outputs[name] = self.DeclareVectorOutputPort(
+                f"{name}.pose", 9, self._slice_calc(15 * i, 9),
+                prerequisites_of_calc={self._readings.ticket()})
+            self.wrench_outputs[name] = self.DeclareVectorOutputPort(
+                f"{name}.wrench", 6, self._slice_calc(15 * i + 9, 6),
+                prerequisites_of_calc={self._readings.ticket()})
+
+    def CalcReadings(self, context, value):
+        forces = self.reaction_forces_input.Eval(context)
+        poses = self.body_poses_input.Eval(context)
+        out = np.empty(15 * len(self._names))
+        for i, name in enumerate(self._names):
+            noise = self.noise_inputs[name].Eval(context) if self.noise_inputs else None
+            out[15 * i:15 * i + 9] = self._poses[i].read(poses)
+            out[15 * i + 9:15 * i + 15] = self._wrenches[i].read(forces, poses, noise)
+        value.set_value(out)
+
+    def _slice_calc(self, offset: int, size: int):
+        def calc(context, output: BasicVector):
+            output.SetFromVector(self._readings.Eval(context)[offset:offset + size])
+        return calc
 
 
 class GripperWidthSensor(LeafSystem):
