@@ -442,7 +442,11 @@ def _trees(baseline: str | None) -> list[tuple[str, Path]]:
 _SIM_PROBE = """
 import json, sys, time
 from dipcom_drake.benchmark import _timed_rollout
-from dipcom_drake.cell import build_cell, expert_action_source
+from dipcom_drake.cell import build_cell
+try:
+    from dipcom_drake.cell import expert_action_source
+except ImportError:  # (older checkouts kept it in rollout)
+    from dipcom_drake.rollout import expert_action_source
 from dipcom_drake.scenario import load_scenario
 tasks, duration, seed, out = sys.argv[1].split(","), float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 rows = []
