@@ -116,8 +116,8 @@ def test_closed_loop_profile_of_the_shipped_dipcom_names_the_loop_systems():
         assert rows[name]["ms_per_sim_s"] > 0 and rows[name]["calls_per_sim_s"] > 0, name
     assert sum(r["fraction"] for r in prof["rows"]) == pytest.approx(1.0, abs=1e-6)
     assert prof["real_time_factor"] == pytest.approx(0.2 / prof["wall_s"])
-    # The arms' readings are cached until the plant steps (2 ms): 500 computations per
-    # simulated second, plus one copy per output read (2 arms x pose and wrench), not one
-    # computation per 1 kHz reader.
-    assert rows["arm_sensors"]["calls_per_sim_s"] <= 1.05 * 500 * (1 + 4)
+    # The arms' readings are cached until the plant steps (2 ms): per simulated second 500
+    # reads of the plant's outputs, 500 readings per arm and one copy per output read (2 arms
+    # x pose and wrench), not one computation per 1 kHz reader.
+    assert rows["arm_sensors"]["calls_per_sim_s"] <= 1.05 * 500 * (1 + 2 + 4)
     assert benchmark.profile_shipped("no_such_task", 0.1) is None

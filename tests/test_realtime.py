@@ -200,11 +200,11 @@ def test_safety_layer_runs_once_per_plant_step_in_the_cell(monkeypatch):
 
 
 def test_arm_sensors_read_the_plant_once_per_plant_step(monkeypatch):
-    """Both arms' tcp poses and F/T readings come from one computation per plant step (the
-    plant's sampled outputs change only there), however many systems read them how often."""
+    """Both arms' tcp poses and F/T readings come from one read of the plant's outputs per
+    plant step (they change only there), however many systems read them how often."""
     from dipcom_drake.systems.sensors import ArmSensors
 
-    calls = _record_call_times(monkeypatch, ArmSensors, "CalcReadings")
+    calls = _record_call_times(monkeypatch, ArmSensors, "CalcPlantOutputs")
     scenario = load_scenario("peg")
     scenario.driver.kind = "scripted"
     scenario.safety.enabled = True

@@ -116,20 +116,21 @@ class ArmSensors(LeafSystem):
     tool pose and its built-in wrist force/torque sensor).
 
     ```
-                          ┌────────────┐
-        reaction_forces ─►│            ├─► <arm>.pose    (9: p_WT, R_WT 6-D), per arm
-             body_poses ─►│ ArmSensors ├─► <arm>.wrench  (6: f, tau in the sensor frame)
+                            ┌────────────┐
+          reaction_forces ─►│            ├─► <arm>.pose    (9: p_WT, R_WT 6-D), per arm
+               body_poses ─►│ ArmSensors ├─► <arm>.wrench  (6: f, tau in the sensor frame)
     <arm>.noise (opt., 6) ─►│            │
-                          └────────────┘
+                            └────────────┘
     ```
 
     The pose is that of ``tcp_frame`` in the world (FramePoseReading), the wrench the reaction
-    wrench of the arm's flange weld (WristFtReading). One system for all arms, and every reading
-    is computed in one cache entry that depends on the inputs only (not on time), so it is
-    recomputed once per plant step (its sampled reaction forces and poses change only there),
-    whoever reads it how often; and the plant's pose and reaction-force vectors are turned into
-    Python lists once per step for all arms. (Four separate sensors did that six times per step,
-    and it was most of their cost in the 500 Hz loop; issue 13.)
+    wrench of the arm's flange weld (WristFtReading). The readings depend on the inputs only
+    (not on time), so they are cached until the plant steps (its sampled reaction forces and
+    poses change only there), whoever reads them how often. One system for all arms: the
+    plant's pose and reaction-force vectors are turned into Python lists once per step, in a
+    cache entry every arm's readings share (four separate sensors did it six times per step,
+    most of their cost in the 500 Hz loop; issue 13), and an arm's readings are computed only
+    when read (a holding arm's, for the log only).
 
     ``arms``: (name, tcp frame, flange weld joint, gripper bodies) per arm. The ``<arm>.noise``
     inputs exist when the config's noise std is not zero (unit white noise).
@@ -149,34 +150,48 @@ class ArmSensors(LeafSystem):
         if self._wrenches and self._wrenches[0].noisy:
             self.noise_inputs = {n: self.DeclareVectorInputPort(f"{n}.noise", 6)
                                  for n in self._names}
-        inputs = [self.reaction_forces_input, self.body_poses_input, *self.noise_inputs.values()]
-        n = len(self._names)
-        self._readings = self.DeclareCacheEntry(
-            "readings", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(15 * n)),
-                                      calc=self.CalcReadings),
-            prerequisites_of_calc={p.ticket() for p in inputs})
+        self._plant_outputs = self.DeclareCacheEntry(
+            "plant_outputs", ValueProducer(allocate=lambda: AbstractValue.Make(()),
+                                           calc=self.CalcPlantOutputs),
+            prerequisites_of_calc={self.reaction_forces_input.ticket(),
+                                   self.body_poses_input.ticket()})
         self.pose_outputs, self.wrench_outputs = {}, {}
         for i, name in enumerate(self._names):
+            prerequisites = {self._plant_outputs.ticket()}
+            if self.noise_inputs:
+                prerequisites.add(self.noise_inputs[name].ticket())
+            readings = self.DeclareCacheEntry(
+                f"{name}.readings", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(15)),
+                                                  calc=self._readings_calc(i)),
+                prerequisites_of_calc=prerequisites)
             self.pose_outputs[name] = self.DeclareVectorOutputPort(
-                f"{name}.pose", 9, self._slice_calc(15 * i, 9),
-                prerequisites_of_calc={self._readings.ticket()})
+                f"{name}.pose", 9, self._slice_calc(readings, 0, 9),
+                prerequisites_of_calc={readings.ticket()})
             self.wrench_outputs[name] = self.DeclareVectorOutputPort(
-                f"{name}.wrench", 6, self._slice_calc(15 * i + 9, 6),
-                prerequisites_of_calc={self._readings.ticket()})
+                f"{name}.wrench", 6, self._slice_calc(readings, 9, 6),
+                prerequisites_of_calc={readings.ticket()})
 
-    def CalcReadings(self, context, value):
-        forces = self.reaction_forces_input.Eval(context)
-        poses = self.body_poses_input.Eval(context)
-        out = np.empty(15 * len(self._names))
-        for i, name in enumerate(self._names):
+    def CalcPlantOutputs(self, context, value):
+        """The plant's reaction forces and body poses as Python lists (one conversion each)."""
+        value.set_value((self.reaction_forces_input.Eval(context),
+                         self.body_poses_input.Eval(context)))
+
+    def _readings_calc(self, i: int):
+        name = self._names[i]
+
+        def calc(context, value):
+            forces, poses = self._plant_outputs.Eval(context)
             noise = self.noise_inputs[name].Eval(context) if self.noise_inputs else None
-            out[15 * i:15 * i + 9] = self._poses[i].read(poses)
-            out[15 * i + 9:15 * i + 15] = self._wrenches[i].read(forces, poses, noise)
-        value.set_value(out)
+            out = np.empty(15)
+            out[:9] = self._poses[i].read(poses)
+            out[9:] = self._wrenches[i].read(forces, poses, noise)
+            value.set_value(out)
+        return calc
 
-    def _slice_calc(self, offset: int, size: int):
+    @staticmethod
+    def _slice_calc(readings, offset: int, size: int):
         def calc(context, output: BasicVector):
-            output.SetFromVector(self._readings.Eval(context)[offset:offset + size])
+            output.SetFromVector(readings.Eval(context)[offset:offset + size])
         return calc
 
 
