@@ -139,6 +139,35 @@ def test_interpolator_outputs_depend_on_time_and_state_only():
     assert interp.action_output.Eval(ctx)[0] == pytest.approx(a0[0] + 0.015, abs=1e-9)
 
 
+def test_interpolator_gripper_widths_are_the_interpolated_entries():
+    """The gripper-width ports (read by the fingers at the plant step) come from a cache of the
+    widths alone: bit-equal to the gripper entries of the full interpolation, at every time of
+    a segment and after it."""
+    from dipcom_drake.layout import GRIPPER, arm_slice
+    from dipcom_drake.systems.action_interpolator import ActionInterpolator
+
+    scenario = load_scenario("peg")
+    a0 = initial_action(scenario)
+    interp = ActionInterpolator(scenario.active_arms, 1.0 / 30.0, a0)
+    simulator = Simulator(interp)
+    ctx = simulator.get_mutable_context()
+    interp.action_input.FixValue(ctx, a0)
+    simulator.Initialize()
+    target = a0.copy()
+    for i in range(len(scenario.active_arms)):
+        target[arm_slice(i).start + GRIPPER] -= 0.01 * (i + 1)
+    interp.action_input.FixValue(ctx, target)
+    widths = []
+    for t in np.arange(1, 80) * 1e-3:
+        simulator.AdvanceTo(t)
+        full = interp.action_output.Eval(ctx)
+        for i, arm in enumerate(scenario.active_arms):
+            width = interp.ports[f"{arm}.gripper_width"].Eval(ctx)[0]
+            assert width == full[arm_slice(i).start + GRIPPER], (t, arm)
+            widths.append(width)
+    assert len(set(widths)) > 20  # it did move
+
+
 def test_progress_bars_redraw_rarely_into_log_files():
     """In a terminal a bar redraws in place; into a file or pipe every redraw is a line, so
     there it redraws at most every LOG_REDRAW_S."""

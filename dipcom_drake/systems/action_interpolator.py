@@ -8,7 +8,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dipcom_drake.kinematics import rotation_exp, rotation_log
 from dipcom_drake.layout import (
-    ACTION_DIM_PER_ARM, ACTION_TARGETS, ROT6D, arm_slice, matrix_to_r6, r6_to_matrix,
+    ACTION_DIM_PER_ARM, ACTION_TARGETS, GRIPPER, ROT6D, arm_slice, matrix_to_r6, r6_to_matrix,
 )
 
 
@@ -68,11 +68,25 @@ class ActionInterpolator(LeafSystem):
             ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(size)),
                           calc=self.CalcInterpolated),
             prerequisites_of_calc={self.time_ticket(), self.xd_ticket()})
+        # The gripper widths alone (linear, the same numbers as the full interpolation): the
+        # plant's finger controllers read them at the plant step, a time the controllers'
+        # update does not evaluate, where the full interpolation with its slerps is not needed.
+        self._gripper_index = np.array([arm_slice(i).start + GRIPPER for i in range(self._n)])
+        self._gripper_cache = self.DeclareCacheEntry(
+            "gripper_widths",
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(self._n)),
+                          calc=self.CalcGripperWidths),
+            prerequisites_of_calc={self.time_ticket(), self.xd_ticket()})
         self.ports = {}
         for i, arm in enumerate(self._arms):
             o = arm_slice(i).start
             for name, part in ACTION_TARGETS.items():
                 n = part.stop - part.start
+                if name == "gripper_width":
+                    self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
+                        f"{arm}.{name}", n, self._gripper_calc(i),
+                        prerequisites_of_calc={self._gripper_cache.ticket()})
+                    continue
                 self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
                     f"{arm}.{name}", n, self._slice_calc(o + part.start, n),
                     prerequisites_of_calc={self._interp_cache.ticket()})
@@ -131,6 +145,18 @@ class ActionInterpolator(LeafSystem):
 
     def CalcInterpolated(self, context, value):
         value.set_value(self._interpolate(context))
+
+    def CalcGripperWidths(self, context, value):
+        """Every arm's interpolated gripper width (the entries ``_interpolate`` gives them)."""
+        t0, a0, delta, a1, _ = self._segment_cache.Eval(context)
+        s = (context.get_time() - t0) / self._T
+        g = self._gripper_index
+        value.set_value(a1[g] if s >= 1.0 else a0[g] + max(s, 0.0) * delta[g])
+
+    def _gripper_calc(self, i: int):
+        def calc(context, output: BasicVector):
+            output.SetFromVector(self._gripper_cache.Eval(context)[i:i + 1])
+        return calc
 
     def _slice_calc(self, offset: int, size: int):
         def calc(context, output: BasicVector):
