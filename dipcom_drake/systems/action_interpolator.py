@@ -84,7 +84,7 @@ class ActionInterpolator(LeafSystem):
                 n = part.stop - part.start
                 if name == "gripper_width":
                     self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
-                        f"{arm}.{name}", n, self._gripper_calc(i),
+                        f"{arm}.{name}", n, self._slice_calc(i, 1, self._gripper_cache),
                         prerequisites_of_calc={self._gripper_cache.ticket()})
                     continue
                 self.ports[f"{arm}.{name}"] = self.DeclareVectorOutputPort(
@@ -153,13 +153,10 @@ class ActionInterpolator(LeafSystem):
         g = self._gripper_index
         value.set_value(a1[g] if s >= 1.0 else a0[g] + max(s, 0.0) * delta[g])
 
-    def _gripper_calc(self, i: int):
-        def calc(context, output: BasicVector):
-            output.SetFromVector(self._gripper_cache.Eval(context)[i:i + 1])
-        return calc
+    def _slice_calc(self, offset: int, size: int, cache=None):
+        """An output calc: `size` values from `offset` of `cache` (default: the interpolation)."""
+        cache = self._interp_cache if cache is None else cache
 
-    def _slice_calc(self, offset: int, size: int):
         def calc(context, output: BasicVector):
-            full = self._interp_cache.Eval(context)
-            output.SetFromVector(full[offset:offset + size])
+            output.SetFromVector(cache.Eval(context)[offset:offset + size])
         return calc

@@ -12,16 +12,14 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from dipcom_drake.layout import matrix_to_r6
+# Rows of the transposed 3x4 pose matrix [R | p] that make the 9-D pose: p, R[:, 0], R[:, 1].
+_POSE9_ROWS = np.array([3, 0, 1])
 
 
 def pose_to_vector9(X: RigidTransform) -> np.ndarray:
-    """[position 3, rotation 6-D 6]: the 6-D rotation is the first two columns of R."""
-    return np.concatenate([X.translation(), matrix_to_r6(X.rotation().matrix())])
-
-
-# Rows of the transposed 3x4 pose matrix [R | p] that make the 9-D pose: p, R[:, 0], R[:, 1].
-_POSE9_ROWS = np.array([3, 0, 1])
+    """[position 3, rotation 6-D 6]: the 6-D rotation is the first two columns of R (as
+    ``layout.matrix_to_r6``), read from the 3x4 matrix [R | p] in one call."""
+    return X.GetAsMatrix34().T[_POSE9_ROWS].ravel()
 # [force; torque] from a SpatialForce's coefficients [torque; force].
 _FORCE_FIRST = np.array([3, 4, 5, 0, 1, 2])
 
@@ -44,7 +42,7 @@ class WristFtReading:
     """
 
     def __init__(self, weld_joint, gripper_bodies, gravity, config):
-        self.joint_index = int(weld_joint.index())
+        self._joint_index = int(weld_joint.index())
         self._sensor_body_index = int(weld_joint.child_body().index())
         # X_BS: sensor frame S in the child body frame B.
         self._X_BS = _fixed_pose_or_none(weld_joint.frame_on_child().GetFixedPoseInBodyFrame())
@@ -67,7 +65,7 @@ class WristFtReading:
     def read(self, forces, poses, noise=None) -> np.ndarray:
         """[fx fy fz tx ty tz] from the plant's reaction forces and body poses (the lists its
         output ports give) and unit noise (6) or None."""
-        F_CJc_Jc: SpatialForce = forces[self.joint_index]
+        F_CJc_Jc: SpatialForce = forces[self._joint_index]
         # Force on the child (gripper) by the parent (flange), expressed in Jc = S (the weld's
         # frame on the child) about S's origin; the sensor feels the opposite.
         wrench = -F_CJc_Jc.get_coeffs()[_FORCE_FIRST]
@@ -107,8 +105,7 @@ class FramePoseReading:
         X_WF = poses[self._body_index]
         if self._X_BF is not None:
             X_WF = X_WF @ self._X_BF
-        # (pose_to_vector9 from the 3x4 matrix [R | p] in one call: the same numbers.)
-        return X_WF.GetAsMatrix34().T[_POSE9_ROWS].ravel()
+        return pose_to_vector9(X_WF)
 
 
 class ArmSensors(LeafSystem):

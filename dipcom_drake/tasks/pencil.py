@@ -532,9 +532,9 @@ class PencilMarks(ContactGridSystem):
                 f"cell holds visible graphite, so there is nothing to erase; check "
                 f"task_config.params")
         initial = initial_marks_state(self.layout)
-        self._RegisterVisuals(scene_graph,
-                              lambda graph, state: register_marks_visuals(graph, self.layout, state, params),
-                              initial)
+        self._RegisterVisuals(
+            scene_graph,
+            lambda graph, state: register_marks_visuals(graph, self.layout, state, params), initial)
         band = params.marks_zone_height
         self._DeclareContactGrid(plant, eraser_geometry_ids, notepad_geometry_ids,
                                  self.layout.grid, params.marks_supersample, (-band, band),

@@ -470,9 +470,10 @@ class PowderBed(ContactGridSystem):
         self.params = params
         self.layout = make_powder_layout(X_WM, floor_height, params)
         initial = initial_powder_state(self.layout, params)
-        self._RegisterVisuals(scene_graph,
-                              lambda graph, state: register_powder_visuals(graph, self.layout, state, params),
-                              initial)
+        self._RegisterVisuals(
+            scene_graph,
+            lambda graph, state: register_powder_visuals(graph, self.layout, state, params),
+            initial)
         self._DeclareContactGrid(
             plant, pestle_geometry_ids, mortar_geometry_ids, self.layout.grid,
             params.powder_supersample,
