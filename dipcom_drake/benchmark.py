@@ -189,11 +189,30 @@ def machine_info() -> dict:
 # Rollouts (sim and closed-loop).
 
 
-def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool, on_start=None):
+def _scripted_cell(scenario, cameras: bool, seed: int, render: str = "auto"):
+    """(cell, FrameRenderer or None) of the task's scripted demonstrator (style 0, `seed`) as
+    ``run_episode`` builds it for a recording: with cameras, their frames render where
+    ``rollout.frame_render_mode(render)`` says (a worker: the cell has no cameras)."""
+    from dipcom_drake.cell import build_cell, expert_action_source
+    from dipcom_drake.rollout import frame_render_mode
+
+    in_worker = cameras and frame_render_mode(scenario, render, False) == "worker"
+    cell = build_cell(scenario, cameras=cameras and not in_worker,
+                      action_source=expert_action_source(scenario, 0, seed))
+    if not in_worker:
+        return cell, None
+    from dipcom_drake.frame_renderer import FrameRenderer
+
+    return cell, FrameRenderer(cell)
+
+
+def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool, on_start=None,
+                   renderer=None):
     """(wall-clock seconds, EpisodeLog) of `duration` simulated seconds of `cell`, stepped at the
     action rate as rollout.run_episode does (observations read, task visuals updated, images
     read when `cameras_read`), timed after Initialize and one read of every camera (the first
-    render sets up the renderer, about 1 s)."""
+    render sets up the renderer, about 1 s). With a `renderer` (a FrameRenderer) the images
+    come from it: timed after its worker is ready, until it has sent the last frame."""
     from pydrake.common import RandomGenerator
     from pydrake.systems.analysis import Simulator
 
@@ -207,7 +226,9 @@ def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool, on_star
     station_context = cell.station.GetMyContextFromRoot(context)
     for name in cell.info.camera_names:
         cell.station.GetOutputPort(f"{name}.rgb_image").Eval(station_context)
-    recorder = StepRecorder(cell, record_images=cameras_read)
+    if renderer is not None:
+        renderer.wait_ready()
+    recorder = StepRecorder(cell, record_images=cameras_read, renderer=renderer)
     period = 1.0 / scenario.controller.action_rate
     steps = max(1, int(round(duration / period)))
     if on_start is not None:
@@ -215,6 +236,8 @@ def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool, on_star
     start = time.perf_counter()
     record_steps(simulator, cell, recorder, steps)
     simulator.AdvanceTo(steps * period)
+    if renderer is not None and cameras_read:
+        renderer.frames()
     wall = time.perf_counter() - start
     return wall, recorder.log(simulator.get_context(), style=0, seed=seed, wall_time=wall)
 
@@ -319,13 +342,13 @@ def _system_rows(seconds: dict, calls: dict, duration: float, wall: float) -> li
             for name, t in sorted(seconds.items(), key=lambda kv: -kv[1])]
 
 
-def profile_sim(task: str, duration: float, seed: int = 0) -> dict:
+def profile_sim(task: str, duration: float, seed: int = 0, render: str = "auto") -> dict:
     """Per-system cost of `duration` s of the task's scripted demonstrator with its cameras at
     their frame rate: {"rows": [{system, ms_per_sim_s, calls_per_sim_s, fraction}], ...}, the
     rest ("Drake C++: plant step, rendering, dispatch") being the loop's wall time minus the
     Python systems' (and the recorder's) time. A second run without cameras splits rendering
-    off the rest."""
-    from dipcom_drake.cell import build_cell, expert_action_source
+    off the rest (with the frames in a worker, `render`, that row is what the worker costs the
+    loop: the transfers and the wait for the last frames)."""
     from dipcom_drake.scenario import load_scenario
 
     out = {}
@@ -333,11 +356,14 @@ def profile_sim(task: str, duration: float, seed: int = 0) -> dict:
         scenario = load_scenario(task)
         timers = SystemTimers()
         with timers:
-            cell = build_cell(scenario, cameras=cameras,
-                              action_source=expert_action_source(scenario, 0, seed))
+            cell, renderer = _scripted_cell(scenario, cameras, seed, render)
         timers.reset()
-        wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras,
-                                 on_start=timers.reset)
+        try:
+            wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras,
+                                     on_start=timers.reset, renderer=renderer)
+        finally:
+            if renderer is not None:
+                renderer.close()
         out[cameras] = (wall, dict(timers.seconds), dict(timers.calls))
     wall, seconds, calls = out[True]
     wall_nc, seconds_nc, _ = out[False]
@@ -352,7 +378,7 @@ def profile_sim(task: str, duration: float, seed: int = 0) -> dict:
                  "ms_per_sim_s": 1e3 * max(0.0, rest - rest_nc) / duration,
                  "calls_per_sim_s": None, "fraction": max(0.0, rest - rest_nc) / wall})
     return {"task": task, "sim_s": duration, "wall_s": wall, "real_time_factor": duration / wall,
-            "rows": rows}
+            "render": render, "rows": rows}
 
 
 def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None:
@@ -388,8 +414,8 @@ def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None
             "rows": rows}
 
 
-def bench_sim(sizes: Sizes, reps: int, tasks=None) -> dict:
-    from dipcom_drake.cell import build_cell, expert_action_source
+def bench_sim(sizes: Sizes, reps: int, tasks=None, render: str = "auto") -> dict:
+    from dipcom_drake.rollout import frame_render_mode
     from dipcom_drake.scenario import load_scenario
 
     tasks = tuple(tasks or sizes.sim_tasks)
@@ -398,17 +424,23 @@ def bench_sim(sizes: Sizes, reps: int, tasks=None) -> dict:
     for task, cameras in _progress(jobs, "sim"):
         scenario = load_scenario(task)
         start = time.perf_counter()
-        cell = build_cell(scenario, cameras=cameras,
-                          action_source=expert_action_source(scenario, 0, 0))
+        cell, renderer = _scripted_cell(scenario, cameras, 0, render)
         build_s = time.perf_counter() - start
         rtf = []
-        for rep in range(reps):
-            wall, _ = _timed_rollout(cell, sizes.sim_duration, seed=rep, cameras_read=cameras)
-            rtf.append(sizes.sim_duration / wall)
+        try:
+            for rep in range(reps):
+                wall, _ = _timed_rollout(cell, sizes.sim_duration, seed=rep,
+                                         cameras_read=cameras, renderer=renderer)
+                rtf.append(sizes.sim_duration / wall)
+        finally:
+            if renderer is not None:
+                renderer.close()
         rows.append({"task": task, "cameras": len(scenario.cameras) if cameras else 0,
+                     "frames": (frame_render_mode(scenario, render, False) if cameras
+                                else None),
                      "arms": len(scenario.active_arms), "sim_s": sizes.sim_duration,
                      "build_s": build_s, "real_time_factor": _stats(rtf)})
-    return {"rows": rows}
+    return {"render": render, "rows": rows}
 
 
 # LP_NUM_THREADS as the user set it (None: unset) when this module was imported.
@@ -448,23 +480,46 @@ try:
 except ImportError:  # (older checkouts kept it in rollout)
     from dipcom_drake.rollout import expert_action_source
 from dipcom_drake.scenario import load_scenario
+try:  # (checkouts that can render a recording's frames in a worker)
+    from dipcom_drake.benchmark import _scripted_cell
+except ImportError:
+    _scripted_cell = None
 tasks, duration, seed, out = sys.argv[1].split(","), float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+render = sys.argv[5]
 rows = []
 for task in tasks:
     for cameras in (False, True):
         scenario = load_scenario(task)
-        cell = build_cell(scenario, cameras=cameras,
-                          action_source=expert_action_source(scenario, 0, seed))
-        cpu = time.process_time()
-        wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras)
-        cpu = time.process_time() - cpu
+        renderer = None
+        if _scripted_cell is not None:
+            cell, renderer = _scripted_cell(scenario, cameras, seed, render)
+        else:
+            cell = build_cell(scenario, cameras=cameras,
+                              action_source=expert_action_source(scenario, 0, seed))
+        state = {}
+        def on_start():
+            state["cpu"] = time.process_time()
+            state["worker"] = (renderer.cpu_seconds() or 0.0) if renderer is not None else 0.0
+        if renderer is None:
+            wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras,
+                                     on_start=on_start)
+        else:
+            wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras,
+                                     on_start=on_start, renderer=renderer)
+        cpu = time.process_time() - state["cpu"]
+        if renderer is not None:
+            cpu += (renderer.cpu_seconds() or 0.0) - state["worker"]
+            renderer.close()
         rows.append({"task": task, "cameras": len(scenario.cameras) if cameras else 0,
+                     "frames": (None if not cameras else "worker" if renderer is not None
+                                else "inline"),
                      "rtf": duration / wall, "cpu_rtf": duration / cpu})
 open(out, "w").write(json.dumps(rows))
 """
 
 
-def bench_sim_side_by_side(sizes: Sizes, reps: int, tasks, baseline: str) -> dict:
+def bench_sim_side_by_side(sizes: Sizes, reps: int, tasks, baseline: str,
+                           render: str = "auto") -> dict:
     """The sim section's measurement with the baseline checkout's code and with this one's,
     each repetition one subprocess per checkout, alternating (baseline, current, baseline,
     ...), so that both see the same machine load; rows carry both real-time factors (wall
@@ -472,15 +527,18 @@ def bench_sim_side_by_side(sizes: Sizes, reps: int, tasks, baseline: str) -> dic
     The CPU-time factor is timed from the rollout's start, like the wall-clock one; it
     includes the renderer's threads."""
     tasks = tuple(tasks or sizes.sim_tasks)
-    values, cpu_values = {}, {}
+    values, cpu_values, frames = {}, {}, {}
     with tempfile.TemporaryDirectory() as folder:
         for rep in _progress(range(reps), "sim side by side"):
             for label, tree in _trees(baseline):
                 out = Path(folder) / f"{label}_{rep}.json"
                 rows = _subprocess_json(["-c", _SIM_PROBE, ",".join(tasks),
-                                         str(sizes.sim_duration), str(rep), str(out)], tree, out)
+                                         str(sizes.sim_duration), str(rep), str(out), render],
+                                        tree, out)
                 for row in rows:
                     key = (row["task"], row["cameras"])
+                    if row.get("frames"):
+                        frames.setdefault(key, {})[label] = row["frames"]
                     values.setdefault(key, {}).setdefault(label, []).append(row["rtf"])
                     cpu_values.setdefault(key, {}).setdefault(label, []).append(row["cpu_rtf"])
     rows = _side_by_side_rows(values, sizes.sim_duration, "scripted")
@@ -489,7 +547,10 @@ def bench_sim_side_by_side(sizes: Sizes, reps: int, tasks, baseline: str) -> dic
         row["cpu_baseline_real_time_factor"] = cpu_row["baseline_real_time_factor"]
         row["cpu_real_time_factor"] = cpu_row["real_time_factor"]
         row["cpu_ratio"] = cpu_row["ratio"]
-    return {"baseline": str(Path(baseline).resolve()), "rows": rows}
+        by_tree = frames.get((row["task"], row["cameras"]), {})
+        row["frames"] = by_tree.get("current")
+        row["baseline_frames"] = by_tree.get("baseline")
+    return {"baseline": str(Path(baseline).resolve()), "render": render, "rows": rows}
 
 
 def _side_by_side_rows(values: dict, sim_s: float, policy: str) -> list[dict]:
@@ -883,6 +944,16 @@ def _range(s: dict, digits=3) -> str:
     return f"{_fmt(s['median'], digits)} ({_fmt(s['min'], digits)}-{_fmt(s['max'], digits)})"
 
 
+def _cameras_cell(r: dict) -> str:
+    """A sim row's cameras, with where their frames rendered when a row says it."""
+    frames, base = r.get("frames"), r.get("baseline_frames")
+    if not frames:
+        return str(r["cameras"])
+    if base and base != frames:
+        return f"{r['cameras']} (baseline {base}, this checkout {frames})"
+    return f"{r['cameras']} ({frames})"
+
+
 def markdown(report: dict) -> str:
     m = report["machine"]
     lines = ["# dipcom_drake benchmark", "",
@@ -917,7 +988,7 @@ def markdown(report: dict) -> str:
                           "this checkout", "ratio"]
                   + (["baseline (CPU time)", "this checkout (CPU time)", "ratio (CPU time)"]
                      if cpu else []),
-                  [[r["task"], r["policy"], str(r["cameras"]), _fmt(r["sim_s"]),
+                  [[r["task"], r["policy"], _cameras_cell(r), _fmt(r["sim_s"]),
                     _range(r["baseline_real_time_factor"]) if r["baseline_real_time_factor"]
                     else "-", _range(r["real_time_factor"]), _fmt(r["ratio"], 3)]
                    + ([_range(r["cpu_baseline_real_time_factor"]),
@@ -935,7 +1006,7 @@ def markdown(report: dict) -> str:
         table("Simulation, scripted demonstrator: real-time factor",
               ["task", "arms", "cameras rendered", "episode [s]", "real-time factor",
                "build [s]"],
-              [[r["task"], str(r["arms"]), str(r["cameras"]), _fmt(r["sim_s"]),
+              [[r["task"], str(r["arms"]), _cameras_cell(r), _fmt(r["sim_s"]),
                 _range(r["real_time_factor"]), _fmt(r["build_s"], 2)] for r in s["sim"]["rows"]])
     if "rows" in s.get("controller", {}):
         table("Controller cost per 1 kHz period (peg task, both arms)",
@@ -1049,6 +1120,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--baseline", default=None, metavar="DIR",
                         help="sim and shipped sections: run them side by side with the checkout "
                              "in DIR (alternating subprocesses) and report the ratio")
+    parser.add_argument("--render", choices=("auto", "inline", "worker"), default="auto",
+                        help="sim section: where the scripted runs' camera frames render: in "
+                             "a second process (worker; auto where the machine has 2 cores "
+                             "or more, as run_episode does) or in the simulation's thread "
+                             "(inline)")
     parser.add_argument("--profile", action="store_true",
                         help="sim section: add a per-system cost table of every task")
     parser.add_argument("--device", default="cpu",
@@ -1093,13 +1169,14 @@ def _check_args(parser, args) -> list[str]:
     return sections
 
 
-def _sim_section(sizes: Sizes, reps: int, tasks, baseline, profile: bool) -> dict:
+def _sim_section(sizes: Sizes, reps: int, tasks, baseline, profile: bool,
+                 render: str = "auto") -> dict:
     if baseline is not None:
-        result = bench_sim_side_by_side(sizes, reps, tasks, baseline)
+        result = bench_sim_side_by_side(sizes, reps, tasks, baseline, render)
     else:
-        result = bench_sim(sizes, reps, tasks)
+        result = bench_sim(sizes, reps, tasks, render)
     if profile:
-        result["profile"] = [profile_sim(task, sizes.sim_duration)
+        result["profile"] = [profile_sim(task, sizes.sim_duration, render=render)
                              for task in _progress(tuple(tasks or sizes.sim_tasks), "profile")]
     return result
 
@@ -1128,10 +1205,10 @@ def _shipped_section(sizes: Sizes, reps: int, tasks, baseline, profile: bool) ->
 
 
 def run(sections, sizes: Sizes, reps: int, tasks=None, device: str = "cpu",
-        baseline: str | None = None, profile: bool = False) -> dict:
+        baseline: str | None = None, profile: bool = False, render: str = "auto") -> dict:
     """Runs the sections; a section that fails records its error (the others still run)."""
     functions = {
-        "sim": lambda: _sim_section(sizes, reps, tasks, baseline, profile),
+        "sim": lambda: _sim_section(sizes, reps, tasks, baseline, profile, render),
         "shipped": lambda: _shipped_section(sizes, reps, tasks, baseline, profile),
         "controller": lambda: bench_controller(sizes, reps),
         "policy": lambda: bench_policy(sizes, reps, device),
@@ -1172,7 +1249,7 @@ def main(argv=None) -> int:
         machine = machine_info()
         start = time.perf_counter()
         results = run(sections, sizes, reps, tasks=args.tasks, device=args.device,
-                      baseline=args.baseline, profile=args.profile)
+                      baseline=args.baseline, profile=args.profile, render=args.render)
     finally:
         torch.set_num_threads(threads_before)
     machine["load_average_end"] = [round(x, 2) for x in os.getloadavg()]

@@ -204,6 +204,35 @@ def load_driver_policy(scenario: Scenario):
     return policy
 
 
+def _add_station_and_task(builder, scenario: Scenario, meshcat, cameras: bool, frame_hold: bool,
+                          task_systems: bool) -> Cell:
+    """The station (with the scenario's sensor faults) and the task's systems in `builder`: the
+    part of a cell that the driver, interpolator and controllers are wired to."""
+    faults = scenario.faults
+    station_scenario = apply_sensor_faults(scenario, faults) if faults.active else scenario
+    station, info = make_station(station_scenario, meshcat=meshcat, cameras=cameras,
+                                 frame_hold=frame_hold)
+    builder.AddNamedSystem("station", station)
+    cell = Cell(diagram=None, station=station, info=info, scenario=scenario)
+    if task_systems:
+        from dipcom_drake.tasks import TASKS
+
+        cell.task_ports = TASKS[scenario.task].add_systems(builder, cell)
+    return cell
+
+
+def build_camera_rig(scenario: Scenario) -> Cell:
+    """The station with its cameras (rendering when read) and the task's systems, without a
+    driver or controllers: what :class:`dipcom_drake.frame_renderer.FrameRenderer` renders a
+    recording's frames from, in its own process. `scenario` is the recording cell's resolved
+    scenario; the rig's geometry is registered in the order ``build_cell`` registers it, so its
+    images are the cell's own."""
+    builder = DiagramBuilder()
+    cell = _add_station_and_task(builder, scenario, None, True, False, True)
+    cell.diagram = builder.Build()
+    return cell
+
+
 def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool = True,
                task_systems: bool = True, frame_hold: bool = True, policy=None,
                action_source=None) -> Cell:
@@ -216,19 +245,10 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
         policy = load_driver_policy(scenario)
     scenario = resolved_scenario(scenario, policy, custom=action_source is not None)
     builder = DiagramBuilder()
-    faults = scenario.faults
-    station_scenario = apply_sensor_faults(scenario, faults) if faults.active else scenario
-    station, info = make_station(station_scenario, meshcat=meshcat, cameras=cameras,
-                                 frame_hold=frame_hold)
-    builder.AddNamedSystem("station", station)
-    cell = Cell(diagram=None, station=station, info=info, scenario=scenario)
+    cell = _add_station_and_task(builder, scenario, meshcat, cameras, frame_hold, task_systems)
+    station, info = cell.station, cell.info
     active = scenario.active_arms
     a0 = initial_action(scenario)
-
-    if task_systems:
-        from dipcom_drake.tasks import TASKS
-
-        cell.task_ports = TASKS[scenario.task].add_systems(builder, cell)
 
     action_port = _add_driver(builder, cell, policy, action_source)
     interpolator = builder.AddNamedSystem(

@@ -9,6 +9,7 @@ evaluate all run episodes through here.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -81,7 +82,7 @@ class StepRecorder:
     the action decided from the observation, as the dataset schema says.
     """
 
-    def __init__(self, cell: Cell, record_images: bool):
+    def __init__(self, cell: Cell, record_images: bool, renderer=None):
         scenario = cell.scenario
         self._cell = cell
         self._station = cell.station
@@ -92,7 +93,9 @@ class StepRecorder:
                               ("gripper_width", "gripper_width_measured")):
                 self._obs_ports[f"{arm}.{key}"] = cell.station.GetOutputPort(f"{arm}.{port}")
         self._image_ports = {}
-        if record_images:
+        # With a FrameRenderer the frames are rendered in its worker (the cell has no cameras).
+        self._renderer = renderer if record_images else None
+        if record_images and renderer is None:
             for cam in scenario.camera_names:
                 self._image_ports[f"{cam}.rgb"] = cell.station.GetOutputPort(f"{cam}.rgb_image")
         # Per-step task signals (large per-cell vectors are read from the final state instead).
@@ -105,6 +108,14 @@ class StepRecorder:
         self.obs = {k: [] for k in list(self._obs_ports) + list(self._image_ports)}
         self.signals = {k: [] for k in self._signal_ports}
         self._events_at_start = None
+        self._started = False
+
+    def start(self, simulator: Simulator) -> None:
+        """Called at the episode's start, before the first ``AdvanceTo``: a FrameRenderer takes
+        the first row's frame here (inline, the frame holds sample at t = 0 in that step)."""
+        if self._renderer is not None:
+            self._renderer.begin(simulator.get_context())
+        self._started = True
 
     def __len__(self) -> int:
         return len(self.times)
@@ -135,6 +146,14 @@ class StepRecorder:
         if self._events_at_start is None:
             self._events_at_start = self.events(context)
         station_context = self._station.GetMyContextFromRoot(context)
+        if self._renderer is not None:
+            if not self._started:
+                raise RuntimeError("StepRecorder with a FrameRenderer: call start(simulator) "
+                                   "before the episode's first AdvanceTo")
+            if self.times:
+                # The frame of this time, from the state the frame holds would sample (before
+                # this time's events); the first row's is the episode start's.
+                self._renderer.frame(context)
         self.times.append(float(episode_time))
         for key, port in self._obs_ports.items():
             self.obs[key].append(np.array(port.Eval(station_context)))
@@ -159,6 +178,12 @@ class StepRecorder:
         end = self.events(context)
         start = self._events_at_start or {}
         n_act = ACTION_DIM_PER_ARM * len(scenario.active_arms)
+        if self._renderer is not None:
+            for name, frames in self._renderer.frames().items():
+                if len(frames) != len(self.times):
+                    raise RuntimeError(f"frame renderer: {len(frames)} frames of camera "
+                                       f"{name!r} for {len(self.times)} recorded steps")
+                self.obs[f"{name}.rgb"] = list(frames)
         log = EpisodeLog(
             scenario=scenario, times=np.asarray(self.times, dtype=float),
             obs={k: np.stack(v) if v else np.zeros((0,)) for k, v in self.obs.items()},
@@ -180,6 +205,8 @@ def record_steps(simulator: Simulator, cell: Cell, recorder: StepRecorder, steps
     task = TASKS[scenario.task]
     context = simulator.get_mutable_context()
     period = 1.0 / scenario.controller.action_rate
+    if not len(recorder):
+        recorder.start(simulator)
     for k in range(steps):
         # The first sample is taken one plant step in: at t = 0 the plant's sampled reaction
         # forces (hence the F/T reading) are not computed yet.
@@ -202,11 +229,38 @@ def needs_frame_hold(learned: bool, records_video: bool) -> bool:
     return not (learned and not records_video)
 
 
+def frame_render_mode(scenario: Scenario, render: str, images_read_by_driver: bool) -> str:
+    """Where a recorded episode's camera frames render: "inline" (the cell's cameras, in the
+    simulation's thread) or "worker" (a :class:`dipcom_drake.frame_renderer.FrameRenderer`
+    in a second process; same images). `render` is "inline", "worker" or "auto": the worker
+    when the driver reads no images, every camera runs at the action rate and this process
+    may use at least 2 cores."""
+    if render not in ("auto", "inline", "worker"):
+        raise ValueError(f"render must be 'auto', 'inline' or 'worker', not {render!r}")
+    rate = scenario.controller.action_rate
+    possible = (bool(scenario.cameras) and not images_read_by_driver
+                and all(cam.fps == rate for cam in scenario.cameras))
+    if render == "worker" and not possible:
+        raise ValueError(
+            "render='worker' needs cameras that no driver reads, each at the action rate "
+            f"({rate} Hz; fps: {[cam.fps for cam in scenario.cameras]})")
+    if render == "auto":
+        render = "worker" if possible and _usable_cores() >= 2 else "inline"
+    return render
+
+
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # (not Linux)
+        return os.cpu_count() or 1
+
+
 def run_episode(scenario: Scenario, action_source=None, duration: float | None = None,
                 cameras: bool = True, record_images: bool = True, meshcat=None,
                 progress=None, style: int | None = None, seed: int | None = None,
                 policy_name: str | None = None, frame_hold: bool = True,
-                policy=None) -> EpisodeLog:
+                policy=None, render: str = "auto") -> EpisodeLog:
     """Simulates the run `scenario` describes for `duration` s (None: its episode duration);
     returns its log with the task metrics filled in (``log.scenario``: the resolved scenario).
 
@@ -216,10 +270,15 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
     (None: scenario.random_seed); `policy_name` labels the log (None: the driver's kind, or its
     checkpoint). ``frame_hold=False`` renders camera images only when read (see
     ``make_station``): for a learned policy without recorded images, which reads only the frames
-    it queries on."""
+    it queries on. `render` says where recorded frames render (:func:`frame_render_mode`;
+    "auto": in a second process where the driver reads no images)."""
     seed = scenario.random_seed if seed is None else seed
-    cell = build_cell(scenario, meshcat=meshcat, cameras=cameras, action_source=action_source,
-                      frame_hold=frame_hold, policy=policy)
+    learned = action_source is None and scenario.driver.kind == "policy"
+    in_worker = (cameras and record_images
+                 and frame_render_mode(scenario, render, learned) == "worker")
+    # (A worker renders the frames: the cell itself needs no cameras.)
+    cell = build_cell(scenario, meshcat=meshcat, cameras=cameras and not in_worker,
+                      action_source=action_source, frame_hold=frame_hold, policy=policy)
     driver = cell.scenario.driver
     if policy_name is None:
         policy_name = driver.checkpoint if driver.kind == "policy" else driver.kind
@@ -228,15 +287,24 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
     context = simulator.get_mutable_context()
     cell.diagram.SetRandomContext(context, RandomGenerator(seed))
     simulator.Initialize()
-    recorder = StepRecorder(cell, record_images=cameras and record_images)
+    renderer = None
+    if in_worker:
+        from dipcom_drake.frame_renderer import FrameRenderer
+
+        renderer = FrameRenderer(cell)
+    recorder = StepRecorder(cell, record_images=cameras and record_images, renderer=renderer)
 
     period = 1.0 / scenario.controller.action_rate
     duration = scenario.task_config.episode_duration if duration is None else duration
     steps = int(round(duration / period))
     start = time.perf_counter()
-    record_steps(simulator, cell, recorder, steps, progress)
-    return recorder.log(simulator.get_context(), style=style, seed=seed,
-                        wall_time=time.perf_counter() - start, policy_name=policy_name)
+    try:
+        record_steps(simulator, cell, recorder, steps, progress)
+        return recorder.log(simulator.get_context(), style=style, seed=seed,
+                            wall_time=time.perf_counter() - start, policy_name=policy_name)
+    finally:
+        if renderer is not None:
+            renderer.close()
 
 
 def chunk_latencies(latency: np.ndarray) -> np.ndarray:
