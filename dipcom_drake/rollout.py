@@ -274,6 +274,8 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
     "auto": in a second process where the driver reads no images)."""
     seed = scenario.random_seed if seed is None else seed
     learned = action_source is None and scenario.driver.kind == "policy"
+    # Cameras nobody reads (a driver that reads no images, no images recorded) are left out.
+    cameras = cameras and (learned or record_images)
     in_worker = (cameras and record_images
                  and frame_render_mode(scenario, render, learned) == "worker")
     # (A worker renders the frames: the cell itself needs no cameras.)

@@ -154,7 +154,7 @@ def test_recorded_frames_are_the_frames_of_their_own_step():
 
     scenario = episode_scenario("peg", seed=3, image_size=(48, 64))
     scenario.objects["hole_block"].grasp = "friction"
-    log = run_episode(scenario, duration=0.5, seed=3)
+    log = run_episode(scenario, duration=0.5, seed=3, render="inline")
     cam = scenario.camera_names[0]
     frames = log.obs[f"{cam}.rgb"]
     sensor = log.cell.station.GetSubsystemByName(f"{cam}.camera")
@@ -162,3 +162,7 @@ def test_recorded_frames_are_the_frames_of_their_own_step():
     fresh = np.array(fresh.data[:, :, :3], dtype=np.uint8)
     assert np.array_equal(frames[-1], fresh)
     assert not np.array_equal(frames[-2], fresh)
+    # Frames rendered in a worker process (collect's default on 2 cores) are the same rows.
+    worker = run_episode(scenario, duration=0.5, seed=3, render="worker")
+    for name in scenario.camera_names:
+        assert np.array_equal(worker.obs[f"{name}.rgb"], log.obs[f"{name}.rgb"]), name
