@@ -163,10 +163,9 @@ def machine_info() -> dict:
     gpu = None
     if torch.cuda.is_available():
         gpu = ", ".join(torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count()))
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:
-        usable = os.cpu_count()
+    from dipcom_drake.engine import usable_cores
+
+    usable = usable_cores()
     return {
         "cpu_model": _cpu_model(),
         "cpu_cores_logical": os.cpu_count(),

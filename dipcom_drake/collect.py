@@ -35,7 +35,7 @@ import time
 from dipcom_drake.data import DatasetError, DatasetReader, DatasetWriter
 from dipcom_drake.engine import (
     EngineError, EngineOptions, add_engine_arguments, engine_options, engine_session,
-    in_job_order, run_jobs,
+    in_job_order, run_jobs, usable_cores,
 )
 from dipcom_drake.recording import (
     dataset_spec, episode_attrs, episode_from_log, episode_scenario, with_image_size,
@@ -53,6 +53,9 @@ class EpisodeJob:
     duration: float | None  # simulated seconds (None: the scenario's episode duration)
     image_size: tuple[int, int] | None  # (H, W) camera override, or None
     images: bool  # render and record the cameras
+    # Where the frames render (rollout.frame_render_mode): "auto" (a second process for each
+    # episode), or "inline" where every core already runs an episode.
+    render: str = "auto"
 
 
 def job_for(task: str, index: int, base_seed: int, duration, image_size, images) -> EpisodeJob:
@@ -62,6 +65,15 @@ def job_for(task: str, index: int, base_seed: int, duration, image_size, images)
                       seed=base_seed + index, duration=duration,
                       image_size=None if image_size is None else tuple(image_size),
                       images=images)
+
+
+def episode_render_mode(engine: EngineOptions) -> str:
+    """"auto" (each episode's frames in a second process, see dipcom_drake.frame_renderer)
+    where the local engine leaves a core for each episode's renderer; "inline" otherwise
+    (``--workers`` episodes already fill the cores; a Ray task reserves one CPU)."""
+    if engine.engine != "local":
+        return "inline"
+    return "auto" if 2 * engine.workers <= usable_cores() else "inline"
 
 
 def run_job(job: EpisodeJob) -> dict:
@@ -74,7 +86,7 @@ def run_job(job: EpisodeJob) -> dict:
     scenario.driver.kind, scenario.driver.style = "scripted", job.style
     spec = dataset_spec(scenario, job.images)
     log = run_episode(scenario, duration=job.duration, cameras=job.images,
-                      record_images=job.images)
+                      record_images=job.images, render=job.render)
     attrs = episode_attrs(log, job.style, job.seed)
     primary = TASKS[job.task].primary_metric
     summary = {"episode": job.index, "style": job.style, "seed": job.seed,
@@ -152,7 +164,9 @@ def _collect(task, episodes, out, seed, resume, duration, image_size, images, pr
     summaries = []
     try:
         _check_existing(writer, task, seed)
-        todo = [job_for(task, k, seed, duration, image_size, images)
+        render = episode_render_mode(engine)
+        todo = [dataclasses.replace(job_for(task, k, seed, duration, image_size, images),
+                                    render=render)
                 for k in range(writer.n_episodes, episodes)]
         bar = None
         if progress and tqdm is not None:

@@ -48,6 +48,14 @@ class EngineError(RuntimeError):
     """The engine cannot start, or a job failed on its retry too."""
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # (not Linux)
+        return os.cpu_count() or 1
+
+
 @dataclasses.dataclass(frozen=True)
 class EngineOptions:
     engine: str = "local"  # "local" or "ray"

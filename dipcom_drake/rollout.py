@@ -9,7 +9,6 @@ evaluate all run episodes through here.
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, field
 
@@ -18,6 +17,7 @@ from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import Simulator
 
 from dipcom_drake.cell import Cell, build_cell
+from dipcom_drake.engine import usable_cores
 from dipcom_drake.layout import ACTION_DIM_PER_ARM
 from dipcom_drake.scenario import Scenario
 from dipcom_drake.systems.impedance_controller import EVENT_NAMES
@@ -245,15 +245,8 @@ def frame_render_mode(scenario: Scenario, render: str, images_read_by_driver: bo
             "render='worker' needs cameras that no driver reads, each at the action rate "
             f"({rate} Hz; fps: {[cam.fps for cam in scenario.cameras]})")
     if render == "auto":
-        render = "worker" if possible and _usable_cores() >= 2 else "inline"
+        render = "worker" if possible and usable_cores() >= 2 else "inline"
     return render
-
-
-def _usable_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # (not Linux)
-        return os.cpu_count() or 1
 
 
 def run_episode(scenario: Scenario, action_source=None, duration: float | None = None,

@@ -121,3 +121,15 @@ def test_frame_render_mode():
         frame_render_mode(scenario, "worker", False)
     with pytest.raises(ValueError, match="render must be"):
         frame_render_mode(scenario, "thread", False)
+
+
+def test_collect_renders_inline_where_its_episodes_fill_the_cores(monkeypatch):
+    import dipcom_drake.collect as collect
+    from dipcom_drake.engine import EngineOptions
+
+    monkeypatch.setattr(collect, "usable_cores", lambda: 2)
+    assert collect.episode_render_mode(EngineOptions(workers=1)) == "auto"
+    assert collect.episode_render_mode(EngineOptions(workers=2)) == "inline"
+    assert collect.episode_render_mode(EngineOptions(engine="ray")) == "inline"
+    monkeypatch.setattr(collect, "usable_cores", lambda: 8)
+    assert collect.episode_render_mode(EngineOptions(workers=4)) == "auto"
