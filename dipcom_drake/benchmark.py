@@ -454,8 +454,12 @@ def _subprocess_json(command, tree: Path, out: Path) -> dict:
         # (Each checkout picks its own rasterizer threads: station sets LP_NUM_THREADS in this
         # process once it has built cameras, which must not leak into the baseline's runs.)
         env.pop("LP_NUM_THREADS", None)
-    subprocess.run([sys.executable, *command], cwd=str(tree), env=env, check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    done = subprocess.run([sys.executable, *command], cwd=str(tree), env=env,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    if done.returncode != 0:
+        tail = done.stderr.decode(errors="replace").strip().splitlines()[-15:]
+        raise RuntimeError(f"a benchmark run in {tree} failed (exit code {done.returncode}):\n"
+                           + "\n".join(tail))
     return json.loads(out.read_text())
 
 
@@ -495,19 +499,21 @@ for task in tasks:
         else:
             cell = build_cell(scenario, cameras=cameras,
                               action_source=expert_action_source(scenario, 0, seed))
-        state = {}
-        def on_start():
-            state["cpu"] = time.process_time()
-            state["worker"] = (renderer.cpu_seconds() or 0.0) if renderer is not None else 0.0
+        # (CPU time from before the call, as older checkouts' probes measured it; a worker's
+        # from when it is ready.)
+        worker_cpu = 0.0
+        if renderer is not None:
+            renderer.wait_ready()
+            worker_cpu = renderer.cpu_seconds() or 0.0
+        cpu = time.process_time()
         if renderer is None:
-            wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras,
-                                     on_start=on_start)
+            wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras)
         else:
             wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras,
-                                     on_start=on_start, renderer=renderer)
-        cpu = time.process_time() - state["cpu"]
+                                     renderer=renderer)
+        cpu = time.process_time() - cpu
         if renderer is not None:
-            cpu += (renderer.cpu_seconds() or 0.0) - state["worker"]
+            cpu += (renderer.cpu_seconds() or 0.0) - worker_cpu
             renderer.close()
         rows.append({"task": task, "cameras": len(scenario.cameras) if cameras else 0,
                      "frames": (None if not cameras else "worker" if renderer is not None

@@ -20,7 +20,9 @@ Episodes are written in index order, so a file always holds episodes 0..m-1 and 
 continues with episode m. Only the active arms of the scenario go into the dataset. Episodes
 run on the local engine (``--workers`` processes) or as Ray tasks (``--engine ray``, see
 dipcom_drake.engine); one that finishes early waits for those before it, and a failed one is
-reported with its seed and run once more.
+reported with its seed and run once more. Each episode's camera frames render in a second
+process (:mod:`dipcom_drake.frame_renderer`) where the local engine leaves a core for it
+(``--workers 1`` on 2 cores); otherwise inline (:func:`episode_render_mode`).
 """
 
 from __future__ import annotations

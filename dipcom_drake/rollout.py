@@ -4,7 +4,9 @@
 layer), advances the simulator one action period at a time, and records what a dataset
 needs (per-arm pose, wrench and gripper width, camera images, the action), the task's signals
 (metrics, contact force) and the controllers' safety events. Simulate, collect, replay and
-evaluate all run episodes through here.
+evaluate all run episodes through here. Where the driver reads no images, the recorded
+camera frames render in a second process (:mod:`dipcom_drake.frame_renderer`,
+:func:`frame_render_mode`).
 """
 
 from __future__ import annotations
