@@ -35,6 +35,7 @@ from __future__ import annotations
 import os
 import pickle
 import queue
+import signal
 import struct
 import subprocess
 import sys
@@ -133,6 +134,9 @@ def _serve(requests: queue.SimpleQueue, results) -> None:
 def main() -> None:
     """The worker process (``python -m dipcom_drake.frame_renderer``): requests on stdin,
     results on the stdout it was started with (anything else printed goes to stderr)."""
+    # Ctrl-C reaches the whole process group: the simulation process handles it, and this
+    # worker ends when its input closes.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     channel = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
     requests = queue.SimpleQueue()
