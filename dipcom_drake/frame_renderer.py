@@ -20,11 +20,15 @@ gathers them at the end of the episode.
 ```
 
 The worker's rig registers the same geometry in the same order and renders the same way, so the
-images are the inline ones, bit for bit (``tests/test_frame_renderer.py``). The CPU time per
-episode is the same as inline (a little more: the worker's build and the transfers); what
-changes is that one episode uses two cores. Where the cores are already busy (``collect
---workers 2`` on 2 cores) there is nothing to gain and rollouts render inline; see
-``rollout.frame_render_mode``.
+images are the inline ones, bit for bit over whole episodes of the peg tasks and grinding
+(``tests/test_frame_renderer.py``, ``benchmarks/realtime/s12/``). The eraser's differ in a few
+pixels where coplanar mark boxes meet: there the draw order decides, and it differs between
+two inline cells built in one process as well. The CPU time per episode is about the same as
+inline (plus the worker's start, about 1 s, and the transfers); what changes is that one
+episode uses two cores. Where the cores are already busy (``collect --workers 2`` on 2 cores)
+there is nothing to gain and episodes render inline (``rollout.frame_render_mode``,
+``collect.episode_render_mode``). Messages are pickles between two processes of one
+checkout, never stored.
 
 Only frames at the action steps are supported: every camera's fps must equal the action rate
 (as in every shipped scenario); otherwise rollouts render inline.
@@ -47,7 +51,8 @@ from pathlib import Path
 import numpy as np
 
 
-# How long frames() waits for a worker that sends nothing before checking that it is alive [s].
+# How often a blocked wait for the worker wakes up [s] (a dead worker is seen at once: its output
+# closes).
 _POLL_S = 1.0
 _HEADER = struct.Struct("<Q")
 
@@ -196,6 +201,7 @@ class FrameRenderer:
         self._outbox.put(cell.scenario)
         self._finalizer = weakref.finalize(self, _stop, self._process, self._outbox)
         self._ready = False
+        self._ended = None  # why the worker stopped answering, once it has
         self._sent = 0
         self._frames = []
         self._wrapped = {}
@@ -220,6 +226,8 @@ class FrameRenderer:
 
     def _take(self, block: bool) -> bool:
         """Takes one result from the worker (waiting for it when `block`); False if none."""
+        if self._ended is not None:
+            raise RuntimeError(self._ended)
         while True:
             try:
                 message = self._inbox.get(timeout=_POLL_S) if block else \
@@ -230,12 +238,14 @@ class FrameRenderer:
                 continue
             if message is None:
                 code = self._process.wait()
-                raise RuntimeError(f"frame renderer: the worker process ended (exit code "
-                                   f"{code}) before sending every frame")
+                self._ended = (f"frame renderer: the worker process ended (exit code {code}) "
+                               "before sending every frame")
+                raise RuntimeError(self._ended)
             break
         kind = message[0]
         if kind == "error":
-            raise RuntimeError(f"frame renderer: the worker failed:\n{message[1]}")
+            self._ended = f"frame renderer: the worker failed:\n{message[1]}"
+            raise RuntimeError(self._ended)
         if kind == "ready":
             self._ready = True
         else:

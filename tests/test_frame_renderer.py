@@ -87,6 +87,8 @@ def test_a_failing_worker_is_reported_with_its_traceback():
         renderer._sent += 1
         with pytest.raises(RuntimeError, match="(?s)worker failed.*unknown request"):
             renderer.frames()
+        with pytest.raises(RuntimeError, match="worker failed"):  # again, without waiting
+            renderer.frame(cell.diagram.CreateDefaultContext())
     finally:
         renderer.close()
 
