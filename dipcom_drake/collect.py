@@ -22,7 +22,8 @@ run on the local engine (``--workers`` processes) or as Ray tasks (``--engine ra
 dipcom_drake.engine); one that finishes early waits for those before it, and a failed one is
 reported with its seed and run once more. Each episode's camera frames render in a second
 process (:mod:`dipcom_drake.frame_renderer`) where the local engine leaves a core for it
-(``--workers 1`` on 2 cores); otherwise inline (:func:`episode_render_mode`).
+(``--workers 1`` on 2 cores); otherwise inline
+(:func:`dipcom_drake.engine.frame_render_mode_for`).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ import time
 from dipcom_drake.data import DatasetError, DatasetReader, DatasetWriter
 from dipcom_drake.engine import (
     EngineError, EngineOptions, add_engine_arguments, engine_options, engine_session,
-    in_job_order, run_jobs, usable_cores,
+    frame_render_mode_for, in_job_order, run_jobs,
 )
 from dipcom_drake.recording import (
     dataset_spec, episode_attrs, episode_from_log, episode_scenario, with_image_size,
@@ -67,15 +68,6 @@ def job_for(task: str, index: int, base_seed: int, duration, image_size, images)
                       seed=base_seed + index, duration=duration,
                       image_size=None if image_size is None else tuple(image_size),
                       images=images)
-
-
-def episode_render_mode(engine: EngineOptions) -> str:
-    """"auto" (each episode's frames in a second process, see dipcom_drake.frame_renderer)
-    where the local engine leaves a core for each episode's renderer; "inline" otherwise
-    (``--workers`` episodes already fill the cores; a Ray task reserves one CPU)."""
-    if engine.engine != "local":
-        return "inline"
-    return "auto" if 2 * engine.workers <= usable_cores() else "inline"
 
 
 def run_job(job: EpisodeJob) -> dict:
@@ -166,7 +158,7 @@ def _collect(task, episodes, out, seed, resume, duration, image_size, images, pr
     summaries = []
     try:
         _check_existing(writer, task, seed)
-        render = episode_render_mode(engine)
+        render = frame_render_mode_for(engine)
         todo = [dataclasses.replace(job_for(task, k, seed, duration, image_size, images),
                                     render=render)
                 for k in range(writer.n_episodes, episodes)]

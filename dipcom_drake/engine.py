@@ -72,6 +72,16 @@ class EngineOptions:
             raise EngineError("a Ray address needs the ray engine (--engine ray)")
 
 
+def frame_render_mode_for(options: EngineOptions) -> str:
+    """The ``render`` of the episodes `options` runs (``rollout.frame_render_mode``): "auto"
+    (each recording's frames in a second process) where the local engine leaves a core for
+    every episode's renderer, "inline" where its ``workers`` episodes already fill the cores
+    (``2 x workers > usable_cores()``) and for Ray tasks (a task reserves one CPU)."""
+    if options.engine != "local":
+        return "inline"
+    return "auto" if 2 * options.workers <= usable_cores() else "inline"
+
+
 @contextlib.contextmanager
 def engine_session(options: EngineOptions):
     """Starts the engine (for ray: connects to the cluster, or starts a local instance) and

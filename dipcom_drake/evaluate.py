@@ -63,7 +63,8 @@ from pathlib import Path
 import numpy as np
 
 from dipcom_drake.engine import (
-    EngineError, EngineOptions, add_engine_arguments, engine_session, run_jobs,
+    EngineError, EngineOptions, add_engine_arguments, engine_session, frame_render_mode_for,
+    run_jobs,
 )
 from dipcom_drake.media import save_recording, start_recording, write_video
 from dipcom_drake.results import (
@@ -216,6 +217,8 @@ class RolloutJob:
     device: str | None = None
     faults: str | None = None  # fault spec (dipcom_drake.faults.parse_faults), None: clean
     scenario_path: str | None = None  # save the resolved scenario of the rollout here
+    # Where recorded frames render (rollout.frame_render_mode; engine.frame_render_mode_for).
+    render: str = "auto"
 
 
 def job_scenario(job: RolloutJob) -> Scenario:
@@ -258,7 +261,8 @@ def run_rollout(job: RolloutJob) -> dict:
                       record_images=job.video_path is not None, meshcat=meshcat,
                       style=job.style, policy_name=job.policy.label,
                       frame_hold=needs_frame_hold(job.policy.kind == "learned",
-                                                  job.video_path is not None))
+                                                  job.video_path is not None),
+                      render=job.render)
     files = {}
     with tempfile.TemporaryDirectory(prefix="dipcom_rollout_") as tmp:
         if job.video_path is not None:
@@ -358,6 +362,7 @@ def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
     from dipcom_drake.tasks import TASKS
 
     html_owner = next((r for r in refs if r.kind == "learned"), refs[0]) if options.html else None
+    render = frame_render_mode_for(options.engine_options)
     jobs = []
     for i in range(options.rollouts):  # interleaved, so partial progress covers every policy
         for ref in refs:
@@ -369,7 +374,8 @@ def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
                 video_path=str(out / "videos" / f"{ref.label}.mp4") if record_video else None,
                 html_path=str(out / "rollout.html") if ref is html_owner and i == 0 else None,
                 device=options.device, faults=ref.faults,
-                scenario_path=str(out / "scenarios" / f"{ref.label}.yaml") if i == 0 else None))
+                scenario_path=str(out / "scenarios" / f"{ref.label}.yaml") if i == 0 else None,
+                render=render))
     return jobs
 
 

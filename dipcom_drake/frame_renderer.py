@@ -27,7 +27,7 @@ two inline cells built in one process as well. The CPU time per episode is about
 inline (plus the worker's start, about 1 s, and the transfers); what changes is that one
 episode uses two cores. Where the cores are already busy (``collect --workers 2`` on 2 cores)
 there is nothing to gain and episodes render inline (``rollout.frame_render_mode``,
-``collect.episode_render_mode``). Messages are pickles between two processes of one
+``engine.frame_render_mode_for``). Messages are pickles between two processes of one
 checkout, never stored.
 
 Only frames at the action steps are supported: every camera's fps must equal the action rate

@@ -125,13 +125,13 @@ def test_frame_render_mode():
         frame_render_mode(scenario, "thread", False)
 
 
-def test_collect_renders_inline_where_its_episodes_fill_the_cores(monkeypatch):
-    import dipcom_drake.collect as collect
-    from dipcom_drake.engine import EngineOptions
+def test_episodes_render_inline_where_they_fill_the_cores(monkeypatch):
+    import dipcom_drake.engine as engine
+    from dipcom_drake.engine import EngineOptions, frame_render_mode_for
 
-    monkeypatch.setattr(collect, "usable_cores", lambda: 2)
-    assert collect.episode_render_mode(EngineOptions(workers=1)) == "auto"
-    assert collect.episode_render_mode(EngineOptions(workers=2)) == "inline"
-    assert collect.episode_render_mode(EngineOptions(engine="ray")) == "inline"
-    monkeypatch.setattr(collect, "usable_cores", lambda: 8)
-    assert collect.episode_render_mode(EngineOptions(workers=4)) == "auto"
+    monkeypatch.setattr(engine, "usable_cores", lambda: 2)
+    assert frame_render_mode_for(EngineOptions(workers=1)) == "auto"
+    assert frame_render_mode_for(EngineOptions(workers=2)) == "inline"
+    assert frame_render_mode_for(EngineOptions(engine="ray")) == "inline"
+    monkeypatch.setattr(engine, "usable_cores", lambda: 8)
+    assert frame_render_mode_for(EngineOptions(workers=4)) == "auto"
