@@ -135,3 +135,10 @@ def test_episodes_render_inline_where_they_fill_the_cores(monkeypatch):
     assert frame_render_mode_for(EngineOptions(engine="ray")) == "inline"
     monkeypatch.setattr(engine, "usable_cores", lambda: 8)
     assert frame_render_mode_for(EngineOptions(workers=4)) == "auto"
+
+
+def test_a_scripted_run_that_records_no_images_builds_no_cameras():
+    log = run_episode(_scripted("peg"), duration=0.1, seed=0, record_images=False)
+    assert not log.cell.info.camera_names
+    assert log.cell.info.perception_scene_graph is None
+    assert not any(key.endswith(".rgb") for key in log.obs)
