@@ -22,6 +22,10 @@ def pose_to_vector9(X: RigidTransform) -> np.ndarray:
     return X.GetAsMatrix34().T[_POSE9_ROWS].ravel()
 # [force; torque] from a SpatialForce's coefficients [torque; force].
 _FORCE_FIRST = np.array([3, 4, 5, 0, 1, 2])
+# X @ p_B (a 3-vector) without pydrake's Python wrapper around it, which only reshapes the C++
+# result to the input's shape (already (3,) here) and cost about as much as the product at
+# 500 Hz per gripper body. The same C++ call, so the same bits.
+_transform_point = getattr(RigidTransform.__matmul__, "__wrapped__", RigidTransform.__matmul__)
 
 
 def _fixed_pose_or_none(X: RigidTransform) -> RigidTransform | None:
@@ -81,7 +85,7 @@ class WristFtReading:
             R_SW = np.asfortranarray(M_WS[:, :3].T)  # (the layout RotationMatrix.matrix() has)
             moment = np.zeros(3)
             for index, mass, p_BoBcm_B in self._bodies:
-                moment += mass * (poses[index] @ p_BoBcm_B)
+                moment += mass * _transform_point(poses[index], p_BoBcm_B)
             r = moment / self._mass - M_WS[:, 3]
             g = self._weight
             t_W = (r[1] * g[2] - r[2] * g[1], r[2] * g[0] - r[0] * g[2], r[0] * g[1] - r[1] * g[0])
