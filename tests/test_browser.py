@@ -176,8 +176,10 @@ def _simulate(*args) -> subprocess.Popen:
 
 
 def test_live_meshcat_and_saved_recording_show_the_cell(empty_scene, tmp_path):
-    # (a) Live: a held cell simulating for 60 s; screenshot its Meshcat page once it runs.
-    process = _simulate("--task", "peg", "--policy", "hold", "--duration", "60", "--no-cameras")
+    # (a) Live: a held cell simulating; screenshot its Meshcat page once it runs. (The held cell
+    # runs at 2-3x real time here, so 60 s ended before the screenshots did and Chromium found
+    # no server; the process is terminated when the test is done.)
+    process = _simulate("--task", "peg", "--policy", "hold", "--duration", "600", "--no-cameras")
     output, lock = [], threading.Lock()
 
     def read():
