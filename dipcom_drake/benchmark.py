@@ -236,7 +236,7 @@ def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool, on_star
     record_steps(simulator, cell, recorder, steps)
     simulator.AdvanceTo(steps * period)
     if renderer is not None and cameras_read:
-        renderer.frames()
+        renderer.wait()
     wall = time.perf_counter() - start
     return wall, recorder.log(simulator.get_context(), style=0, seed=seed, wall_time=wall)
 

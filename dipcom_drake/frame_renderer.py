@@ -104,9 +104,15 @@ def _serve(requests: queue.SimpleQueue, results) -> None:
     rig = build_camera_rig(scenario)
     plant = rig.info.plant
     ports = [rig.station.GetOutputPort(f"{name}.rgb_image") for name in scenario.camera_names]
-    context = rig.diagram.CreateDefaultContext()
-    plant_context = plant.GetMyContextFromRoot(context)
-    station_context = rig.station.GetMyContextFromRoot(context)
+
+    def fresh_context():
+        """A new context (the visuals as built, as in an episode's new cell context) and the
+        plant's and station's in it."""
+        context = rig.diagram.CreateDefaultContext()
+        return (context, plant.GetMyContextFromRoot(context),
+                rig.station.GetMyContextFromRoot(context))
+
+    context, plant_context, station_context = fresh_context()
     # The first render sets up the renderer (about 1 s): before "ready".
     for port in ports:
         port.Eval(station_context)
@@ -117,10 +123,7 @@ def _serve(requests: queue.SimpleQueue, results) -> None:
             return
         kind = message[0]
         if kind == "begin":
-            # A fresh context: the visuals as built, as in the episode's new cell context.
-            context = rig.diagram.CreateDefaultContext()
-            plant_context = plant.GetMyContextFromRoot(context)
-            station_context = rig.station.GetMyContextFromRoot(context)
+            context, plant_context, station_context = fresh_context()
         elif kind == "visuals":
             _, name, groups = message
             system = rig.systems[name]
@@ -257,10 +260,14 @@ class FrameRenderer:
         while not self._ready:
             self._take(block=True)
 
+    def wait(self) -> None:
+        """Waits until the worker has sent every frame asked for so far."""
+        while len(self._frames) < self._sent:
+            self._take(block=True)
+
     def begin(self, context) -> None:
         """Starts an episode at `context` (its start): its first frame."""
-        while len(self._frames) < self._sent:  # (the last episode's, if not gathered)
-            self._take(block=True)
+        self.wait()  # (the last episode's, if not gathered)
         self._frames, self._sent = [], 0
         self._outbox.put(("begin",))
         self.frame(context)
@@ -275,8 +282,7 @@ class FrameRenderer:
 
     def frames(self) -> dict:
         """{camera: (n, H, W, 3) uint8} of the episode's n frames, in order (waits for them)."""
-        while len(self._frames) < self._sent:
-            self._take(block=True)
+        self.wait()
         return {name: np.stack([images[i] for images in self._frames])
                 for i, name in enumerate(self.camera_names)}
 

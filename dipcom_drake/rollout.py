@@ -180,15 +180,15 @@ class StepRecorder:
         end = self.events(context)
         start = self._events_at_start or {}
         n_act = ACTION_DIM_PER_ARM * len(scenario.active_arms)
+        obs = {k: np.stack(v) if v else np.zeros((0,)) for k, v in self.obs.items()}
         if self._renderer is not None:
             for name, frames in self._renderer.frames().items():
                 if len(frames) != len(self.times):
                     raise RuntimeError(f"frame renderer: {len(frames)} frames of camera "
                                        f"{name!r} for {len(self.times)} recorded steps")
-                self.obs[f"{name}.rgb"] = list(frames)
+                obs[f"{name}.rgb"] = frames
         log = EpisodeLog(
-            scenario=scenario, times=np.asarray(self.times, dtype=float),
-            obs={k: np.stack(v) if v else np.zeros((0,)) for k, v in self.obs.items()},
+            scenario=scenario, times=np.asarray(self.times, dtype=float), obs=obs,
             actions=np.stack(self.actions) if self.actions else np.zeros((0, n_act)),
             signals={k: np.stack(v) for k, v in self.signals.items() if v},
             events={name: end[name] - start.get(name, 0) for name in end},

@@ -20,6 +20,8 @@ def pose_to_vector9(X: RigidTransform) -> np.ndarray:
     """[position 3, rotation 6-D 6]: the 6-D rotation is the first two columns of R (as
     ``layout.matrix_to_r6``), read from the 3x4 matrix [R | p] in one call."""
     return X.GetAsMatrix34().T[_POSE9_ROWS].ravel()
+
+
 # [force; torque] from a SpatialForce's coefficients [torque; force].
 _FORCE_FIRST = np.array([3, 4, 5, 0, 1, 2])
 # X @ p_B (a 3-vector) without pydrake's Python wrapper around it, which only reshapes the C++
