@@ -190,19 +190,14 @@ def machine_info() -> dict:
 
 def _scripted_cell(scenario, cameras: bool, seed: int, render: str = "auto"):
     """(cell, FrameRenderer or None) of the task's scripted demonstrator (style 0, `seed`) as
-    ``run_episode`` builds it for a recording: with cameras, their frames render where
-    ``rollout.frame_render_mode(render)`` says (a worker: the cell has no cameras)."""
-    from dipcom_drake.cell import build_cell, expert_action_source
-    from dipcom_drake.rollout import frame_render_mode
+    ``run_episode`` builds it for a recording (``rollout.build_recording_cell``): with cameras,
+    their frames render where ``rollout.frame_render_mode(render)`` says (a worker: the cell
+    has no cameras)."""
+    from dipcom_drake.cell import expert_action_source
+    from dipcom_drake.rollout import build_recording_cell
 
-    in_worker = cameras and frame_render_mode(scenario, render, False) == "worker"
-    cell = build_cell(scenario, cameras=cameras and not in_worker,
-                      action_source=expert_action_source(scenario, 0, seed))
-    if not in_worker:
-        return cell, None
-    from dipcom_drake.frame_renderer import FrameRenderer
-
-    return cell, FrameRenderer(cell)
+    return build_recording_cell(scenario, cameras, cameras, render,
+                                expert_action_source(scenario, 0, seed))
 
 
 def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool, on_start=None,
@@ -414,7 +409,6 @@ def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None
 
 
 def bench_sim(sizes: Sizes, reps: int, tasks=None, render: str = "auto") -> dict:
-    from dipcom_drake.rollout import frame_render_mode
     from dipcom_drake.scenario import load_scenario
 
     tasks = tuple(tasks or sizes.sim_tasks)
@@ -435,8 +429,8 @@ def bench_sim(sizes: Sizes, reps: int, tasks=None, render: str = "auto") -> dict
             if renderer is not None:
                 renderer.close()
         rows.append({"task": task, "cameras": len(scenario.cameras) if cameras else 0,
-                     "frames": (frame_render_mode(scenario, render, False) if cameras
-                                else None),
+                     "frames": (None if not cameras else "worker" if renderer is not None
+                                else "inline"),
                      "arms": len(scenario.active_arms), "sim_s": sizes.sim_duration,
                      "build_s": build_s, "real_time_factor": _stats(rtf)})
     return {"render": render, "rows": rows}
@@ -506,11 +500,9 @@ for task in tasks:
             renderer.wait_ready()
             worker_cpu = renderer.cpu_seconds() or 0.0
         cpu = time.process_time()
-        if renderer is None:
-            wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras)
-        else:
-            wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras,
-                                     renderer=renderer)
+        # (Older checkouts' _timed_rollout takes no renderer.)
+        extra = {} if renderer is None else {"renderer": renderer}
+        wall, _ = _timed_rollout(cell, duration, seed=seed, cameras_read=cameras, **extra)
         cpu = time.process_time() - cpu
         if renderer is not None:
             cpu += (renderer.cpu_seconds() or 0.0) - worker_cpu

@@ -251,6 +251,27 @@ def frame_render_mode(scenario: Scenario, render: str, images_read_by_driver: bo
     return render
 
 
+def build_recording_cell(scenario: Scenario, cameras: bool = True, record_images: bool = True,
+                         render: str = "auto", action_source=None, **build_kwargs):
+    """(cell, FrameRenderer or None) of an episode that records: ``build_cell(scenario,
+    action_source=..., **build_kwargs)`` with the cameras somebody reads (the driver, or the
+    recording of `record_images`). Where :func:`frame_render_mode` says "worker" for `render`,
+    the cell has no cameras and the FrameRenderer renders the recorded frames."""
+    learned = action_source is None and scenario.driver.kind == "policy"
+    # Cameras nobody reads (a driver that reads no images, no images recorded) are left out.
+    cameras = cameras and (learned or record_images)
+    in_worker = (cameras and record_images
+                 and frame_render_mode(scenario, render, learned) == "worker")
+    # (A worker renders the frames: the cell itself needs no cameras.)
+    cell = build_cell(scenario, cameras=cameras and not in_worker, action_source=action_source,
+                      **build_kwargs)
+    if not in_worker:
+        return cell, None
+    from dipcom_drake.frame_renderer import FrameRenderer
+
+    return cell, FrameRenderer(cell)
+
+
 def run_episode(scenario: Scenario, action_source=None, duration: float | None = None,
                 cameras: bool = True, record_images: bool = True, meshcat=None,
                 progress=None, style: int | None = None, seed: int | None = None,
@@ -268,34 +289,25 @@ def run_episode(scenario: Scenario, action_source=None, duration: float | None =
     it queries on. `render` says where recorded frames render (:func:`frame_render_mode`;
     "auto": in a second process where the driver reads no images)."""
     seed = scenario.random_seed if seed is None else seed
-    learned = action_source is None and scenario.driver.kind == "policy"
-    # Cameras nobody reads (a driver that reads no images, no images recorded) are left out.
-    cameras = cameras and (learned or record_images)
-    in_worker = (cameras and record_images
-                 and frame_render_mode(scenario, render, learned) == "worker")
-    # (A worker renders the frames: the cell itself needs no cameras.)
-    cell = build_cell(scenario, meshcat=meshcat, cameras=cameras and not in_worker,
-                      action_source=action_source, frame_hold=frame_hold, policy=policy)
-    driver = cell.scenario.driver
-    if policy_name is None:
-        policy_name = driver.checkpoint if driver.kind == "policy" else driver.kind
-    style = driver.style if style is None else style
-    simulator = Simulator(cell.diagram)
-    context = simulator.get_mutable_context()
-    cell.diagram.SetRandomContext(context, RandomGenerator(seed))
-    simulator.Initialize()
-    renderer = None
-    if in_worker:
-        from dipcom_drake.frame_renderer import FrameRenderer
-
-        renderer = FrameRenderer(cell)
-    recorder = StepRecorder(cell, record_images=cameras and record_images, renderer=renderer)
-
-    period = 1.0 / scenario.controller.action_rate
-    duration = scenario.task_config.episode_duration if duration is None else duration
-    steps = int(round(duration / period))
-    start = time.perf_counter()
+    cell, renderer = build_recording_cell(scenario, cameras, record_images, render,
+                                          action_source, meshcat=meshcat, frame_hold=frame_hold,
+                                          policy=policy)
     try:
+        driver = cell.scenario.driver
+        if policy_name is None:
+            policy_name = driver.checkpoint if driver.kind == "policy" else driver.kind
+        style = driver.style if style is None else style
+        simulator = Simulator(cell.diagram)
+        context = simulator.get_mutable_context()
+        cell.diagram.SetRandomContext(context, RandomGenerator(seed))
+        simulator.Initialize()
+        recorder = StepRecorder(cell, record_images=cameras and record_images,
+                                renderer=renderer)
+
+        period = 1.0 / scenario.controller.action_rate
+        duration = scenario.task_config.episode_duration if duration is None else duration
+        steps = int(round(duration / period))
+        start = time.perf_counter()
         record_steps(simulator, cell, recorder, steps, progress)
         return recorder.log(simulator.get_context(), style=style, seed=seed,
                             wall_time=time.perf_counter() - start, policy_name=policy_name)
