@@ -101,6 +101,9 @@ wrench_sensor:
   force_bias: [0.0, 0.0, 0.0]
   torque_bias: [0.0, 0.0, 0.0]
   noise_period: 0.001
+  tare: true
+  tare_duration: 0.1
+  force_drift_rate: 0.0
 controller:
   period: 0.001
   action_rate: 30.0
@@ -121,6 +124,11 @@ controller:
 task_config:
   episode_duration: 10.0
   params: {}
+  # Scene-variation ranges drawn from each episode's seed; {} keeps the task's defaults
+  # (dipcom_drake/tasks/<task>.py, *Variation); a key set to 0 turns that draw off.
+  variation: {}
+  variation_scale: 1.0
+  text: ""
 visualization:
   publish_period: 0.03125
   show_contacts: true

@@ -125,6 +125,21 @@ def _check_existing(writer: DatasetWriter, task: str, base_seed: int) -> None:
                                                 f"(resume with --seed {attrs.seed - k}?)")
 
 
+def _check_train_seeds(seed: int, episodes: int, out: str) -> None:
+    """Demonstrations use the train split's seeds only: an episode on a selection or test seed
+    would put an evaluation scene into the training data (dipcom_drake.splits)."""
+    from dipcom_drake.splits import SPLITS, split_of_seed
+
+    for k in range(episodes):
+        split = split_of_seed(seed + k)
+        if split is not None and split.name != "train":
+            raise DatasetError(out, f"--seed {seed} with {episodes} episodes reaches seed "
+                                    f"{seed + k} of the {split.name} split "
+                                    f"({split.first}-{split.last}); demonstrations take the "
+                                    f"train split's seeds "
+                                    f"{SPLITS['train'].first}-{SPLITS['train'].last}")
+
+
 def collect(task: str, episodes: int, out: str, workers: int = 1, seed: int = 0,
             resume: bool = False, overwrite: bool = False, duration: float | None = None,
             image_size: tuple[int, int] | None = None, images: bool = True,
@@ -138,6 +153,7 @@ def collect(task: str, episodes: int, out: str, workers: int = 1, seed: int = 0,
     except ImportError:  # pragma: no cover
         tqdm = None
     # Everything that can be refused is refused before the first simulation.
+    _check_train_seeds(seed, episodes, out)
     spec = dataset_spec(with_image_size(load_scenario(task), image_size), images)
     folder = os.path.dirname(os.path.abspath(out))
     if not os.path.exists(folder):

@@ -1,7 +1,7 @@
 """Evaluate policies on a task with seeded rollouts and write the paper's result tables.
 
     python -m dipcom_drake.evaluate --task grinding --policies dipcom,compact --demos \\
-        --rollouts 20 --out outputs/eval/grinding
+        --rollouts 30 --split test --out outputs/eval/grinding
     python -m dipcom_drake.evaluate --all-tasks --demos --rollouts 20 --workers 2 --out outputs/eval
     python -m dipcom_drake.evaluate --task peg --policies outputs/train/peg_dipcom/last \\
         --rollouts 2 --duration 5 --no-video --no-html --out /tmp/eval_peg
@@ -14,10 +14,17 @@ demonstrator: the "demonstrations" row of the paper's tables; ``--demos`` adds i
 (the arms hold their start pose, a floor). Every policy, checkpoint and task is checked before
 any simulation starts.
 
-Rollout i of every policy runs with seed S + i from the start ``TASKS[task].randomize(scenario,
-S + i)`` draws, as the demonstrations were collected (the scripted demonstrator runs style
-i % 3), so policies are compared on the same starts; a learned policy's sampling noise is
-seeded with S + i too. Rollouts run on the local engine (``--workers`` spawned processes) or
+Seeds (dipcom_drake.splits): ``--split selection`` (the default, seeds 2000+) is where every
+setting is chosen, ``--split test`` (5000+) the report, run once per checkpoint, and
+``--split test_wide`` (7000+) the report with every scene-variation range 1.5x wider;
+``--seed S`` gives the first seed instead. Rollout i of every policy runs with seed S + i from
+the start and scene ``TASKS[task].randomize(scenario, S + i)`` draws, as the demonstrations
+were collected (the scripted demonstrator runs style i % 3), so policies are compared on the
+same scenes; a learned policy's sampling noise is seeded with S + i too. Learned policies run
+as trained (DIPCOM sampled from noise); ``NAME:init_noise_scale=0`` (or ``replan_steps``,
+``ensemble``, ``ensemble_k``) adds a named deployment mode as its own row. results.md gives
+Wilson 95 % intervals of success rates, bootstrap intervals of means, DIPCOM - Comp-ACT paired
+differences on the same seeds with a sign test, and path spreads against the demonstrators'. Rollouts run on the local engine (``--workers`` spawned processes) or
 as Ray tasks (``--engine ray [--ray-address HOST:PORT]``, see dipcom_drake.engine), each
 building its own diagram and loading its own policy; the results do not depend on the engine
 or on the order rollouts finish in, and a failed rollout is reported with its seed and run
@@ -68,9 +75,10 @@ from dipcom_drake.engine import (
 )
 from dipcom_drake.media import save_recording, start_recording, write_video
 from dipcom_drake.results import (
-    aggregate, combined_markdown, path_stats, path_summary, paper_table, task_markdown,
-    write_csv, write_force_profiles, write_paths,
+    aggregate, combined_markdown, diversity, paired_comparisons, path_stats, path_summary,
+    paper_table, task_markdown, write_csv, write_force_profiles, write_paths,
 )
+from dipcom_drake.splits import SPLITS, describe_seeds, split_seeds
 from dipcom_drake.scenario import (
     TASK_NAMES, Scenario, ScenarioError, load_scenario, scenario_to_yaml,
 )
@@ -109,6 +117,9 @@ class PolicyRef:
     cameras: tuple[str, ...] = ()  # cameras the policy reads
     image_shape: tuple[int, int] | None = None  # (H, W) the policy's cameras render at
     faults: str | None = None  # fault spec of this row (dipcom_drake.faults), None: clean
+    # Deployment settings other than the checkpoint's, ((driver field, value), ...): a named
+    # mode reported beside the policy as trained (NAME:init_noise_scale=0 on the command line).
+    deployment: tuple = ()
 
     @property
     def base_label(self) -> str:
@@ -118,7 +129,10 @@ class PolicyRef:
     @property
     def display(self) -> str:
         name = DISPLAY_NAMES.get(self.family, self.family)
-        base = name if self.base_label == self.family else f"{self.base_label} ({name})"
+        label = self.base_label.split(":", 1)[0]
+        base = name if label == self.family else f"{label} ({name})"
+        if self.deployment:
+            base += " deployed with " + ", ".join(f"{k}={v}" for k, v in self.deployment)
         return base if not self.faults else f"{base} under faults {self.faults}"
 
     def under_faults(self, spec: str, index: int) -> "PolicyRef":
@@ -126,9 +140,44 @@ class PolicyRef:
         return dataclasses.replace(self, label=f"{self.label}@faults{index}", faults=spec)
 
 
+# Deployment settings a policy name may carry after a colon (NAME:KEY=VALUE[:KEY=VALUE]): the
+# driver fields of dipcom_drake.scenario.DriverConfig they set, and their types.
+DEPLOYMENT_KEYS = {"init_noise_scale": float, "replan_steps": int, "ensemble": str,
+                   "ensemble_k": float}
+
+
+def split_deployment(name: str) -> tuple[str, tuple]:
+    """'dipcom:init_noise_scale=0' -> ('dipcom', (('init_noise_scale', 0.0),))."""
+    base, *items = name.split(":")
+    settings = []
+    for item in items:
+        key, eq, raw = item.partition("=")
+        if not eq or key not in DEPLOYMENT_KEYS:
+            raise EvaluationError(f"policy {name!r}: {item!r} is not KEY=VALUE with KEY one of "
+                                  f"{', '.join(DEPLOYMENT_KEYS)}")
+        try:
+            settings.append((key, DEPLOYMENT_KEYS[key](raw)))
+        except ValueError:
+            raise EvaluationError(f"policy {name!r}: {key}={raw!r} is not a "
+                                  f"{DEPLOYMENT_KEYS[key].__name__}") from None
+    return base, tuple(settings)
+
+
 def resolve_policy(name: str, task: str, device: str | None = None) -> PolicyRef:
     """The PolicyRef of `name` for `task`; a learned policy is loaded once and checked against
     the task's scenario (arms, cameras), so a bad checkpoint fails here."""
+    full_name, (name, deployment) = name, split_deployment(name)
+    ref = _resolve_policy(name, task, device, deployment)
+    if not deployment:
+        return ref
+    if ref.kind != "learned":
+        raise EvaluationError(f"policy {full_name!r}: deployment settings apply to learned "
+                              f"policies only")
+    return dataclasses.replace(ref, name=full_name, label=f"{ref.label}:" + ":".join(
+        f"{k}={v}" for k, v in deployment), deployment=deployment)
+
+
+def _resolve_policy(name: str, task: str, device, deployment) -> PolicyRef:
     from dipcom_drake.tasks import TASKS
 
     if name in SPECIAL_POLICIES:
@@ -170,7 +219,10 @@ def resolve_policy(name: str, task: str, device: str | None = None) -> PolicyRef
     from dipcom_drake.policy_runner import load_policy_for
 
     try:
-        load_policy_for(rollout_scenario(task, ref, seed=0), str(path), device=device)
+        scenario = rollout_scenario(task, ref, seed=0)
+        for key, value in deployment:
+            setattr(scenario.driver, key, value)
+        load_policy_for(scenario, str(path), device=device)
     except Exception as e:  # noqa: BLE001
         raise EvaluationError(f"policy {name!r} ({path}) cannot run task {task!r}: {e}") from None
     return ref
@@ -235,6 +287,8 @@ def job_scenario(job: RolloutJob) -> Scenario:
         driver.checkpoint = checkpoint_name(job.policy.path)
         driver.noise_seed = job.seed
         driver.device = job.device
+        for key, value in job.policy.deployment:
+            setattr(driver, key, value)
     if job.faults:
         from dipcom_drake.faults import parse_faults
 
@@ -473,12 +527,16 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
         "created": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "wall_time_s": time.perf_counter() - started,
         "command": command, "machine": machine,
+        "split": describe_seeds(range(options.seed, options.seed + options.rollouts)),
         "policies": policy_entries(task, refs, records), "paper": _task(task).paper_results,
         "files": {"force_profile": figures, "videos": videos, "html": html,
                   "csv": "results.csv", "markdown": "results.md", "forces": "forces.npz",
                   "paths": "paths.png", "path_series": "paths.npz",
                   "scenario": "scenario.yaml", "scenarios": scenarios},
     }
+    policies = list(results["policies"].values())
+    results["comparisons"] = paired_comparisons(policies, results["primary_metric"])
+    results["diversity"] = diversity(policies)
     (out / "results.json").write_text(json.dumps(results, indent=2, default=_json_default))
     write_csv(out / "results.csv", task, records)
     (out / "results.md").write_text(task_markdown(results))
@@ -517,8 +575,12 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="local engine: worker processes running rollouts in parallel "
                         "(default: 1)")
     add_engine_arguments(p)
-    p.add_argument("--seed", type=int, default=1000,
-                   help="rollout i uses seed SEED + i (default: 1000, away from collect's seeds)")
+    p.add_argument("--split", default=None, choices=sorted(SPLITS),
+                   help="seed range of the rollouts (dipcom_drake.splits): selection (2000+, "
+                        "for choosing settings; the default), test (5000+, the report, once "
+                        "per checkpoint), test_wide (7000+, every scene-variation range 1.5x)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="instead of --split: rollout i uses seed SEED + i")
     p.add_argument("--duration", type=float, default=None,
                    help="simulated seconds per rollout (default: the task's episode duration)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
@@ -554,6 +616,15 @@ def main(argv=None) -> int:
             raise EvaluationError(f"unknown task {tasks[0]!r}; tasks: {', '.join(TASK_NAMES)}")
         if args.rollouts < 1 or args.workers < 1:
             raise EvaluationError("--rollouts and --workers must be >= 1")
+        if args.seed is not None and args.split is not None:
+            raise EvaluationError(f"--seed {args.seed} and --split {args.split}: give one")
+        if args.seed is None:
+            try:
+                args.seed = split_seeds(args.split or "selection", args.rollouts)[0]
+            except ValueError as e:
+                raise EvaluationError(f"--split {args.split or 'selection'}: {e}") from e
+        elif args.seed < 0:
+            raise EvaluationError(f"--seed {args.seed}: must be >= 0")
         if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
             raise EvaluationError(f"--duration {args.duration:g}: must be a positive number of "
                                   f"seconds")

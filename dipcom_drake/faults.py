@@ -45,8 +45,12 @@ class FaultConfig:
     wrench_noise: float = 0.0
     # White noise on each wrist torque axis, standard deviation [N m].
     torque_noise: float = 0.0
-    # Constant force bias along the sensor's z axis (out of the flange) [N].
+    # Constant force bias along the sensor's z axis (out of the flange) [N] (present before the
+    # episode, so the start-of-episode tare removes it where the scenario tares).
     wrench_bias: float = 0.0
+    # Slow drift of the force along the sensor's z axis from t = 0 [N per minute] (what a tare
+    # cannot remove).
+    wrench_drift: float = 0.0
     # Probability that a camera frame is dropped (the previous frame is delivered again).
     frame_drop: float = 0.0
     # Time [s] from which every camera freezes on its last frame; negative: never.
@@ -75,8 +79,9 @@ class FaultConfig:
             value = getattr(self, name)
             if not (0.0 <= value < math.inf):
                 raise ValueError(f"fault {name} must be finite and >= 0, got {value}")
-        if not math.isfinite(self.wrench_bias):
-            raise ValueError(f"fault wrench_bias must be finite, got {self.wrench_bias}")
+        for name in ("wrench_bias", "wrench_drift"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"fault {name} must be finite, got {getattr(self, name)}")
         for name in ("frame_drop", "nan_chunks", "garbage_chunks"):
             value = getattr(self, name)
             if not (0.0 <= value <= 1.0):
@@ -112,6 +117,7 @@ FAULT_KEYS = {
     "noise": "wrench_noise",
     "tnoise": "torque_noise",
     "bias": "wrench_bias",
+    "drift": "wrench_drift",
     "drop": "frame_drop",
     "freeze": "freeze_at",
     "freeze_for": "freeze_duration",
@@ -168,7 +174,7 @@ def parse_faults(text: str | None) -> FaultConfig:
 
 def apply_sensor_faults(scenario, config: FaultConfig):
     """A copy of `scenario` whose wrench sensors have the fault's noise (added in quadrature to
-    the scenario's own) and bias (added along the sensor z axis)."""
+    the scenario's own), bias (added along the sensor z axis) and drift (added to its rate)."""
     out = copy.deepcopy(scenario)
     ws = out.wrench_sensor
     ws.force_noise_std = math.hypot(ws.force_noise_std, config.wrench_noise)
@@ -176,6 +182,7 @@ def apply_sensor_faults(scenario, config: FaultConfig):
     bias = list(ws.force_bias)
     bias[2] += config.wrench_bias
     ws.force_bias = bias
+    ws.force_drift_rate += config.wrench_drift / 60.0
     return out
 
 

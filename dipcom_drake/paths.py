@@ -130,3 +130,37 @@ def plot_paths(out_path: str | Path, paths: Mapping[str, Sequence[np.ndarray]],
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_path)
     plt.close(fig)
+
+
+def turning_direction(xy: np.ndarray, mask: np.ndarray | None = None) -> float | None:
+    """+1 when the (T, 2) path mostly turns counter-clockwise (seen from above) about its own
+    centre over the samples where `mask` holds, -1 clockwise; None with fewer than 3 samples."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if mask is not None:
+        xy = xy[np.asarray(mask, dtype=bool)]
+    if len(xy) < 3:
+        return None
+    r = xy - xy.mean(axis=0)
+    cross = r[:-1, 0] * r[1:, 1] - r[:-1, 1] * r[1:, 0]
+    total = float(cross.sum())
+    return None if total == 0.0 else float(np.sign(total))
+
+
+def contact_phases(in_contact: np.ndarray, rate_hz: float, min_duration: float = 0.5) -> np.ndarray:
+    """Durations [s] of the runs of contact lasting at least `min_duration` (how long the tool
+    pressed before each lift)."""
+    contact = np.asarray(in_contact, dtype=bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], contact.astype(int), [0]])))
+    durations = (edges[1::2] - edges[::2]) / rate_hz
+    return durations[durations >= min_duration]
+
+
+def stroke_direction(x: np.ndarray, mask: np.ndarray | None = None) -> float | None:
+    """+1 when the tool mostly moves toward +x while `mask` holds (rubbing), -1 toward -x."""
+    x = np.asarray(x, dtype=np.float64)
+    dx = np.diff(x)
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        dx = dx[m[1:] & m[:-1]]
+    total = float(dx.sum()) if dx.size else 0.0
+    return None if total == 0.0 else float(np.sign(total))

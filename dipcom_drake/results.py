@@ -27,11 +27,14 @@ def _task(name: str):
 # Aggregation ------------------------------------------------------------------------------------
 
 def _stats(values) -> dict:
+    from dipcom_drake.stats import bootstrap_interval
+
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
     if v.size == 0:
-        return {"mean": None, "sd": None, "min": None, "max": None, "n": 0}
+        return {"mean": None, "sd": None, "min": None, "max": None, "n": 0, "ci95": None}
     return {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else 0.0,
-            "min": float(v.min()), "max": float(v.max()), "n": int(v.size)}
+            "min": float(v.min()), "max": float(v.max()), "n": int(v.size),
+            "ci95": bootstrap_interval(v)}
 
 
 def aggregate(records: list[dict]) -> dict:
@@ -58,10 +61,15 @@ def aggregate(records: list[dict]) -> dict:
         if records else np.zeros(0)
     sim = sum(r["sim_time_s"] for r in records)
     wall = sum(r["wall_time_s"] for r in records)
+    from dipcom_drake.stats import rate_with_interval
+
+    rate = rate_with_interval([r["metrics"]["success"] for r in records
+                               if r["metrics"].get("success") is not None])
     return {
         "rollouts": len(records),
         "metrics": metrics,
         "success_rate_percent": None if success is None else 100.0 * success,
+        "success_ci95_percent": rate["ci95_percent"],
         "force": force,
         "controller_events": events,
         "rollouts_with_controller_events": int(with_events),
@@ -80,6 +88,8 @@ def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict
     None, nothing."""
     from dipcom_drake.paths import circle_radius, count_lifts, landing_speeds
 
+    from dipcom_drake.paths import contact_phases, stroke_direction, turning_direction
+
     if rule is None or "r1" not in paths or "r1.contact_normal_force" not in forces:
         return {}
     path = np.asarray(paths["r1"], float)
@@ -87,9 +97,16 @@ def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict
     out = {"lifts": count_lifts(in_contact, path[:, 2], rate)}
     speeds = landing_speeds(in_contact, path[:, 2], rate)
     out["landing_speed_mm_s"] = 1000.0 * float(np.median(speeds)) if speeds.size else None
+    phases = contact_phases(in_contact, rate)
+    out["press_time_s"] = float(np.median(phases)) if phases.size else None
     if rule == "circles":
         radius = circle_radius(path[:, :2], window=int(round(rate)), mask=in_contact)
         out["circle_radius_mm"] = None if radius is None else 1000.0 * radius
+        turn = turning_direction(path[:, :2], mask=in_contact)
+        out["counter_clockwise"] = None if turn is None else float(turn > 0)
+    if rule == "lifts":
+        direction = stroke_direction(path[:, 0], mask=in_contact)
+        out["strokes_toward_plus_x"] = None if direction is None else float(direction > 0)
     return out
 
 
@@ -107,7 +124,106 @@ def path_summary(records: list[dict]) -> dict:
     for key in keys:
         values = [r["path_stats"][key] for r in records if r["path_stats"].get(key) is not None]
         out[key] = float(np.mean(values)) if values else None
+        out[f"{key}_sd"] = float(np.std(values, ddof=1)) if len(values) > 1 else None
     return out
+
+
+# The evaluation protocol: intervals, paired differences, diversity -----------------------------
+
+def paired_comparisons(policies: list[dict], primary: str | None) -> list[dict]:
+    """Every DIPCOM-family policy minus every Comp-ACT-family one under the same faults, on
+    the seeds both ran: the primary metric's and the success's paired difference
+    (dipcom_drake.stats.paired_difference)."""
+    from dipcom_drake.stats import paired_difference
+
+    def per_seed(p, key):
+        return {r["seed"]: r["metrics"].get(key) for r in p["rollouts"]}
+
+    out = []
+    for a in (p for p in policies if p["family"] == "dipcom"):
+        for b in (p for p in policies if p["family"] == "compact"):
+            if a.get("faults") != b.get("faults"):
+                continue
+            entry = {"a": a["label"], "b": b["label"], "a_display": a["display"],
+                     "b_display": b["display"], "faults": a.get("faults")}
+            for key in dict.fromkeys(k for k in (primary, "success") if k):
+                difference = paired_difference(per_seed(a, key), per_seed(b, key))
+                if difference is not None:
+                    entry[key] = difference
+            out.append(entry)
+    return out
+
+
+def diversity(policies: list[dict]) -> dict:
+    """Each policy's path spread per arm as a multiple of the scripted demonstrators' on the
+    same seeds (the paper's observation: DIPCOM varies like the demonstrations)."""
+    demos = next((p for p in policies if p["family"] == "scripted" and not p.get("faults")), None)
+    if demos is None:
+        return {}
+    reference = demos["summary"]["paths"].get("spread_mm", {})
+    out = {}
+    for p in policies:
+        spread = p["summary"]["paths"].get("spread_mm", {})
+        out[p["label"]] = {arm: (None if spread.get(arm) is None or not reference.get(arm)
+                                 else spread[arm] / reference[arm]) for arm in reference}
+    return out
+
+
+def _interval_cell(value, interval, digits: int = 1, unit: str = "") -> str:
+    from dipcom_drake.stats import format_interval
+
+    if value is None:
+        return "–"
+    return f"{value:.{digits}f}{unit} {format_interval(interval, digits)}"
+
+
+def protocol_section(results: dict) -> list[str]:
+    """results.md's intervals, paired differences and diversity."""
+    from dipcom_drake.stats import format_interval
+
+    policies = list(results["policies"].values())
+    primary = results.get("primary_metric")
+    ratios = results.get("diversity") or {}
+    rows = []
+    for p in policies:
+        s = p["summary"]
+        m = s["metrics"].get(primary) if primary and primary != "success" else None
+        spread = s["paths"].get("spread_mm", {})
+        cells = []
+        for arm, value in spread.items():
+            ratio = ratios.get(p["label"], {}).get(arm)
+            cells.append(f"{arm} {'–' if value is None else f'{value:.1f}'}"
+                         + ("" if ratio is None else f" ({ratio:.2f}x)"))
+        row = [p["display"], s["rollouts"],
+               _interval_cell(s["success_rate_percent"], s.get("success_ci95_percent"), 1, "%")]
+        if m is not None:
+            row.append(_interval_cell(m.get("mean"), m.get("ci95"), 2))
+        rows.append(row + [", ".join(cells) or "–"])
+    header = ["Policy", "n", "success [Wilson 95 %]"]
+    if primary and primary != "success":
+        header.append(f"{primary}, mean [bootstrap 95 %]")
+    header.append("path spread [mm] (x demonstrators')")
+    lines = ["## Intervals", "", f"Seeds: {results.get('split', '-')}.", "",
+             _md_table(header, rows), ""]
+    pairs = results.get("comparisons") or []
+    if pairs:
+        prow = []
+        for c in pairs:
+            for key in dict.fromkeys(k for k in (primary, "success") if k):
+                d = c.get(key)
+                if d is None:
+                    continue
+                scale = 100.0 if key == "success" else 1.0
+                ci = None if d["ci95"] is None else [scale * v for v in d["ci95"]]
+                t = d["sign_test"]
+                prow.append([f"{c['a_display']} - {c['b_display']}", key, d["n"],
+                             f"{scale * d['mean']:+.2f} {format_interval(ci, 2)}",
+                             f"{t['ahead']} / {t['behind']} / {t['ties']}",
+                             f"{t['p_value']:.3g}"])
+        lines += ["Paired differences on the same seeds (success in points):", "",
+                  _md_table(["Pair", "metric", "seeds", "mean difference [bootstrap 95 %]",
+                             "ahead / behind / tied", "sign test p"], prow), ""]
+    return lines
 
 
 # Reports ----------------------------------------------------------------------------------------
@@ -266,12 +382,15 @@ def task_markdown(results: dict) -> str:
     policies = list(results["policies"].values())
     lines = [f"# Evaluation: {_task(task).title}", "",
              f"{results['rollouts']} rollouts per policy, seeds {results['seed']}.."
-             f"{results['seed'] + results['rollouts'] - 1}, {results['duration_s']:g} s each; "
-             f"written {results['created']}.", "",
+             f"{results['seed'] + results['rollouts'] - 1} ({results.get('split', 'no split')})"
+             f", {results['duration_s']:g} s each; written {results['created']}. Learned "
+             "policies as trained (DIPCOM sampled from noise) unless a row names another "
+             "deployment.", "",
              "## Results beside the paper's", "", paper_table(task, policies), "",
              f"SD is the sample standard deviation over rollouts. {_task(task).paper_note}. "
              "Our demonstrations are the scripted demonstrator (styles cycling 0, 1, 2), not "
              "people.", "",
+             *protocol_section(results),
              *fault_section(policies, results.get("primary_metric")),
              "## Per policy", "", details_table(policies), "",
              "Normal force: the contact force of the tool on the task surface (the task's "

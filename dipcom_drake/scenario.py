@@ -175,6 +175,17 @@ class WrenchSensorConfig:
     torque_bias: list[float] = _vec(0.0, 0.0, 0.0)
     # How often the noise is resampled [s].
     noise_period: float = 1e-3
+    # Tare the reading at the start of each episode with the arm in free space, as a hardware
+    # driver zeroes its F/T sensor before a task (UR's zero_ftsensor): from then on the mean
+    # reading of the first tare_duration seconds is subtracted (the held tool's weight, a
+    # constant bias). A learned policy runs with the setting it was trained with.
+    tare: bool = True
+    # Length of the tare window [s] (sampled every 5 ms; before the first sample the reading
+    # at t = 0 is subtracted).
+    tare_duration: float = 0.1
+    # Slow drift of the force along the sensor z axis, from t = 0 [N/s] (what a tare cannot
+    # remove; the `drift` fault sets it).
+    force_drift_rate: float = 0.0
 
 
 @dataclass
@@ -240,6 +251,10 @@ class DriverConfig:
     ensemble_k: Optional[float] = None
     # policy: seed of the diffusion noise; null: torch's global generator.
     noise_seed: Optional[int] = 0
+    # policy (DIPCOM): standard deviation of the noise the sampler starts from; null: the
+    # checkpoint's (1: sampled as trained). Lower values are a low-temperature deployment
+    # mode (0: DDIM's deterministic path from the zero chunk); reports name it.
+    init_noise_scale: Optional[float] = None
     # policy: torch threads for inference; null: torch's setting (1 avoids OpenMP spin-waits).
     num_threads: Optional[int] = 1
     # policy: torch device, e.g. "cuda"; null: cpu.
@@ -269,6 +284,15 @@ class TaskConfig:
     episode_duration: float = 20.0
     # Task-specific numbers, documented in each task module (dipcom_drake/tasks/<task>.py).
     params: dict[str, float] = field(default_factory=dict)
+    # Ranges of the scene variation each episode seed draws, by key (the fields of the task's
+    # variation dataclass, documented in its module; missing keys keep the task's defaults;
+    # all zero: the nominal scene of this file, every episode alike).
+    variation: dict[str, float] = field(default_factory=dict)
+    # Every variation range times this (the test_wide seeds multiply it by 1.5 more).
+    variation_scale: float = 1.0
+    # eraser: the word written in pencil on the notepad; empty: the paper's "OSX" (a seed's
+    # variation may draw other letters, see dipcom_drake/tasks/eraser.py).
+    text: str = ""
 
 
 @dataclass
@@ -464,11 +488,16 @@ def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
     _validate_run(s, where)
     _require(s.task_config.episode_duration > 0, where, "task_config.episode_duration must be > 0")
     _check_task_params(s.task, s.task_config.params, where)
+    _check_task_variation(s.task, s.task_config, where)
     ws = s.wrench_sensor
     _require(ws.force_noise_std >= 0 and ws.torque_noise_std >= 0, where,
              "wrench_sensor noise std must be >= 0")
     for v in list(ws.force_bias) + list(ws.torque_bias) + [ws.force_noise_std]:
         _require(math.isfinite(v), where, "wrench_sensor values must be finite")
+    _require(math.isfinite(ws.force_drift_rate), where,
+             f"wrench_sensor.force_drift_rate must be finite, got {ws.force_drift_rate!r}")
+    _require(math.isfinite(ws.tare_duration) and 0 < ws.tare_duration <= 5.0, where,
+             f"wrench_sensor.tare_duration must be in (0, 5] s, got {ws.tare_duration!r}")
 
 
 def _validate_run(s: Scenario, where: str) -> None:
@@ -487,6 +516,9 @@ def _validate_run(s: Scenario, where: str) -> None:
              f"driver.ensemble {d.ensemble!r} is not one of {', '.join(ENSEMBLE_MODES)} or null")
     _require(d.ensemble_k is None or (math.isfinite(d.ensemble_k) and d.ensemble_k >= 0), where,
              f"driver.ensemble_k must be finite and >= 0 or null, got {d.ensemble_k}")
+    _require(d.init_noise_scale is None or (math.isfinite(d.init_noise_scale)
+                                             and 0 <= d.init_noise_scale <= 1), where,
+             f"driver.init_noise_scale must be in [0, 1] or null, got {d.init_noise_scale}")
     _require(d.num_threads is None or d.num_threads >= 1, where,
              f"driver.num_threads must be >= 1 or null, got {d.num_threads}")
     safety = s.safety
@@ -527,6 +559,26 @@ def _check_task_params(task: str, params: dict, where: str) -> None:
             allowed = f"valid keys: {', '.join(names)}" if names else f"task {task!r} takes none"
             raise ScenarioError(f"{where}: unknown task parameter 'task_config.params.{key}'"
                                 f"{hint}; {allowed}")
+
+
+def _check_task_variation(task: str, task_config: TaskConfig, where: str) -> None:
+    from dipcom_drake.tasks import TASKS
+
+    scale = task_config.variation_scale
+    _require(math.isfinite(scale) and scale >= 0, where,
+             f"task_config.variation_scale must be finite and >= 0, got {scale!r}")
+    _require(all(c.isalpha() and c.isascii() for c in task_config.text), where,
+             f"task_config.text must hold ASCII letters only, got {task_config.text!r}")
+    cls = TASKS[task].variation_class
+    names = tuple(f.name for f in dataclasses.fields(cls)) if cls is not None else ()
+    for key, value in task_config.variation.items():
+        if key not in names:
+            close = difflib.get_close_matches(str(key), names, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ScenarioError(f"{where}: unknown variation range 'task_config.variation.{key}'"
+                                f"{hint}; valid keys: {', '.join(names)}")
+        _require(math.isfinite(float(value)) and float(value) >= 0, where,
+                 f"task_config.variation.{key} must be finite and >= 0, got {value!r}")
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:

@@ -268,7 +268,7 @@ def write_curve(out: Path, rows: list[dict]) -> None:
 
 
 def load_data(args, cfg):
-    from dipcom_drake.data.reader import DatasetReader
+    from dipcom_drake.data.reader import DatasetReader, wrench_tared
     from dipcom_drake.data.sampler import WindowDataset
     from dipcom_drake.data.stats import compute_stats, dataset_hash, load_or_compute_stats
 
@@ -291,6 +291,8 @@ def load_data(args, cfg):
     stats = compute_stats(args.dataset, episodes=train_ids) if val_ids \
         else load_or_compute_stats(args.dataset, include_failed=inc)
     spec = PolicySpec.from_dataset_spec(train_ds.spec, To=h.To, Tp=h.Tp)
+    # The policy runs with the F/T convention of its demonstrations.
+    cfg.wrench_tare = wrench_tared(args.dataset, train_ids + val_ids)
     return train_ds, val_ds, stats, spec, dataset_hash(args.dataset), train_ids, val_ids
 
 

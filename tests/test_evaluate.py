@@ -94,6 +94,11 @@ def test_evaluate_two_rollouts_writes_every_file(tiny_checkpoint, tmp_path):
     assert (out / "paths.png").stat().st_size > 10_000
 
     md = (out / "results.md").read_text()
+    # The protocol: the default seeds are the selection split's, with intervals in the report.
+    assert results["seed"] == 2000 and results["split"] == "selection 2000-2001"
+    assert summary["success_ci95_percent"] is not None
+    assert "## Intervals" in md and "Wilson 95 %" in md
+    assert results["diversity"]["peg_tiny"].keys() == {"r1", "r2"}
     assert "| Method | n | success rate | paper: success rate |" in md
     assert "| peg_tiny (DIPCOM) | 2 |" in md and "| 100.0% |" in md
     assert "Demonstrations (scripted)" in md and "median latency" in md
@@ -126,6 +131,23 @@ def test_faults_run_next_to_the_clean_condition_on_the_same_seeds(tiny_checkpoin
     assert "| peg_tiny (DIPCOM) | `noise=2,bias=5,drop=0.1,delay=0.1` |" in md
 
 
+def test_a_named_deployment_mode_runs_beside_the_policy_as_trained(tiny_checkpoint, tmp_path):
+    out = tmp_path / "eval"
+    code = evaluate.main(["--task", "peg", "--policies",
+                          f"{tiny_checkpoint},{tiny_checkpoint}:init_noise_scale=0",
+                          "--rollouts", "1", "--duration", "0.3", "--split", "test", "--no-video",
+                          "--no-html", "--out", str(out), "--no-progress"])
+    assert code == 0
+    results = json.loads((out / "results.json").read_text())
+    assert list(results["policies"]) == ["peg_tiny", "peg_tiny:init_noise_scale=0.0"]
+    assert results["seed"] == 5000 and results["split"] == "test 5000"
+    zero = results["policies"]["peg_tiny:init_noise_scale=0.0"]
+    assert zero["display"].endswith("deployed with init_noise_scale=0.0")
+    ran = (out / results["files"]["scenarios"]["peg_tiny:init_noise_scale=0.0"]).read_text()
+    assert "init_noise_scale: 0.0" in ran
+    assert "init_noise_scale: 1.0" in (out / results["files"]["scenarios"]["peg_tiny"]).read_text()
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--task", "peg", "--policies", "nonsense"], "unknown policy 'nonsense'"),
     (["--task", "peg", "--policies", "/no/such/checkpoint"], "no such checkpoint directory"),
@@ -134,6 +156,11 @@ def test_faults_run_next_to_the_clean_condition_on_the_same_seeds(tiny_checkpoin
     (["--task", "peg", "--all-tasks"], "exactly one of"),
     (["--task", "peg", "--policies", "scripted", "--faults", "nois=2"], "--faults 'nois=2'"),
     (["--task", "peg", "--policies", "scripted", "--no-clean"], "--no-clean needs"),
+    (["--task", "peg", "--policies", "scripted", "--seed", "3", "--split", "test"], "give one"),
+    (["--task", "peg", "--policies", "scripted", "--split", "test", "--rollouts", "1001"],
+     "do not fit"),
+    (["--task", "peg", "--policies", "scripted:init_noise_scale=0"], "learned policies only"),
+    (["--task", "peg", "--policies", "dipcom:temperature=0"], "'temperature=0' is not KEY=VALUE"),
 ])
 def test_bad_input_fails_fast_with_a_clear_message(argv, message, tmp_path, capsys, monkeypatch):
     import dipcom_drake.policy_runner as policy_runner

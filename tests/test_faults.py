@@ -73,6 +73,7 @@ def test_wrench_noise_and_bias_reach_the_station_reading():
     from dipcom_drake.station import make_station
 
     scenario = load_scenario("grinding")
+    scenario.wrench_sensor.tare = False  # the raw reading (the tare is tested in test_station)
     readings = {}
     for text in ("none", "bias=5", "noise=2,tnoise=0.1"):
         faulty = apply_sensor_faults(scenario, parse_faults(text))

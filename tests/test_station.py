@@ -40,8 +40,11 @@ def test_every_task_builds_and_simulates_50ms(task):
         assert station.HasOutputPort(f"{cam}.rgb_image")
 
 
+RAW = "wrench_sensor: {tare: false}"
+
+
 def test_wrench_sensor_reads_the_held_peg_weight():
-    scenario, cell, simulator, ctx = _run("peg", 1.0)
+    scenario, cell, simulator, ctx = _run("peg", 1.0, overrides=RAW)
     plant = cell.info.plant
     plant_context = plant.GetMyContextFromRoot(simulator.get_context())
     peg_mass = plant.CalcTotalMass(plant_context, [cell.info.object_instances["peg"]])
@@ -55,7 +58,7 @@ def test_gripper_weight_compensation_is_the_per_body_gravity_wrench_at_any_pose(
     """The sensor subtracts, body by body, each gripper body's weight acting at its centre of
     mass, about the sensor origin, in the sensor frame (the reference below); checked at a
     tilted arm pose, where the torque part is not zero."""
-    scenario, cell, simulator, ctx = _run("peg", 0.1)
+    scenario, cell, simulator, ctx = _run("peg", 0.1, overrides=RAW)
     plant = cell.info.plant
     root = simulator.get_mutable_context()
     plant_context = plant.GetMyMutableContextFromRoot(root)
@@ -89,13 +92,32 @@ def test_gripper_weight_compensation_is_the_per_body_gravity_wrench_at_any_pose(
 
 def test_raw_wrench_includes_the_gripper():
     scenario, cell, simulator, ctx = _run(
-        "peg", 1.0, overrides="wrench_sensor: {compensate_gripper_weight: false}")
+        "peg", 1.0, overrides="wrench_sensor: {compensate_gripper_weight: false, tare: false}")
     plant = cell.info.plant
     plant_context = plant.GetMyContextFromRoot(simulator.get_context())
     mass = plant.CalcTotalMass(plant_context, [cell.info.object_instances["peg"],
                                                cell.info.gripper_instances["r1"]])
     wrench = cell.station.GetOutputPort("r1.wrench_measured").Eval(ctx)
     assert wrench[2] == pytest.approx(mass * G, rel=0.02)
+
+
+def test_the_tare_removes_the_held_tool_and_a_bias_and_leaves_a_drift():
+    """Tared at the start in free space, as a hardware driver zeroes its F/T sensor: the held
+    peg's weight (friction grasp, settling in the first steps) and a 5 N bias are gone; a
+    drift that starts with the episode is not."""
+    _, cell, sim, ctx = _run("peg", 1.0, overrides="wrench_sensor: {force_bias: [0, 0, 5]}")
+    tared = cell.station.GetOutputPort("r1.wrench_measured").Eval(ctx)
+    assert np.abs(tared[:3]).max() < 0.05
+    _, cell, sim, ctx = _run("peg", 1.0, overrides=RAW[:-1] + ", force_bias: [0, 0, 5]}")
+    raw = cell.station.GetOutputPort("r1.wrench_measured").Eval(ctx)
+    assert raw[2] > 5.5  # the peg's weight (about 1 N) and the bias
+    rate = 2.0 / 60.0
+    _, cell, sim, ctx = _run("grinding", 3.0,
+                             overrides="wrench_sensor: {force_drift_rate: %r}" % rate)
+    drifted = cell.station.GetOutputPort("r1.wrench_measured").Eval(ctx)
+    # The tare window's mean drift (about rate x 0.05 s) is taken off with the pestle's weight.
+    assert drifted[2] == pytest.approx(rate * 3.0, abs=rate * 0.1)
+    assert np.abs(drifted[:2]).max() < 1e-3
 
 
 def test_cameras_render_configured_size_and_not_blank():

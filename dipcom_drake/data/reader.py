@@ -172,6 +172,25 @@ class DatasetReader:
                 f"episodes={self.n_episodes}, steps={self.n_steps})")
 
 
+def wrench_tared(path: str | os.PathLike, episodes=None) -> bool:
+    """Whether the F/T readings of the episodes (default: all) were tared (their scenario's
+    ``wrench_sensor.tare``; episodes recorded before the tare existed were not). Mixed
+    episodes are an error naming one of each."""
+    import yaml
+
+    seen: dict[bool, int] = {}
+    with DatasetReader(path) as reader:
+        for k in (reader.episode_ids() if episodes is None else episodes):
+            text = reader.episode_attrs(k).scenario_yaml or ""
+            scenario = yaml.safe_load(text) or {}
+            tare = bool((scenario.get("wrench_sensor") or {}).get("tare", False))
+            seen.setdefault(tare, k)
+    if len(seen) > 1:
+        raise DatasetError(path, f"episode {seen[True]} has tared F/T readings and episode "
+                                 f"{seen[False]} has not; train on one kind")
+    return bool(next(iter(seen), False))
+
+
 def count_episodes(path: str | os.PathLike) -> int:
     """How many complete episodes `path` holds (0 when it does not exist)."""
     if not os.path.exists(path):

@@ -190,6 +190,10 @@ class PolicyConfig:
     # benchmarks/ensemble/); "step": ACT's per-step ensemble (checkpoints without the field)
     temporal_ensemble: str = "chunk"
     ensemble_k: float = 0.01  # ACT's weight exp(-k i), i = 0 the oldest prediction
+    # The F/T readings of its demonstrations were tared at the start of each episode
+    # (wrench_sensor.tare; train sets it from the dataset). The cell runs the policy with the
+    # same setting. False: checkpoints made before the tare.
+    wrench_tare: bool = False
     # Sensor-fault augmentation while training (0 = off; see base.augment_observation)
     aug_force_noise: float = 0.0  # max std [N] of white noise on each force axis (per sample U[0, max])
     aug_torque_noise: float = 0.0  # max std [N m] of white noise on each torque axis

@@ -10,7 +10,12 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialForce
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
+
+# The tare samples the raw reading this often [s] within the tare window.
+TARE_SAMPLE_PERIOD = 0.005
+# Per arm in the tare state: offset (6), sum of the samples (6), number of samples (1).
+_TARE_SIZE = 13
 
 # Rows of the transposed 3x4 pose matrix [R | p] that make the 9-D pose: p, R[:, 0], R[:, 1].
 _POSE9_ROWS = np.array([3, 0, 1])
@@ -137,6 +142,14 @@ class ArmSensors(LeafSystem):
 
     ``arms``: (name, tcp frame, flange weld joint, gripper bodies) per arm. The ``<arm>.noise``
     inputs exist when the config's noise std is not zero (unit white noise).
+
+    With ``config.tare`` the wrench outputs are tared, as a hardware driver zeroes the sensor
+    before a task: the offset, in the discrete state, is the mean of the readings sampled every
+    TARE_SAMPLE_PERIOD within the first ``config.tare_duration`` seconds (a friction-held part
+    settles in the grip over the first steps), subtracted from every reading; before the
+    first sample a reading is tared against itself (the plant's sampled reaction forces are
+    not yet valid when initialization events run). A
+    ``config.force_drift_rate`` adds rate * t along the sensor z axis (a drifting sensor).
     """
 
     def __init__(self, plant, arms, gravity, config):
@@ -159,6 +172,7 @@ class ArmSensors(LeafSystem):
             prerequisites_of_calc={self.reaction_forces_input.ticket(),
                                    self.body_poses_input.ticket()})
         self.pose_outputs, self.wrench_outputs = {}, {}
+        self._readings = []
         for i, name in enumerate(self._names):
             prerequisites = {self._plant_outputs.ticket()}
             if self.noise_inputs:
@@ -170,9 +184,26 @@ class ArmSensors(LeafSystem):
             self.pose_outputs[name] = self.DeclareVectorOutputPort(
                 f"{name}.pose", 9, self._slice_calc(readings, 0, 9),
                 prerequisites_of_calc={readings.ticket()})
+            self._readings.append(readings)
+        self._tare = bool(getattr(config, "tare", False))
+        self._tare_duration = float(getattr(config, "tare_duration", 0.1))
+        self._drift = np.zeros(6)
+        self._drift[2] = float(getattr(config, "force_drift_rate", 0.0))
+        wrench_prerequisites = set()
+        if self._tare:
+            self._tare_index = self.DeclareDiscreteState(_TARE_SIZE * len(self._names))
+            self.DeclarePeriodicDiscreteUpdateEvent(TARE_SAMPLE_PERIOD, TARE_SAMPLE_PERIOD,
+                                                    self._TareSample)
+            wrench_prerequisites.add(self.discrete_state_ticket(self._tare_index))
+        if self._drift[2] != 0.0:
+            wrench_prerequisites.add(self.time_ticket())
+        for i, name in enumerate(self._names):
+            readings = self._readings[i]
+            calc = (self._wrench_calc(i) if wrench_prerequisites
+                    else self._slice_calc(readings, 9, 6))
             self.wrench_outputs[name] = self.DeclareVectorOutputPort(
-                f"{name}.wrench", 6, self._slice_calc(readings, 9, 6),
-                prerequisites_of_calc={readings.ticket()})
+                f"{name}.wrench", 6, calc,
+                prerequisites_of_calc={readings.ticket()} | wrench_prerequisites)
 
     def CalcPlantOutputs(self, context, value):
         """The plant's reaction forces and body poses as Python lists (one conversion each)."""
@@ -189,6 +220,35 @@ class ArmSensors(LeafSystem):
             out[:9] = self._poses[i].read(poses)
             out[9:] = self._wrenches[i].read(forces, poses, noise)
             value.set_value(out)
+        return calc
+
+    def _raw_wrench(self, context, i: int) -> np.ndarray:
+        return self._readings[i].Eval(context)[9:]
+
+    def _TareSample(self, context, discrete_state):
+        """Within the tare window: one more sample into each arm's mean."""
+        if context.get_time() > self._tare_duration + 1e-9:
+            return EventStatus.DidNothing()
+        tare = np.array(context.get_discrete_state(self._tare_index).get_value())
+        for i in range(len(self._names)):
+            k = _TARE_SIZE * i
+            tare[k + 6:k + 12] += self._raw_wrench(context, i)
+            tare[k + 12] += 1.0
+            tare[k:k + 6] = tare[k + 6:k + 12] / tare[k + 12]
+        discrete_state.set_value(self._tare_index, tare)
+        return EventStatus.Succeeded()
+
+    def _wrench_calc(self, i: int):
+        readings = self._readings[i]
+        k = _TARE_SIZE * i
+
+        def calc(context, output: BasicVector):
+            wrench = readings.Eval(context)[9:]
+            if self._tare:
+                tare = context.get_discrete_state(self._tare_index).get_value()
+                # Before the first sample the reading is tared against itself.
+                wrench = wrench - (tare[k:k + 6] if tare[k + 12] > 0 else wrench)
+            output.SetFromVector(wrench + self._drift * context.get_time())
         return calc
 
     @staticmethod

@@ -82,8 +82,12 @@ class Task:
     primary_metric: str = ""
     # Number of demonstrator styles (the paper's three demonstrators).
     num_styles: int = 3
-    # (scenario, seed) -> scenario with a randomized start.
+    # (scenario, seed) -> scenario with the arm starts and the scene drawn from the seed
+    # (dipcom_drake.tasks.variation.make_randomize over the task's variation_class).
     randomize: Callable = randomize_start
+    # Dataclass of the task's scene-variation ranges (keys of task_config.variation, floats,
+    # half widths of uniform draws; the defaults are the task's ranges), or None.
+    variation_class: type | None = None
     # Called between simulation steps with (cell, root context): visual updates of task state
     # that must write the SceneGraph context (a system cannot write another's context).
     between_steps: Callable | None = None

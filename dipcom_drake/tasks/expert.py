@@ -24,6 +24,12 @@ def arm_action(position, R, width, stiffness) -> np.ndarray:
     return pack_arm_action(pose, float(width), stiffness)
 
 
+def yaw_about_z(a, b) -> float:
+    """The angle [rad] that turns the horizontal part of vector `a` onto that of `b` about the
+    world z axis."""
+    return float(np.arctan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1]))
+
+
 def tcp_from_tool_tip(p_tip_W, R_WT, grasp_position_T) -> np.ndarray:
     """tcp position that puts the held object's frame origin (its tip) at p_tip_W."""
     return np.asarray(p_tip_W, float) - np.asarray(R_WT) @ np.asarray(grasp_position_T, float)

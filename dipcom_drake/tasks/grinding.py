@@ -12,6 +12,8 @@ SUCCESS_PERCENT_FINE; the paper reports grinding by the percentage alone.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
@@ -25,6 +27,7 @@ from dipcom_drake.tasks.expert import (
     ScriptedExpert, pose_from_obs, tcp_from_tool_tip, wrist_force,
 )
 from dipcom_drake.tasks.powder import PowderBed, PowderParams
+from dipcom_drake.tasks.variation import check_ranges, make_randomize, shift_in_plane, unit_draws
 
 FLOOR = PART_DIMENSIONS["mortar_inner_floor_height"]
 BOWL_R = PART_DIMENSIONS["mortar_inner_radius"]
@@ -35,10 +38,44 @@ MAX_LEAD = 0.035
 # Descent into the mortar: the last SLOW_ZONE [m] above the grinding start at SLOW_SPEED [m/s].
 SLOW_ZONE, SLOW_SPEED = 0.012, 0.025
 # Settling into the powder: lower at SETTLE_SPEED [m/s] from 4 mm above until the wrist feels
-# more than TOUCH_FORCE [N] (the pestle's weight is 2 N), then press in over PRESS_RAMP [s].
-SETTLE_SPEED, TOUCH_FORCE, PRESS_RAMP = 0.01, 4.0, 0.6
+# more than TOUCH_FORCE [N] of contact (an untared sensor also reads the pestle's 2 N weight,
+# PESTLE_READING), then press in over PRESS_RAMP [s].
+SETTLE_SPEED, TOUCH_FORCE, PRESS_RAMP = 0.01, 2.0, 0.6
+PESTLE_READING = 2.0
 # An episode "succeeds" when it reaches the issue's target for the demonstrators [% fine].
 SUCCESS_PERCENT_FINE = 70.0
+
+
+@dataclass
+class GrindingVariation:
+    """Scene-variation ranges of grinding (``task_config.variation``; half widths of uniform
+    draws): where a person sets the mortar down and how much of which powder goes in."""
+
+    # R1's start tcp, per world axis [m].
+    arm_start: float = 0.03
+    # The mortar's place on the table, per world axis x and y [m].
+    mortar_xy: float = 0.03
+    # Relative change of the powder amount (the disc's area: its radius times sqrt(1 + a u)).
+    powder_amount: float = 0.2
+    # Relative change of how easily the grains break (the comminution rate times 1 + g u).
+    powder_grain: float = 0.2
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+def vary_scene(scenario, ranges: GrindingVariation, rng) -> None:
+    """The mortar's place and the powder (make_randomize)."""
+    dx, dy, amount, grain = unit_draws(rng, 4)
+    if ranges.mortar_xy > 0:
+        shift_in_plane(scenario.objects["mortar"], ranges.mortar_xy * dx, ranges.mortar_xy * dy)
+    params = scenario.task_config.params
+    nominal = PowderParams.from_params(params)
+    if ranges.powder_amount > 0:
+        params["powder_radius"] = float(nominal.powder_radius
+                                        * np.sqrt(1.0 + ranges.powder_amount * amount))
+    if ranges.powder_grain > 0:
+        params["grind_rate"] = float(nominal.grind_rate * (1.0 + ranges.powder_grain * grain))
 
 
 class GrindingObserver(LeafSystem):
@@ -103,9 +140,13 @@ class GrindingExpert(ScriptedExpert):
     """Press the pestle into the powder, circle a few seconds, lift out to look, repeat.
 
     Styles, like three demonstrators:
-      0: clockwise circles, radius 12 mm, ~16 N, 9 s of grinding per cycle;
-      1: counter-clockwise circles, radius 10 mm, ~16 N, 9 s;
-      2: clockwise ellipses 14 x 9 mm, ~15 N, 10 s.
+      0: mostly clockwise circles, radius 12 mm, ~16 N, 9 s of grinding per cycle;
+      1: mostly counter-clockwise circles, radius 10 mm, ~16 N, 9 s;
+      2: mostly clockwise ellipses 14 x 9 mm, ~15 N, 10 s.
+    Within a style each episode draws what a person varies: the direction (the style's own
+    three times in four), the circle's size (+-20 %), the press force (+-15 %), the speed; and
+    each cycle draws its own grinding time (+-30 %) and how long it looks before going back in,
+    so the lifts follow no fixed timer.
     Stiffness: high while moving freely and lifted, low while pressing in the powder (the
     paper's Table I modes). The press depth is the desired force over the low z stiffness: the
     target goes that far below the powder, the compliance does the rest.
@@ -123,14 +164,17 @@ class GrindingExpert(ScriptedExpert):
         super().__init__(scenario, style, seed, dt)
         s = dict(self.STYLES[self.style % 3])
         r = self.rng
-        self.direction = s["direction"]
-        self.rx = s["rx"] * r.uniform(0.9, 1.1)
-        self.ry = s["ry"] * r.uniform(0.9, 1.1)
-        self.force = s["force"] * r.uniform(0.9, 1.1)
-        self.grind_time = s["grind_time"] * r.uniform(0.85, 1.15)
-        self.look_time = r.uniform(0.8, 1.4)
+        self.direction = s["direction"] * (1.0 if r.uniform() < 0.75 else -1.0)
+        size = r.uniform(0.8, 1.2)
+        self.rx = s["rx"] * size * r.uniform(0.95, 1.05)
+        self.ry = s["ry"] * size * r.uniform(0.95, 1.05)
+        self.force = s["force"] * r.uniform(0.85, 1.15)
+        self.base_grind_time = s["grind_time"]
+        self.grind_time = self.base_grind_time * r.uniform(0.7, 1.3)
+        self.look_time = r.uniform(0.6, 1.6)
         self.speed = r.uniform(0.085, 0.11)  # tip speed along the path [m/s]
         self.grasp = np.asarray(scenario.objects["pestle"].grasp_position, float)
+        self.touch_force = TOUCH_FORCE + (0.0 if scenario.wrench_sensor.tare else PESTLE_READING)
         self.angle = r.uniform(0, 2 * np.pi)
         self.cycles = 0
         self.touch_time, self.sink = None, 0.0  # settling into the powder (grind phase)
@@ -183,7 +227,7 @@ class GrindingExpert(ScriptedExpert):
             # against the bowl wall (a 27 mm jump of the target: 50-60 N).
             if self.touch_time is None:
                 self.sink = min(self.sink + SETTLE_SPEED * self.dt, 0.012)
-                if wrist_force(obs, "r1") > TOUCH_FORCE or self.sink >= 0.012:
+                if wrist_force(obs, "r1") > self.touch_force or self.sink >= 0.012:
                     self.touch_time = t
                 depth = self.sink - 0.004
                 ramp = 0.0
@@ -210,6 +254,8 @@ class GrindingExpert(ScriptedExpert):
         elif self.phase == "look":
             if t - self.phase_start > self.look_time:
                 self.cycles += 1
+                self.grind_time = self.base_grind_time * self.rng.uniform(0.7, 1.3)
+                self.look_time = self.rng.uniform(0.6, 1.6)
                 self.set_phase("descend", t)
         return self.action()
 
@@ -224,6 +270,8 @@ TASK = Task(name="grinding", add_systems=add_systems, metrics=metrics,
             # The pestle tcp above the mortar (the pestle reaches 0.085 m below the tcp).
             workspace={"r1": ("mortar", (-0.12, -0.12, 0.0), (0.12, 0.12, 0.40))},
             params_class=PowderParams, demonstrations=40, title="A - Powder grinding",
+            randomize=make_randomize(GrindingVariation, vary_scene),
+            variation_class=GrindingVariation,
             # The paper's Table "A - Powder grinding results"; its demonstrations were people
             # (76.67 %), ours are the scripted demonstrator.
             paper_results={"scripted": {"mean": 76.67, "sd": 8.4},

@@ -10,6 +10,8 @@ peg's pose [p 3, R 6-D 6] in the world.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
@@ -18,7 +20,11 @@ from dipcom_drake.layout import POSITION, ROT6D, r6_to_matrix
 from dipcom_drake.systems.contact_force import ContactForceMonitor
 from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.tasks.base import Task, metric_equals_one, object_body
-from dipcom_drake.tasks.expert import ScriptedExpert, tcp_from_tool_tip
+from dipcom_drake.tasks.expert import ScriptedExpert, tcp_from_tool_tip, yaw_about_z
+from dipcom_drake.tasks.variation import (
+    check_ranges, make_randomize, move_grasp_along_tool, move_in_grasp, unit_draws,
+    yawed_rpy_deg,
+)
 
 HOLE_DEPTH = PART_DIMENSIONS["hole_depth"]
 SUCCESS_DEPTH_FRACTION = 0.9
@@ -30,6 +36,40 @@ LATERAL_TOLERANCE = 0.002
 RELEASE_MARGIN = 0.008
 # Inserted must still hold this long after the release [s].
 HOLD_AFTER_RELEASE = 1.0
+
+
+@dataclass
+class InsertionVariation:
+    """Scene-variation ranges of the insertion tasks (``task_config.variation``; half widths of
+    uniform draws): where a person puts the parts differently each time."""
+
+    # Every active arm's start tcp, per world axis [m].
+    arm_start: float = 0.03
+    # R2's start turned about the vertical [deg] (the mating part turns with it).
+    r2_start_yaw_deg: float = 15.0
+    # The mating part's place in R2's hand: slid along the fingers (the part's y axis,
+    # horizontal) [m] and along the hole axis [m].
+    part_in_hand: float = 0.015
+    part_height_in_hand: float = 0.005
+    # R1's grasp height on the peg, along the tool axis [m].
+    peg_grasp_height: float = 0.003
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+def vary_scene(scenario, ranges: InsertionVariation, rng) -> None:
+    """R2's start yaw, the part in R2's hand and R1's grasp on the peg (make_randomize)."""
+    yaw, slide, height, grasp = unit_draws(rng, 4)
+    if ranges.r2_start_yaw_deg > 0:
+        r2 = scenario.arm("r2")
+        r2.initial_tcp_rpy_deg = yawed_rpy_deg(r2.initial_tcp_rpy_deg,
+                                               ranges.r2_start_yaw_deg * yaw)
+    if ranges.part_in_hand > 0 or ranges.part_height_in_hand > 0:
+        move_in_grasp(scenario.objects["hole_block"],
+                      [0.0, ranges.part_in_hand * slide, ranges.part_height_in_hand * height])
+    if ranges.peg_grasp_height > 0:
+        move_grasp_along_tool(scenario.objects["peg"], ranges.peg_grasp_height * grasp)
 
 
 class InsertionMonitor(LeafSystem):
@@ -140,12 +180,32 @@ class InsertionExpert(ScriptedExpert):
         # A person eyeballs the opening: the aim is off by up to 1.5 mm (1 mm is the clearance),
         # so some insertions land on the rim and need the search.
         self.aim_error = self.rng.uniform(-0.0015, 0.0015, size=2)
+        # Per episode, as a person would vary them: how high above the opening the peg stops
+        # before going down, the side and size of style 2's detour, the search's turn rate.
+        self.approach_height = float(self.rng.uniform(0.02, 0.04))
+        self.detour = np.array([float(self.rng.uniform(-0.015, 0.015)),
+                                float(self.rng.choice([-1.0, 1.0]) * self.rng.uniform(0.03, 0.05)),
+                                float(self.rng.uniform(0.03, 0.05))])
+        self.search_rate = float(self.rng.uniform(1.2, 1.8))  # turns per second
+        # A square peg turns about the vertical to line up with the square hole (yaw wrapped to
+        # +-45 deg); the round peg needs no turn.
+        self.square = scenario.task == "peg_cuboid"
+        self.turn_rate = float(self.rng.uniform(0.4, 0.7))  # [rad/s]
         self.search_angle = 0.0
         self.via_reached = False
         self.best_depth = -1.0
         self.stall_time = 0.0
 
-
+    def _line_up(self, R_hole, R_peg, dt) -> None:
+        """Turns R1's target about the vertical toward the hole's yaw (square peg only)."""
+        if not self.square:
+            return
+        error = yaw_about_z(R_peg[:, 0], R_hole[:, 0])
+        error = (error + np.pi / 4) % (np.pi / 2) - np.pi / 4
+        r1 = self.targets["r1"]
+        step = float(np.clip(error, -self.turn_rate * dt, self.turn_rate * dt))
+        c, s = np.cos(step), np.sin(step)
+        r1.R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ r1.R
 
     def act(self, t, obs):
         dt = self.dt
@@ -155,10 +215,13 @@ class InsertionExpert(ScriptedExpert):
         axis = R_hole[:, 2]  # out of the hole
         p_hole = p_hole + self.aim_error[0] * R_hole[:, 0] + self.aim_error[1] * R_hole[:, 1]
         p_tip = task[9:12]
+        R_peg = r6_to_matrix(task[12:18])
         depth = float(-(p_tip - p_hole) @ axis)
         above = lambda h: p_hole + h * axis  # noqa: E731
         goal_tcp = lambda p: tcp_from_tool_tip(p, r1.R, self.peg_grasp)  # noqa: E731
 
+        if self.phase in ("approach", "align"):
+            self._line_up(R_hole, R_peg, dt)
         if self.phase == "approach":
             r1.stiffness, r2.stiffness = self.high["r1"].copy(), self.high["r2"].copy()
             if self.style == 1:
@@ -170,15 +233,15 @@ class InsertionExpert(ScriptedExpert):
                 meet = r2.position.copy()
                 meet[2] = 0.5 * (r2.position[2] + self.meet_height - 0.085)
                 r2.move_toward(meet, 0.5 * self.speed, dt)
-            goal = goal_tcp(above(0.03))
+            goal = goal_tcp(above(self.approach_height))
             if self.style == 2 and not self.via_reached:
                 # Come in along a detour from the side, above the part.
-                via = goal + np.array([0.0, -0.04, 0.04])
+                via = goal + self.detour
                 if r1.move_toward(via, self.speed, dt) < 1e-4:
                     self.via_reached = True
                 return self.action()
             remaining = r1.move_toward(goal, self.speed, dt)
-            if remaining < 1e-4 and np.linalg.norm(r1.position - goal_tcp(above(0.03))) < 1e-3 \
+            if remaining < 1e-4 and np.linalg.norm(r1.position - goal) < 1e-3 \
                     and t - self.phase_start > 0.5:
                 self.set_phase("align", t)
         elif self.phase == "align":
@@ -193,7 +256,7 @@ class InsertionExpert(ScriptedExpert):
             target_tip = above(-(HOLE_DEPTH + self.push_depth))
             if self.phase == "search":
                 # Spiral in the plane of the opening, radius growing to 2 mm.
-                self.search_angle += 2 * np.pi * 1.5 * dt
+                self.search_angle += 2 * np.pi * self.search_rate * dt
                 radius = min(0.002, 0.0004 * self.search_angle / (2 * np.pi))
                 ex, ey = R_hole[:, 0], R_hole[:, 1]
                 target_tip = target_tip + radius * (np.cos(self.search_angle) * ex
@@ -242,12 +305,16 @@ PAPER_NOTE = "paper: success = peg inserted and released (2 mm tolerance)"
 TASK_ROUND = Task(name="peg", add_systems=add_systems, metrics=metrics,
                   make_expert=InsertionExpert.for_scenario, task_observation_size=18,
                   primary_metric="success", success=SUCCESS, workspace=WORKSPACE,
+                  randomize=make_randomize(InsertionVariation, vary_scene),
+                  variation_class=InsertionVariation,
                   demonstrations=60, title="C - Bimanual round peg insertion",
                   paper_results={"dipcom": {"success": 100.0}, "compact": {"success": 100.0}},
                   paper_note=PAPER_NOTE, paper_table="success")
 TASK_CUBOID = Task(name="peg_cuboid", add_systems=add_systems, metrics=metrics,
                    make_expert=InsertionExpert.for_scenario, task_observation_size=18,
                    primary_metric="success", success=SUCCESS, workspace=WORKSPACE,
+                   randomize=make_randomize(InsertionVariation, vary_scene),
+                   variation_class=InsertionVariation,
                    demonstrations=60, title="D - Bimanual cuboid peg insertion",
                    paper_results={"dipcom": {"success": 95.0}, "compact": {"success": 95.0}},
                    paper_note=PAPER_NOTE, paper_table="success")

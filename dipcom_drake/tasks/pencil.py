@@ -116,6 +116,8 @@ class PencilParams:
     text_width: float = 0.11
     # Pencil stroke width [m].
     text_stroke_width: float = 0.004
+    # Graphite of a fully pencilled cell, 0 to 1 (how hard the word was written).
+    text_darkness: float = 1.0
     # Centre of the word in the paper frame [m].
     text_center_x: float = 0.0
     text_center_y: float = 0.0
@@ -217,7 +219,7 @@ def rasterize_text(text: str, rows: int, cols: int, params: PencilParams) -> np.
                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     small = cv2.resize(canvas.astype(np.float32) / 255.0, (cols, rows),
                        interpolation=cv2.INTER_AREA)
-    return np.clip(np.flipud(small), 0.0, 1.0).astype(float)
+    return (params.text_darkness * np.clip(np.flipud(small), 0.0, 1.0)).astype(float)
 
 
 def make_pencil_layout(X_WP: RigidTransform, paper_size, params: PencilParams,
