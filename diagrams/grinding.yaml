@@ -1,7 +1,7 @@
 # Task A, powder grinding: R1 holds the pestle over the mortar; one wrist camera.
 # Loaded strictly by dipcom_drake.scenario.load_scenario("grinding"): unknown keys are errors.
 # Tools that are never released (pestle, eraser) are welded to the gripper for speed
-# (grasp: weld); set grasp: friction to hold them by the finger pads (slower, see README).
+# (grasp: weld); set grasp: friction to hold them by the finger pads (slower, see docs/cell.md).
 # Field meanings: see the dataclasses in dipcom_drake/scenario.py (one comment per field).
 task: grinding
 random_seed: 0
@@ -89,7 +89,7 @@ controller:
   stiffness_rate_limit: 8.0
   damping_ratio: 1.0
   # Damp the deviation from the moving target, not the tcp's own motion: a soft (300 N/m) arm
-  # then drives the pressed pestle on its circles (README "Controller", tasks/powder.py).
+  # then drives the pressed pestle on its circles (docs/cell.md "Impedance controller", tasks/powder.py).
   damping_reference: error
   # V_d is low-passed with this time constant [s], so policy jitter does not reach the arm.
   target_twist_time_constant: 0.05

@@ -338,7 +338,7 @@ def latency_summary(log: EpisodeLog) -> dict | None:
 
 
 def summary(log: EpisodeLog) -> dict:
-    """The JSON summary printed by simulate (keys documented in the README)."""
+    """The JSON summary printed by simulate (keys documented in docs/tasks.md)."""
     return {
         "task": log.scenario.task,
         "policy": log.policy,

@@ -7,7 +7,7 @@
     python -m dipcom_drake.simulate --task peg --policy dipcom --graphviz diagrams/peg_dipcom.svg
 
 Policies: `scripted` (the task's scripted demonstrator), `hold` (arms hold their start pose), or
-a checkpoint directory / registered policy name (see README).
+a checkpoint directory / registered policy name (see docs/policies.md).
 
 The run is the scenario (diagrams/<task>.yaml, or a file) with the flags applied to it: --policy
 and --style set its driver (without them: the file's driver, where it names the scripted
