@@ -1,6 +1,6 @@
 """dipcom_drake: diffusion policies for compliant contact-rich manipulation, in Drake."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0.dev0"
 
 
 def _load_triton_before_mesa() -> None:
