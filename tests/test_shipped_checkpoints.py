@@ -1,0 +1,51 @@
+"""Every shipped checkpoint under models/policies/ loads for its task, its weights are the ones
+recorded in models/policies/SHA256SUMS, and its metadata names its dataset relative to the
+project."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import pytest
+
+from dipcom_drake.policies import load_policy
+
+POLICIES = Path(__file__).resolve().parent.parent / "models" / "policies"
+CHECKPOINTS = sorted(p.parent for p in POLICIES.glob("*/config.json"))
+
+
+def recorded_hashes() -> dict[str, str]:
+    lines = (POLICIES / "SHA256SUMS").read_text().splitlines()
+    return {name: digest for digest, name in (line.split() for line in lines if line.strip())}
+
+
+def test_every_task_ships_both_policies():
+    names = {p.name for p in CHECKPOINTS}
+    for task in ("grinding", "eraser", "peg", "peg_cuboid"):
+        assert {f"{task}_dipcom", f"{task}_compact"} <= names
+
+
+@pytest.mark.parametrize("checkpoint", CHECKPOINTS, ids=[p.name for p in CHECKPOINTS])
+def test_shipped_weights_are_the_recorded_ones(checkpoint: Path):
+    hashes = recorded_hashes()
+    for name in ("model.safetensors", "normalizer.safetensors"):
+        digest = hashlib.sha256((checkpoint / name).read_bytes()).hexdigest()
+        assert digest == hashes[f"{checkpoint.name}/{name}"], f"{checkpoint.name}/{name} changed"
+
+
+@pytest.mark.parametrize("checkpoint", CHECKPOINTS, ids=[p.name for p in CHECKPOINTS])
+def test_shipped_checkpoint_loads_for_its_task(checkpoint: Path):
+    task = json.loads((checkpoint / "config.json").read_text())["task"]
+    assert checkpoint.name.startswith(task + "_")
+    policy = load_policy(checkpoint, expected_task=task)
+    assert policy.spec.arms and policy.horizons.Ta >= 1
+
+
+@pytest.mark.parametrize("checkpoint", CHECKPOINTS, ids=[p.name for p in CHECKPOINTS])
+def test_shipped_metadata_names_the_dataset_relative_to_the_project(checkpoint: Path):
+    meta = json.loads((checkpoint / "train_meta.json").read_text())
+    dataset = meta["dataset"]
+    assert not Path(dataset).is_absolute() and dataset.startswith("outputs/data/"), dataset
+    assert len(meta["dataset_hash"]) == 32
