@@ -72,7 +72,7 @@ cameras:
     clipping_near: 0.01
     clipping_far: 5.0
     fps: 30.0
-  # Front camera, in front of and beside the notepad (session 6): the notepad spans about half
+  # Front camera, in front of and beside the notepad (version 0.1.4): the notepad spans about half
   # the 96 px image and the remaining marks are visible beside the gripper (was [0.95, -0.2, 0.4],
   # where the notepad was 25 px wide and mostly hidden by the arm; benchmarks/vision/).
   - name: front

@@ -157,9 +157,9 @@ PART_DIMENSIONS = {
 
 # Contact materials: (mu, Hunt-Crossley dissipation [s/m], hydroelastic modulus [Pa] or
 # None for rigid, mesh resolution hint [m] or None). The pegs' hint is 5 mm (2.5 mm up to
-# session 9): the round peg's contact surfaces were the largest cost of the peg tasks' plant
+# version 0.1.7): the round peg's contact surfaces were the largest cost of the peg tasks' plant
 # step; at 5 mm the scripted peg episode runs 1.31x faster without cameras, its physics tests
-# and the demonstrators' scores unchanged (benchmarks/realtime/README.md, session 10). Drake
+# and the demonstrators' scores unchanged (benchmarks/realtime/README.md, version 0.1.8). Drake
 # ignores the hint for a compliant box, so the cuboid peg is the same at any hint.
 MATERIALS = {
     "table": (0.5, 5.0, None, None),
@@ -174,7 +174,7 @@ MATERIALS = {
 
 
 # ---------------------------------------------------------------------------------------
-# Small pure helpers (numpy only).
+# Small pure functions (numpy only).
 # ---------------------------------------------------------------------------------------
 def rot_x(angle: float) -> np.ndarray:
     """3x3 rotation about x."""

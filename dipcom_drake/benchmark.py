@@ -804,10 +804,10 @@ def bench_train(sizes: Sizes, reps: int, device: str = "cpu") -> dict:
 
 
 # Training pipelines timed side by side: (name, data, bf16, config overrides). The first is the
-# session-3 pipeline: per-sample HDF5 reads through a DataLoader, fp32, Mish in the small CNN,
+# version 0.1.1 pipeline: per-sample HDF5 reads through a DataLoader, fp32, Mish in the small CNN,
 # one noise draw per window.
 PIPELINES = (
-    ("session 3: lazy reads, fp32", "lazy", False, {"small_cnn_activation": "mish", "noise_draws": 1}),
+    ("version 0.1.1: lazy reads, fp32", "lazy", False, {"small_cnn_activation": "mish", "noise_draws": 1}),
     ("in-memory batches, fp32", "memory", False, {"small_cnn_activation": "mish", "noise_draws": 1}),
     ("in-memory, bf16", "memory", True, {"small_cnn_activation": "mish", "noise_draws": 1}),
     ("in-memory, bf16, SiLU", "memory", True, {"small_cnn_activation": "silu", "noise_draws": 1}),
@@ -1188,7 +1188,7 @@ def _shipped_section(sizes: Sizes, reps: int, tasks, baseline, profile: bool) ->
     result = bench_shipped(sizes, reps, tasks, baseline)
     if profile:
         # One subprocess per task: many VTK render engines built in one process after the
-        # sim section's profiles crashed it (a segfault in libc, session 9).
+        # sim section's profiles crashed it (a segfault in libc, version 0.1.7).
         here = Path(__file__).resolve().parents[1]
         profiles = []
         with tempfile.TemporaryDirectory() as folder:

@@ -3,7 +3,7 @@
 A person grinding or erasing knows how long they have been pressing; a policy that sees two
 frames does not. The grinding demonstrators lift the pestle after 7.7-11.5 s of grinding, a
 timer that nothing in a two-frame observation encodes, so a deterministic sampler never
-reproduces the lifts (issue 12). This clock is that missing state, computed from the same
+reproduces the lifts. This clock is that missing state, computed from the same
 wrench readings the policy already gets, so a real robot has it too:
 
     per arm, 2 values      [ t_contact, t_free ]     [s], each clipped at CLOCK_LIMIT

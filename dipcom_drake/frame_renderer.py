@@ -21,7 +21,7 @@ gathers them at the end of the episode.
 
 The worker's rig registers the same geometry in the same order and renders the same way, so the
 images are the inline ones, bit for bit over whole episodes of the peg tasks and grinding
-(``tests/test_frame_renderer.py``, ``benchmarks/realtime/s12/``). The eraser's differ in a few
+(``tests/test_frame_renderer.py``, ``benchmarks/realtime/2026-12-17_frame-worker/``). The eraser's differ in a few
 pixels where coplanar mark boxes meet: there the draw order decides, and it differs between
 two inline cells built in one process as well. The CPU time per episode is about the same as
 inline (plus the worker's start, about 1 s, and the transfers); what changes is that one

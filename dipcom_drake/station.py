@@ -66,7 +66,7 @@ RENDERER_NAME = "vtk"
 # Cameras of at most this many pixels render faster with Mesa's llvmpipe rasterizing in the
 # calling thread (LP_NUM_THREADS=0) than with its worker threads: 96 x 96 frames 2.3 against
 # 2.7 ms (peg, 3 cameras), 2.8 against 3.6 ms (grinding); from 128 x 128 up the threads win
-# (benchmarks/realtime/README.md, session 10). Images are bit-identical either way.
+# (benchmarks/realtime/README.md, version 0.1.8). Images are bit-identical either way.
 SINGLE_THREAD_RASTER_PIXELS = 100 * 100
 FINGER_PD = PdControllerGains(p=1e4, d=40.0)
 

@@ -215,7 +215,7 @@ def test_target_twist_is_the_targets_motion_clipped():
 
 @pytest.mark.parametrize("time_constant", [0.05, 0.0])
 def test_error_damping_passes_a_steady_target_motion_but_not_action_jitter(time_constant):
-    """Issue 12 item 4: under "error" damping the target's twist V_d is low-passed, so a target
+    """Under "error" damping the target's twist V_d is low-passed, so a target
     that jumps back and forth from one 30 Hz action to the next (a learned policy's jitter)
     reaches the arm as a much smaller damping force than its raw finite difference, while a
     steady motion passes. V_d is read from the commanded wrench: with the arm at rest the

@@ -180,3 +180,55 @@ def test_the_version_is_one_and_the_changelog_names_it():
     release = re.match(r"\d+\.\d+\.\d+", dipcom_drake.__version__).group(0)
     headings = HEADING.findall((ROOT / "CHANGELOG.md").read_text())
     assert any(h.startswith(release) for h in headings), f"CHANGELOG.md has no {release} entry"
+
+
+# History is named by version, date or commit, never by the team's own work labels.
+PROCESS_TEXT = re.compile(r"\bsessions?[ _-]?#?\d|\bissues?[ _-]?#?\d|\bhelpers?\b", re.I)
+# In prose and records (not code, where `session` is a teleoperation, Ray or POSIX session).
+PROSE_SUFFIXES = (".md", ".json", ".csv", ".yaml", ".yml", ".txt")
+PROCESS_PROSE = re.compile(r"\bsessions?\b", re.I)
+# A path component named after a work label: `session...`, `issue-13`, `s12`, `peg_s8`.
+PROCESS_PATH = re.compile(r"session|issue[_-]?\d|helper|(^|[_-])s\d{1,2}($|[_.-])", re.I)
+# Machine paths in committed results, cards and metadata.
+ABSOLUTE_PATH = re.compile(r"(?<![\w.~])/(?:work|tmp|root|home|Users|mnt|scratch)/")
+RECORD_SUFFIXES = (".md", ".json", ".csv")
+
+
+def _text(path: str) -> str | None:
+    try:
+        return (ROOT / path).read_text()
+    except (UnicodeDecodeError, FileNotFoundError, IsADirectoryError):
+        return None
+
+
+def test_no_tracked_path_names_a_work_label():
+    bad = [p for p in tracked_files() if any(PROCESS_PATH.search(part) for part in p.split("/"))]
+    assert not bad, f"paths named after a work session or issue: {bad[:20]}"
+
+
+def test_no_tracked_text_names_a_work_label():
+    bad = []
+    for path in tracked_files():
+        text = _text(path) if path != "tests/test_docs.py" else None  # its own patterns
+        if text is None:
+            continue
+        for number, line in enumerate(text.splitlines(), 1):
+            if PROCESS_TEXT.search(line) or (path.endswith(PROSE_SUFFIXES)
+                                             and PROCESS_PROSE.search(line)):
+                bad.append(f"{path}:{number}: {line.strip()[:100]}")
+    assert not bad, "text that names a work session, an issue number or a helper:\n" + \
+        "\n".join(bad[:30])
+
+
+def test_committed_records_hold_no_machine_paths():
+    bad = []
+    for path in tracked_files():
+        in_records = path.startswith(("models/", "benchmarks/", "docs/"))
+        if not (in_records and path.endswith(RECORD_SUFFIXES)
+                or path in ("README.md", "CHANGELOG.md")):
+            continue
+        text = _text(path) or ""
+        for number, line in enumerate(text.splitlines(), 1):
+            if ABSOLUTE_PATH.search(line):
+                bad.append(f"{path}:{number}: {line.strip()[:100]}")
+    assert not bad, "absolute machine paths in committed records:\n" + "\n".join(bad[:30])

@@ -99,7 +99,7 @@ def test_evaluate_two_rollouts_writes_every_file(tiny_checkpoint, tmp_path):
     assert "Demonstrations (scripted)" in md and "median latency" in md
     assert "## Tool paths" in md and "path spread [mm]" in md
     assert results["command"] in md and "Drake 1.51.1" in md
-    # Provenance: the report names the checkpoint file and its hash (issue 14).
+    # Provenance: the report names the checkpoint file and its hash.
     from dipcom_drake.policy_runner import checkpoint_hash
     assert tiny["checkpoint_sha256"] == checkpoint_hash(tiny_checkpoint)
     assert results["policies"]["scripted"]["checkpoint_sha256"] is None

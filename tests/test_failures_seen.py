@@ -1,4 +1,4 @@
-"""Failures that used to pass unseen (issue 14 B): rejected actions reach the controller events,
+"""Failures that used to pass unseen: rejected actions reach the controller events,
 unknown task parameters and bad command-line values are refused before anything runs, and an
 eraser page without marks cannot succeed."""
 

@@ -268,7 +268,7 @@ def test_normalizer_range_floors_per_kind(spec, data):
 
 def test_checkpoints_from_before_the_floors_load_unfloored(tmp_path):
     # A checkpoint whose config.json predates norm_range_floors, timestep_spacing and
-    # temporal_ensemble (as the session-2/3 checkpoints did): the shipped peg DIPCOM with those
+    # temporal_ensemble (as the 0.1.0 and 0.1.1 checkpoints did): the shipped peg DIPCOM with those
     # fields taken out of its config.
     shipped = pathlib.Path(__file__).resolve().parents[1] / "models" / "policies" / "peg_dipcom"
     old = tmp_path / "old"
@@ -771,7 +771,7 @@ def test_sensor_fault_augmentation_statistics_and_modes(spec):
 
 def test_action_tokens_know_their_index_from_the_start():
     """With fixed_position_encoding the decoder's action tokens of one chunk differ by their
-    index by a fifth of their content or more at initialization (issue 12: with the learned embeddings
+    index by a fifth of their content or more at initialization (with the learned embeddings
     alone, std 0.02, the same noisy input at two indices looked the same and chunks came out as
     4-step fragments at random phases); the observation steps likewise. Off: as before."""
     from dipcom_drake.policies.layers import sinusoidal_table

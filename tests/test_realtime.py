@@ -1,4 +1,4 @@
-"""Issue 13 (real time): the pieces that make the cell faster keep their behaviour, and the
+"""Real time: the pieces that make the cell faster keep their behaviour, and the
 tools that report the speed work."""
 
 import numpy as np

@@ -166,19 +166,19 @@ class PolicyConfig:
     # The contact clock (dipcom_drake.contact_clock): per arm seconds in and out of contact,
     # from the F/T readings, appended to the arm's state token (its Linear widened by 2). The
     # two-frame observation has no other sense of how long the arm has pressed, and the
-    # grinding demonstrators lift on such a timer (issue 12). False: checkpoints made before.
+    # grinding demonstrators lift on such a timer. False: checkpoints made before.
     use_contact_clock: bool = False
     contact_clock_max: float = 10.0  # [s] the clock saturates at (then scaled to [-1, 1])
     # Fixed sinusoidal encodings of the token index, added to the learned embeddings of the
     # action tokens (DIPCOM) and of the observation tokens' (step, slot): the learned ones alone
     # start at std 0.02 and stayed 8x smaller than the tokens' content after 8000 steps, so the
-    # tokens of a chunk hardly knew their time (chunks of 4-step fragments at random phases,
-    # issue 12) and the two observation steps looked alike. False: checkpoints made before.
+    # tokens of a chunk hardly knew their time (chunks of 4-step fragments at random phases)
+    # and the two observation steps looked alike. False: checkpoints made before.
     fixed_position_encoding: bool = True
     # Predict the chunk's positions relative to the current tcp position of each arm (in the
     # action normalizer's units; actions stay absolute outside the model): DIPCOM diffuses them,
     # Comp-ACT regresses them. Without it the grinding policies did not read x-y from the
-    # observation (issue 12). Relative positions span up to twice the absolute range: DIPCOM
+    # observation. Relative positions span up to twice the absolute range: DIPCOM
     # wants clip_sample_range 2 with it. False: checkpoints made before.
     relative_positions: bool = False
     # Normalization: minimum max - min per kind (position m, 6-D rotation, gripper m, stiffness

@@ -214,7 +214,7 @@ def safety_config_for(scenario, **overrides) -> SafetyConfig:
 
 
 # ------------------------------------------------------------------------------------------------
-# Small robust helpers (inputs may be garbage).
+# Small robust functions (inputs may be garbage).
 
 
 def _all_finite(x) -> bool:
@@ -421,7 +421,7 @@ class SafetyLayer(LeafSystem):
 
         (Scalar Python arithmetic on lists: at 1 kHz on 3- and 6-vectors numpy's per-call
         overhead was most of this layer's cost. The rare paths, a joint near its limit and a
-        turn over the rate limit, use the numpy helpers.)"""
+        turn over the rate limit, use the numpy functions.)"""
         state_l = np.asarray(state, dtype=float).tolist()
         pose_l = np.asarray(pose, dtype=float).tolist()
         wrench_l = np.asarray(wrench, dtype=float).tolist()

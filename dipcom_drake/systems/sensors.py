@@ -132,7 +132,7 @@ class ArmSensors(LeafSystem):
     poses change only there), whoever reads them how often. One system for all arms: the
     plant's pose and reaction-force vectors are turned into Python lists once per step, in a
     cache entry every arm's readings share (four separate sensors did it six times per step,
-    most of their cost in the 500 Hz loop; issue 13), and an arm's readings are computed only
+    most of their cost in the 500 Hz loop), and an arm's readings are computed only
     when read (a holding arm's, for the log only).
 
     ``arms``: (name, tcp frame, flange weld joint, gripper bodies) per arm. The ``<arm>.noise``

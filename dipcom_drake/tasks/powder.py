@@ -63,7 +63,7 @@ error``, the grinding scenario's setting): with damping on the tcp's own twist (
 tasks' setting), at the paper's low stiffness (300 N/m) the bowl centres the pressed pestle
 (its slope pushes back with about F / 28 mm = 550 N/m), friction (7.5 N) and the damping take
 the rest, and the demonstrators' pestle ran on 6-7 mm circles at 0.045 m/s (measured, style 0,
-seed 1000), reaching 45 % at this k. Session 2 compensated that with k = 0.11; with the error
+seed 1000), reaching 45 % at this k. Version 0.1.0 compensated that with k = 0.11; with the error
 damping the same demonstrators reach 76-81 % at k = 0.045 (styles 0 and 2, seed 1000: 78.4 and
 81.0 %; the 10-seed benchmark is in ``benchmarks/demonstrators/grinding/``), and 30 s of style
 0 grinds 72 % at k = 0.11 under error damping against 40 % under twist damping. The ratios in
