@@ -14,14 +14,14 @@ Sections (each measurement repeated ``--reps`` times; medians reported):
                controllers, the safety layer, and both (microseconds)
   policy       chunk latency (median, p95) of DIPCOM at 1, 10, 16 and 100 DDIM steps and of
                Comp-ACT, `cpu` preset, one camera 96x96, To 2, Tp 48, untrained weights
-               (dipcom_drake.policies.bench)
+               (dipcom_drake.policies.timing)
   train        training samples/s of every preset of both policies (forward, backward,
-               AdamW; dipcom_drake.policies.bench)
+               AdamW; dipcom_drake.policies.timing)
   closed-loop  real-time factor of the peg task (two arms, three cameras) driven by a freshly
                initialized `cpu`-preset DIPCOM policy (statistics of a tiny synthetic
                dataset) through PolicySystem and the temporal ensemble, with the chunk
                latency measured in the loop; with torch's threads as set and with 1
-  data         dataset sampler windows/s on a synthetic dataset (dipcom_drake.data.bench)
+  data         dataset sampler windows/s on a synthetic dataset (dipcom_drake.data.throughput)
   shipped      (only when named) real-time factor of every task in closed loop with its
                shipped DIPCOM checkpoint, run as `simulate --policy dipcom` runs it (cameras
                render what the policy reads)
@@ -621,7 +621,7 @@ def bench_closed_loop(sizes: Sizes, reps: int, task: str = "peg") -> dict:
     import torch
 
     from dipcom_drake.cell import build_cell
-    from dipcom_drake.policies.bench import synthetic_batch
+    from dipcom_drake.policies.timing import synthetic_batch
     from dipcom_drake.rollout import latency_summary
     from dipcom_drake.scenario import load_scenario
 
@@ -754,13 +754,13 @@ def bench_controller(sizes: Sizes, reps: int) -> dict:
 
 
 def _latency_spec():
-    from dipcom_drake.policies.bench import synthetic_spec
+    from dipcom_drake.policies.timing import synthetic_spec
 
     return synthetic_spec(To=2, Tp=48, n_arms=1, n_cameras=1, image_hw=(96, 96))
 
 
 def bench_policy(sizes: Sizes, reps: int, device: str = "cpu") -> dict:
-    from dipcom_drake.policies.bench import benchmark_policy
+    from dipcom_drake.policies.timing import benchmark_policy
 
     jobs = [("dipcom", s) for s in sizes.ddim_steps] + [("compact", None)]
     rows = []
@@ -780,7 +780,7 @@ def bench_train(sizes: Sizes, reps: int, device: str = "cpu") -> dict:
     import torch
 
     from dipcom_drake.policies import PRESETS, make_config, make_policy
-    from dipcom_drake.policies.bench import (
+    from dipcom_drake.policies.timing import (
         measure_train_throughput, synthetic_batch, synthetic_spec, unit_stats,
     )
 
@@ -900,7 +900,7 @@ def bench_train_pipeline(sizes: Sizes, reps: int, device: str = "cpu") -> dict:
 
 
 def bench_data(sizes: Sizes, reps: int) -> dict:
-    from dipcom_drake.data.bench import benchmark_sampler
+    from dipcom_drake.data.throughput import benchmark_sampler
     from dipcom_drake.data.schema import DatasetSpec
     from dipcom_drake.data.synthetic import make_synthetic_dataset
 

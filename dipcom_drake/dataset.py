@@ -107,15 +107,15 @@ def run_info(args) -> int:
 
 
 def run_plot(args) -> int:
-    from dipcom_drake.data import plots
+    from dipcom_drake.data import figures
 
     with DatasetReader(args.path) as reader:
         stem = os.path.splitext(os.path.basename(args.path))[0]
-        written = [plots.plot_force_profile(
+        written = [figures.plot_force_profile(
             reader, os.path.join(args.out, f"{stem}_force.png"), include_failed=args.include_failed,
             axis=args.force_axis, prefer_contact=not args.wrench_only)]
         for camera in reader.spec.cameras:
-            written.append(plots.plot_frame_grid(
+            written.append(figures.plot_frame_grid(
                 reader, os.path.join(args.out, f"{stem}_frames_{camera}.png"), camera,
                 n_episodes=args.frame_episodes, n_times=args.frame_times))
     for path in written:

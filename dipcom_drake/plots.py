@@ -5,7 +5,7 @@ over rollouts as a bold line and its standard deviation as a shaded band. Here a
 rollouts are a list of (T_i,) force series sampled at the action rate; rollouts of different
 lengths are averaged over the ones still running at each step.
 
-``dipcom_drake.data.plots`` draws the same figure for a recorded dataset (it reads episodes
+``dipcom_drake.data.figures`` draws the same figure for a recorded dataset (it reads episodes
 through a DatasetReader); this module draws it for rollouts held in memory, several methods on
 one axis.
 """

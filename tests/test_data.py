@@ -617,10 +617,10 @@ def test_cli_info_plot_and_replay_hook(tmp_path, capsys, small_dataset):
     assert written == ["contact_force.png", "contact_frames_front.png",
                        "contact_frames_wrist_r1.png"]
     assert all((out_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for name in written)
-    from dipcom_drake.data import plots
+    from dipcom_drake.data import figures
     with DatasetReader(contact) as reader:
-        assert plots.normal_force(reader, 0, "r2")[1] == "contact_normal_force"
-        force, source = plots.normal_force(reader, 0, "r2", prefer_contact=False)
+        assert figures.normal_force(reader, 0, "r2")[1] == "contact_normal_force"
+        force, source = figures.normal_force(reader, 0, "r2", prefer_contact=False)
         wrench = reader.load_episode(0)["obs"]["r2.wrench"]
         np.testing.assert_array_equal(force, np.abs(wrench[:, 2]))
 
@@ -637,7 +637,7 @@ def test_cli_runs_as_a_module_without_pydrake(small_dataset):
     env = {**os.environ, "PYTHONPATH": REPO}
     code = ("import sys, runpy; sys.argv = ['dataset', 'info', sys.argv[1]]; "
             "import dipcom_drake.data, dipcom_drake.data.sampler, dipcom_drake.data.stats, "
-            "dipcom_drake.data.plots, dipcom_drake.data.bench; "
+            "dipcom_drake.data.figures, dipcom_drake.data.throughput; "
             "assert not any(m.startswith('pydrake') for m in sys.modules), 'pydrake imported'; "
             "runpy.run_module('dipcom_drake.dataset', run_name='__main__')")
     result = subprocess.run([sys.executable, "-c", code, str(small_dataset)], env=env,

@@ -381,7 +381,7 @@ def test_policies_do_not_import_pydrake():
     for f in files:
         if f.exists() and not f.name.startswith("scripted"):
             assert not pattern.search(f.read_text()), f"{f} imports pydrake"
-    code = ("import sys, dipcom_drake.policies, dipcom_drake.policies.bench, dipcom_drake.train; "
+    code = ("import sys, dipcom_drake.policies, dipcom_drake.policies.timing, dipcom_drake.train; "
             "bad = [m for m in sys.modules if m.startswith('pydrake')]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root.parent)
 
@@ -703,7 +703,7 @@ def test_ema():
 
 
 def test_bench_smoke():
-    from dipcom_drake.policies.bench import benchmark_policy, synthetic_spec
+    from dipcom_drake.policies.timing import benchmark_policy, synthetic_spec
 
     r = benchmark_policy("dipcom", "tiny", spec=synthetic_spec(To=2, Tp=8, image_hw=(32, 32)),
                          reps=3, warmup=1, train_steps=2, train_batch_size=4)

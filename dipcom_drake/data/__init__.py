@@ -7,8 +7,8 @@
     sampler.py    WindowDataset: torch Dataset of (To observations, Tp actions) windows
     stats.py      compute_stats / load_or_compute_stats / dataset_hash
     synthetic.py  make_synthetic_dataset for tests
-    plots.py      force profile and frame grid figures
-    bench.py      sampler and compression throughput
+    figures.py    force profile and frame grid figures
+    throughput.py sampler and compression throughput
 
 Nothing here imports pydrake. The torch-based sampler is imported on first use, so writing
 and reading need only numpy and h5py.

@@ -169,7 +169,7 @@ class TorchPolicy(nn.Module, Policy):
     def forward(self, batch: Mapping[str, torch.Tensor]):
         return self.compute_loss(batch)
 
-    # Run-time speed switches (not saved; measured in bench.py) --------------------------------
+    # Run-time speed switches (not saved; measured in timing.py) -------------------------------
     def set_channels_last(self, enabled: bool = True) -> "TorchPolicy":
         """Image encoders in channels_last memory format (no clear gain on 2 CPU cores)."""
         for m in self.modules():

@@ -1,7 +1,7 @@
 """Throughput of the training sampler and of image compression choices.
 
-    python -m dipcom_drake.data.bench --synthetic --workers 0 2       # a made-up dataset
-    python -m dipcom_drake.data.bench outputs/grinding.h5 --workers 2 --batch-size 64
+    python -m dipcom_drake.data.throughput --synthetic --workers 0 2       # a made-up dataset
+    python -m dipcom_drake.data.throughput outputs/grinding.h5 --workers 2 --batch-size 64
 
 A small CNN policy trains at about 150-200 samples/s on 2 cores; the sampler must beat that.
 """
@@ -81,7 +81,7 @@ def compare_compression(spec: DatasetSpec, n_episodes: int = 4, T: int = 300,
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m dipcom_drake.data.bench",
+    parser = argparse.ArgumentParser(prog="python -m dipcom_drake.data.throughput",
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("path", nargs="?", help="dataset to read (omit with --synthetic)")
     parser.add_argument("--synthetic", action="store_true",

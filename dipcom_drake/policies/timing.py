@@ -1,9 +1,9 @@
 """Micro-benchmarks of the learned policies: chunk latency and training samples/s.
 
-    from dipcom_drake.policies.bench import benchmark_policy
+    from dipcom_drake.policies.timing import benchmark_policy
     benchmark_policy("dipcom", "cpu")  # -> BenchResult(latency_median_ms=..., ...)
 
-    python -m dipcom_drake.policies.bench --policy dipcom compact --preset cpu
+    python -m dipcom_drake.policies.timing --policy dipcom compact --preset cpu
 
 Synthetic inputs (random images and vectors, unit statistics) with the shapes of a spec; the
 numbers depend only on shapes. Latency is one ``predict_action_chunk`` for a batch of one
