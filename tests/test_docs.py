@@ -1,6 +1,7 @@
-"""The documentation resolves: every relative link and path in the README, the changelog, docs/
-and the model cards points at a tracked file or folder, and every `python -m dipcom_drake.X`
-named there is an importable module with a `main`, whose flags and subcommands exist."""
+"""The documentation resolves: every relative link and path in the README, the changelog, docs/,
+the model cards and the benchmark READMEs points at a tracked file or folder, and every
+`python -m dipcom_drake.X` named there is an importable module with a `main`, whose flags and
+subcommands exist. The repository names its history by version, date or commit."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ PLACEHOLDER = re.compile(r"[<>{}*|$ ]|\.\.\.")
 def doc_files() -> list[Path]:
     files = [ROOT / "README.md", ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").glob("*.md"))]
     files += sorted((ROOT / "models" / "policies").rglob("*.md"))
+    files += sorted((ROOT / "benchmarks").rglob("README.md"))
     return [f for f in files if f.exists()]
 
 
