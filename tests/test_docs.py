@@ -234,3 +234,11 @@ def test_committed_records_hold_no_machine_paths():
             if ABSOLUTE_PATH.search(line):
                 bad.append(f"{path}:{number}: {line.strip()[:100]}")
     assert not bad, "absolute machine paths in committed records:\n" + "\n".join(bad[:30])
+
+
+def test_the_readme_keeps_the_quick_start_and_ci_runs_its_test_command():
+    readme = (ROOT / "README.md").read_text()
+    test_command = 'pip install -e ".[test]" && python -m pytest -q'
+    assert "pip install -e . && python -m dipcom_drake.simulate --task peg" in readme
+    assert test_command in readme
+    assert test_command in (ROOT / ".ci" / "run").read_text()
