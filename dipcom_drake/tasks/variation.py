@@ -48,7 +48,7 @@ def variation_ranges(cls, scenario, seed: int | None = None):
 
 
 def check_ranges(instance) -> None:
-    """Every range finite and >= 0 (a dataclass __post_init__ helper)."""
+    """Every range finite and >= 0 (for a variation dataclass's __post_init__)."""
     for f in dataclasses.fields(instance):
         value = float(getattr(instance, f.name))
         if not np.isfinite(value) or value < 0:
