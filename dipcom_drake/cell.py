@@ -122,7 +122,7 @@ def expert_action_source(scenario: Scenario, style: int, seed: int):
     return source
 
 
-def _add_policy_driver(builder, cell: Cell, policy):
+def add_policy_driver(builder, cell: Cell, policy):
     """PolicySystem (with the chunk faults) -> [ChunkJitter] -> TemporalEnsemble, its camera
     inputs through CameraFaults where frames drop or freeze; returns the ensemble's action."""
     scenario = cell.scenario
@@ -188,7 +188,7 @@ def _add_driver(builder, cell: Cell, policy, action_source):
         return expert_action_source(scenario, scenario.driver.style,
                                     scenario.random_seed)(builder, cell)
     if kind == "policy":
-        return _add_policy_driver(builder, cell, policy)
+        return add_policy_driver(builder, cell, policy)
     raise ValueError(f"driver.kind {kind!r}: build_cell needs an action_source for it")
 
 

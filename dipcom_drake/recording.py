@@ -40,11 +40,14 @@ def with_image_size(scenario: Scenario, image_size: tuple[int, int] | None) -> S
     return out
 
 
-def episode_scenario(task: str, seed: int, image_size: tuple[int, int] | None = None) -> Scenario:
-    """The resolved scenario of the collection episode with this seed."""
+def episode_scenario(task: str, seed: int, image_size: tuple[int, int] | None = None,
+                     base: Scenario | None = None) -> Scenario:
+    """The resolved scenario of the collection episode with this seed (`base`: the scenario to
+    randomize instead of the task's file)."""
     from dipcom_drake.tasks import TASKS
 
-    scenario = TASKS[task].randomize(with_image_size(load_scenario(task), image_size), seed)
+    base = load_scenario(task) if base is None else base
+    scenario = TASKS[task].randomize(with_image_size(base, image_size), seed)
     scenario.random_seed = int(seed)
     return plain_scenario(scenario)
 
