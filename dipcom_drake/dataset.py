@@ -144,6 +144,25 @@ def run_replay(args) -> int:
     return 0
 
 
+def run_export(args) -> int:
+    from dipcom_drake.data.lerobot import export_lerobot
+
+    info = export_lerobot(args.path, args.out, overwrite=args.overwrite,
+                          include_failed=not args.successful_only)
+    print(f"wrote {args.out}: LeRobotDataset {info['codebase_version']}, "
+          f"{info['total_episodes']} episodes, {info['total_frames']} frames at {info['fps']} fps")
+    return 0
+
+
+def run_import(args) -> int:
+    from dipcom_drake.data.lerobot import import_lerobot
+
+    import_lerobot(args.path, args.out, overwrite=args.overwrite)
+    with DatasetReader(args.out) as reader:
+        print(f"wrote {args.out}: {reader.n_episodes} episodes, {reader.n_steps} steps")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m dipcom_drake.dataset",
                                      description="Inspect, plot and replay demonstration datasets "
@@ -188,6 +207,30 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--out", default=None,
                         help="folder for what the replay writes (e.g. a Meshcat recording)")
     replay.set_defaults(run=run_replay)
+
+    export = commands.add_parser("export", help="write a dataset in another format (LeRobot)",
+                                 description="Write the dataset as a LeRobotDataset v3.0 folder "
+                                             "(parquet + mp4 + meta/; see "
+                                             "dipcom_drake.data.lerobot and docs/lerobot.md).")
+    export.add_argument("path", help="dataset file (.h5)")
+    export.add_argument("out", help="folder to write (created; must be empty or absent)")
+    export.add_argument("--format", choices=("lerobot",), default="lerobot",
+                        help="output format (default lerobot: LeRobotDataset v3.0)")
+    export.add_argument("--successful-only", action="store_true",
+                        help="leave out the episodes whose success is False")
+    export.add_argument("--overwrite", action="store_true", help="replace an existing folder")
+    export.set_defaults(run=run_export)
+
+    imp = commands.add_parser("import", help="read a LeRobot dataset folder into a .h5 file",
+                              description="Read a LeRobotDataset v3.0 folder written by export "
+                                          "(its meta/dipcom_drake.json gives task, arms and "
+                                          "cameras) into a dataset file.")
+    imp.add_argument("path", help="LeRobotDataset v3.0 folder")
+    imp.add_argument("out", help="dataset file to write (.h5)")
+    imp.add_argument("--format", choices=("lerobot",), default="lerobot",
+                     help="input format (default lerobot)")
+    imp.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    imp.set_defaults(run=run_import)
     return parser
 
 
