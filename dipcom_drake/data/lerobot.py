@@ -28,8 +28,9 @@ at most CHUNKS_SIZE files, episodes never split across files)::
                                            episodes metadata)
 
 The low-dimensional arrays are stored as float64 (the HDF5 dtype), so they round-trip
-exactly; frames go through the video codec (H.264, yuv420p by default), so they come back
-within its error. Timestamps are stored as float32, as the format has them; an import restores
+exactly; frames go through the video codec (H.264 at full colour resolution, yuv444p: LeRobot's
+decoders read it, and it keeps the small images' colour edges that yuv420p blurs, any image
+size), so they come back within its error. Timestamps are stored as float32, as the format has them; an import restores
 ``frame_index / fps`` in the simulator's arithmetic (``k * (1 / fps)``, exact for datasets
 that ``collect`` wrote).
 """
@@ -71,11 +72,12 @@ TASK_INSTRUCTIONS = {
     "peg": "insert the round peg into the hole of the part held by the other arm",
     "peg_cuboid": "insert the square peg into the hole of the part held by the other arm",
 }
-# Video encoding: codec, pixel format and the encoder options (quality, keyframe interval).
+# Video encoding: codec, pixel format and the encoder options (quality, a keyframe every 2
+# frames as LeRobot's encoder sets it for random access, no B-frames).
 VIDEO_CODEC = "libx264"
-VIDEO_PIX_FMT = "yuv420p"
+VIDEO_PIX_FMT = "yuv444p"
 VIDEO_OPTIONS = {"crf": "10", "g": "2", "bf": "0", "preset": "medium"}
-# Bytes per frame of a low-dimensional row (float64 values plus five 8-byte columns).
+# The per-frame index columns every LeRobot dataset has.
 _INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 
 
@@ -158,7 +160,8 @@ class _VideoFile:
 
         path.parent.mkdir(parents=True, exist_ok=True)
         self._container = av.open(str(path), "w")
-        self._stream = self._container.add_stream(VIDEO_CODEC, rate=Fraction(fps).limit_denominator(1000),
+        rate = Fraction(fps).limit_denominator(1000)
+        self._stream = self._container.add_stream(VIDEO_CODEC, rate=rate,
                                                   options=dict(VIDEO_OPTIONS))
         self._stream.height, self._stream.width = shape
         self._stream.pix_fmt = VIDEO_PIX_FMT
