@@ -25,7 +25,7 @@ actions; it takes N - 1 steps (the action of row N - 1 would act after the episo
 
 Observation: ``<camera>.rgb`` (H, W, 3) uint8 for each camera, ``<arm>.pose`` (9),
 ``<arm>.wrench`` (6) and ``<arm>.gripper_width`` (1) for each active arm, float64, as the
-station measures them (:mod:`dipcom_drake.layout`). Action: the active arms' blocks of
+station measures them (:mod:`dipcom_drake.layout`; the wrench is the only unbounded entry). Action: the active arms' blocks of
 (pose 9 | gripper width 1 | stiffness 6), bounded by the scenario's stiffness bounds; the safety
 layer and the controllers check it as they check a policy's. Reward: the task's progress over
 the step (:mod:`dipcom_drake.envs.progress`). ``terminated``: the task's success
@@ -57,6 +57,10 @@ from dipcom_drake.scenario import Scenario, load_scenario, scenario_to_yaml
 POSITION_BOUND = 2.0
 # Largest gripper opening [m] (the gripper's stroke).
 GRIPPER_MAX_WIDTH = 0.085
+# Slack of the measured bounds: a unit vector's entries rounded past 1, the finger pads'
+# compliance [m].
+ROUNDING = 1e-6
+GRIPPER_MARGIN = 0.005
 # Largest episode seed drawn when reset() is called without one.
 MAX_SEED = 2 ** 31 - 1
 
@@ -90,10 +94,15 @@ def observation_space(scenario: Scenario) -> spaces.Dict:
     for camera in scenario.cameras:
         parts[f"{camera.name}.rgb"] = spaces.Box(0, 255, (camera.height, camera.width, 3),
                                                  np.uint8)
+    pose_bound = np.concatenate([np.full(POSITION_DIM, POSITION_BOUND),
+                                 np.full(ROT6D_DIM, 1.0 + ROUNDING)])
     for arm in scenario.active_arms:
-        for key, size in (("pose", POSITION_DIM + ROT6D_DIM), ("wrench", WRENCH_DIM),
-                          ("gripper_width", GRIPPER_DIM)):
-            parts[f"{arm}.{key}"] = spaces.Box(-np.inf, np.inf, (size,), np.float64)
+        parts[f"{arm}.pose"] = spaces.Box(-pose_bound, pose_bound, dtype=np.float64)
+        # The F/T reading has no range of its own (a collision reads what it reads).
+        parts[f"{arm}.wrench"] = spaces.Box(-np.inf, np.inf, (WRENCH_DIM,), np.float64)
+        parts[f"{arm}.gripper_width"] = spaces.Box(-GRIPPER_MARGIN,
+                                                   GRIPPER_MAX_WIDTH + GRIPPER_MARGIN,
+                                                   (GRIPPER_DIM,), np.float64)
     return spaces.Dict(parts)
 
 
@@ -167,7 +176,7 @@ class DipcomCellEnv(gym.Env):
         return self._episode.cell.scenario
 
     @property
-    def seed(self) -> int:
+    def episode_seed(self) -> int:
         """The seed of the current episode (evaluate's rollout seed)."""
         if self._episode is None:
             raise RuntimeError("call reset() first")
@@ -307,7 +316,9 @@ class _Episode:
     def _update_metrics(self) -> None:
         """The task's metrics and the controller events of the rows recorded so far."""
         log = self.recorder.log(self.simulator.get_context(), style=0, seed=self.seed)
-        self.metrics = {k: float(v) for k, v in log.metrics.items()}
+        # As evaluate reports them: a metric that was never measured (NaN) is None.
+        self.metrics = {k: float(v) if np.isfinite(v) else None for k, v in log.metrics.items()}
+        self.success = bool(self.task.success(log.metrics))
         self.events = dict(log.events)
 
     def _progress_of_row(self, i: int) -> float:
@@ -327,7 +338,7 @@ class _Episode:
         self._record_row()
         self._update_metrics()
         reward = self._progress_of_row(k) - self._progress_of_row(k - 1)
-        terminated = bool(self.task.success(self.metrics))
+        terminated = self.success
         truncated = len(self.recorder) >= self.rows
         self.done = terminated or truncated
         if not self.done:
@@ -336,6 +347,6 @@ class _Episode:
         return float(reward), terminated, truncated
 
     def info(self) -> dict:
-        return {"metrics": dict(self.metrics), "success": bool(self.task.success(self.metrics)),
+        return {"metrics": dict(self.metrics), "success": self.success,
                 "controller_events": dict(self.events),
                 "time": float(self.simulator.get_context().get_time()), "seed": self.seed}
