@@ -59,9 +59,7 @@ def test_observation_action_layout_and_reward_of_a_hold_episode():
     assert (low[10], high[10]) == (c.min_translational_stiffness, c.max_translational_stiffness)
     assert (low[13], high[15]) == (c.min_rotational_stiffness, c.max_rotational_stiffness)
     assert scenario.safety.enabled  # as for a learned policy in evaluate
-    from dipcom_drake.cell import initial_action
-
-    hold = initial_action(scenario)
+    hold = env.unwrapped.start_action()
     steps, total = 0, 0.0
     while True:
         obs, reward, terminated, truncated, info = env.step(hold)

@@ -31,5 +31,16 @@ if [ ! -f "$H5" ]; then
   "$PYTHON" -m dipcom_drake.collect --task peg --episodes 3 --out "$H5"
 fi
 "$PYTHON" -m dipcom_drake.dataset export --format lerobot "$H5" "$EXPORT" --overwrite
-HF_HUB_OFFLINE=1 "$VENV/bin/python" benchmarks/interop/check_lerobot.py "$H5" "$EXPORT" \
+export HF_HUB_OFFLINE=1
+# Decoded with PyAV (through torchvision), which needs nothing from the machine ...
+"$VENV/bin/python" benchmarks/interop/check_lerobot.py "$H5" "$EXPORT" --video-backend pyav \
   --out "$RESULTS"
+# ... and with torchcodec, LeRobot's default decoder, where FFmpeg's shared libraries are
+# installed (Debian: libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4
+# libavdevice59 libavfilter8).
+if "$VENV/bin/python" -c "import torchcodec.decoders" >/dev/null 2>&1; then
+  "$VENV/bin/python" benchmarks/interop/check_lerobot.py "$H5" "$EXPORT" \
+    --video-backend torchcodec --out "${RESULTS%.json}_torchcodec.json"
+else
+  echo "torchcodec cannot load FFmpeg here: checked with pyav only"
+fi

@@ -128,14 +128,15 @@ class DipcomCellEnv(gym.Env):
     Scenario instead (its task is the env's). `cameras`: the cameras observed (None: the
     scenario's), `image_size` (H, W) they render at, `duration` the episode [s] (None: the
     scenario's), `safety` the safety layer (None: on, as for a learned policy in evaluate),
-    `render_camera` the camera ``render()`` shows (None: "front" where there is one)."""
+    `render_camera` the camera ``render()`` shows (None: "front" where there is one);
+    ``terminate_on_success=False`` runs every episode to its duration, as evaluate does."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
     def __init__(self, task: str | None = None, scenario: str | Path | Scenario | None = None,
                  cameras=None, image_size=None, duration: float | None = None,
                  safety: bool | None = None, render_mode: str | None = None,
-                 render_camera: str | None = None):
+                 render_camera: str | None = None, terminate_on_success: bool = True):
         if scenario is None:
             if task is None:
                 raise ValueError("DipcomCellEnv needs a task or a scenario")
@@ -161,6 +162,7 @@ class DipcomCellEnv(gym.Env):
             raise ValueError(f"render_camera {render_camera!r}: the env observes cameras "
                              f"{names}")
         self._render_camera = render_camera
+        self._terminate_on_success = bool(terminate_on_success)
         self.metadata = dict(self.metadata,
                              render_fps=float(shape_scenario.controller.action_rate))
         self._cell = None
@@ -181,6 +183,13 @@ class DipcomCellEnv(gym.Env):
         if self._episode is None:
             raise RuntimeError("call reset() first")
         return self._episode.seed
+
+    def start_action(self) -> np.ndarray:
+        """The action that holds every active arm at its start pose (high stiffness, holding
+        grip): what the arms are given before the first step."""
+        from dipcom_drake.cell import initial_action
+
+        return initial_action(self.scenario)
 
     def _action_source(self, builder, cell):
         from pydrake.systems.primitives import ConstantVectorSource
@@ -213,7 +222,8 @@ class DipcomCellEnv(gym.Env):
         if seed is None:
             seed = int(self.np_random.integers(MAX_SEED))
         scenario = env_scenario(self._base, int(seed), **self._options)
-        self._episode = _Episode(self._cell_for(scenario), int(seed))
+        self._episode = _Episode(self._cell_for(scenario), int(seed),
+                                 self._terminate_on_success)
         obs = self._episode.observation()
         self._last_obs = obs
         return obs, self._episode.info()
@@ -248,7 +258,7 @@ class DipcomCellEnv(gym.Env):
 class _Episode:
     """The simulator of one episode in a cell and its StepRecorder (what evaluate records)."""
 
-    def __init__(self, cell, seed: int):
+    def __init__(self, cell, seed: int, terminate_on_success: bool = True):
         from pydrake.common import RandomGenerator
         from pydrake.systems.analysis import Simulator
 
@@ -257,6 +267,7 @@ class _Episode:
 
         scenario = cell.scenario
         self.cell, self.seed = cell, seed
+        self.terminate_on_success = terminate_on_success
         self.task = TASKS[scenario.task]
         self.period = 1.0 / scenario.controller.action_rate
         self.dt = scenario.plant.time_step
@@ -338,7 +349,7 @@ class _Episode:
         self._record_row()
         self._update_metrics()
         reward = self._progress_of_row(k) - self._progress_of_row(k - 1)
-        terminated = self.success
+        terminated = self.success and self.terminate_on_success
         truncated = len(self.recorder) >= self.rows
         self.done = terminated or truncated
         if not self.done:
