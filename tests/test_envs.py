@@ -68,15 +68,26 @@ def test_observation_action_layout_and_reward_of_a_hold_episode():
             break
     # round(D / T) rows, one fewer steps (see DipcomCellEnv's timeline).
     assert steps == round(DURATION * 30) - 1 and truncated and not terminated
-    recorder = env.unwrapped._episode.recorder
-    first = PROGRESS["peg"]({k: v[0] for k, v in recorder.signals.items()})
-    last = PROGRESS["peg"]({k: v[-1] for k, v in recorder.signals.items()})
+    log = env.unwrapped.episode_log()
+    assert len(log.times) == round(DURATION * 30) and log.metrics["success"] == 0.0
+    first = PROGRESS["peg"]({k: v[0] for k, v in log.signals.items()})
+    last = PROGRESS["peg"]({k: v[-1] for k, v in log.signals.items()})
     assert total == pytest.approx(last - first)
     assert info["metrics"]["success"] == 0.0 and info["success"] is False
     assert set(info["controller_events"]) >= {"rejected_target", "safety.workspace_clamped"}
     with pytest.raises(RuntimeError, match="reset"):
         env.step(hold)
     env.close()
+
+
+def test_a_scenario_file_through_the_kwarg_and_a_task_mismatch():
+    from dipcom_drake.scenario import DIAGRAMS_DIR
+
+    env = gym.make("dipcom_drake/PegCuboid-v0", scenario=DIAGRAMS_DIR / "peg_cuboid.yaml",
+                   cameras=("front",), image_size=(32, 48))
+    assert env.observation_space["front.rgb"].shape == (32, 48, 3)
+    with pytest.raises(ValueError, match="task"):
+        gym.make("dipcom_drake/Peg-v0", scenario=DIAGRAMS_DIR / "eraser.yaml")
 
 
 def test_reset_seed_draws_evaluates_start():
@@ -137,9 +148,9 @@ def test_shipped_dipcom_through_peg_env_gives_evaluates_metrics():
     events = dict(record["controller_events"])
     events.pop("ensemble.rejected_chunks")  # the ensemble runs in the adapter, not in the cell
     assert info["controller_events"] == events
-    # The last recorded tcp position of both arms, to the bit.
-    recorder = env.unwrapped._episode.recorder
+    # The recorded tcp paths of both arms, to the bit.
+    log = env.unwrapped.episode_log()
     for arm in ("r1", "r2"):
-        np.testing.assert_array_equal(np.asarray(recorder.obs[f"{arm}.pose"])[:, :3]
-                                      .astype(np.float32), record["paths"][arm])
+        np.testing.assert_array_equal(log.obs[f"{arm}.pose"][:, :3].astype(np.float32),
+                                      record["paths"][arm])
     env.close()

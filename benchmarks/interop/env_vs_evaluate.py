@@ -61,9 +61,9 @@ def main(argv=None) -> int:
             if terminated or truncated:
                 break
         env_s = time.perf_counter() - start
-        recorder = env.unwrapped._episode.recorder
-        path_error = max(float(np.abs(np.asarray(recorder.obs[f"{arm}.pose"])[:, :3]
-                                      .astype(np.float32) - record["paths"][arm]).max())
+        log = env.unwrapped.episode_log()
+        path_error = max(float(np.abs(log.obs[f"{arm}.pose"][:, :3].astype(np.float32)
+                                      - record["paths"][arm]).max())
                          for arm in record["paths"])
         rows.append({"seed": seed, "steps": steps, "env_return": total,
                      "env_first_success_step": first_success,

@@ -184,6 +184,14 @@ class DipcomCellEnv(gym.Env):
             raise RuntimeError("call reset() first")
         return self._episode.seed
 
+    def episode_log(self):
+        """The current episode so far as an :class:`dipcom_drake.rollout.EpisodeLog` (the rows
+        evaluate records: observations without images, actions, task signals, metrics);
+        ``recording.episode_from_log`` turns it into a dataset episode."""
+        if self._episode is None:
+            raise RuntimeError("call reset() first")
+        return self._episode.log()
+
     def start_action(self) -> np.ndarray:
         """The action that holds every active arm at its start pose (high stiffness, holding
         grip): what the arms are given before the first step."""
@@ -324,9 +332,13 @@ class _Episode:
             self.task.between_steps(self.cell, context)
         self.recorder.record(self.simulator, k * self.period)
 
+    def log(self):
+        return self.recorder.log(self.simulator.get_context(), style=0, seed=self.seed,
+                                 policy_name="gymnasium")
+
     def _update_metrics(self) -> None:
         """The task's metrics and the controller events of the rows recorded so far."""
-        log = self.recorder.log(self.simulator.get_context(), style=0, seed=self.seed)
+        log = self.log()
         # As evaluate reports them: a metric that was never measured (NaN) is None.
         self.metrics = {k: float(v) if np.isfinite(v) else None for k, v in log.metrics.items()}
         self.success = bool(self.task.success(log.metrics))
