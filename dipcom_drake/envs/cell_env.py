@@ -167,6 +167,7 @@ class DipcomCellEnv(gym.Env):
                              render_fps=float(shape_scenario.controller.action_rate))
         self._cell = None
         self._cell_key = None
+        self._cell_systems = {}
         self._episode = None
 
     # -- the cell of an episode ----------------------------------------------------------------
