@@ -83,11 +83,15 @@ def test_relative_links_resolve(doc: Path):
     assert not bad, f"{doc.relative_to(ROOT)}: broken links: {bad}"
 
 
+# A registered Gymnasium id (dipcom_drake/Peg-v0) looks like a path but names an environment.
+GYM_ID = re.compile(r"dipcom_drake/[A-Za-z]+-v\d+")
+
+
 @pytest.mark.parametrize("doc", DOCS, ids=_ids(DOCS))
 def test_named_paths_exist(doc: Path):
     bad = []
     for span in CODE_SPAN.findall(doc.read_text()):
-        if PLACEHOLDER.search(span) or "/" not in span:
+        if PLACEHOLDER.search(span) or "/" not in span or GYM_ID.fullmatch(span):
             continue
         if span.startswith(("../", "./")):
             base = doc.parent
