@@ -30,12 +30,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 import sys
 import time
 
-from dipcom_drake.data import DatasetError, DatasetReader, DatasetWriter
+from dipcom_drake import cli_checks
+from dipcom_drake.data import DatasetError, DatasetReader, DatasetWriter, journal
 from dipcom_drake.engine import (
     EngineError, EngineOptions, add_engine_arguments, engine_options, engine_session,
     frame_render_mode_for, in_job_order, run_jobs,
@@ -156,6 +156,7 @@ def _collect(task, episodes, out, seed, resume, duration, image_size, images, pr
              spec, tqdm) -> list[dict]:
     writer = DatasetWriter(out, spec, mode="a" if resume else "w")
     summaries = []
+    fresh = writer.n_episodes == 0  # a failure before the first episode is written removes it
     try:
         _check_existing(writer, task, seed)
         render = frame_render_mode_for(engine)
@@ -187,8 +188,15 @@ def _collect(task, episodes, out, seed, resume, duration, image_size, images, pr
             say(format_summary(result["summary"]))
         if bar is not None:
             bar.close()
-    finally:
+    except BaseException:
+        failed_empty = fresh and writer.n_episodes == 0
         writer.close()
+        if failed_empty:  # nothing collected: leave no file that blocks a rerun
+            for leftover in (out, journal.lock_path(out)):
+                if os.path.exists(leftover):
+                    os.remove(leftover)
+        raise
+    writer.close()
     return summaries
 
 
@@ -223,8 +231,15 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.episodes = TASKS[args.task].demonstrations
     if args.episodes < 0 or args.workers < 1:
         p.error("--episodes must be >= 0 and --workers >= 1")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        p.error(f"--duration {args.duration:g}: must be a positive number of seconds")
+    try:
+        from dipcom_drake.scenario import load_scenario
+
+        rate = load_scenario(args.task).controller.action_rate
+        cli_checks.duration("--duration", args.duration, 2.0 / rate)
+        cli_checks.seed("--seed", args.seed)
+        cli_checks.output_file("--out", args.out)
+    except (cli_checks.UsageError, ScenarioError) as e:
+        p.error(cli_checks.one_line(e))
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
     if args.ray_address is not None and args.engine != "ray":

@@ -23,6 +23,7 @@ import sys
 
 import numpy as np
 
+from dipcom_drake import cli_checks
 from dipcom_drake.data.reader import LOWDIM_KEYS, DatasetReader
 from dipcom_drake.data.schema import DatasetError
 
@@ -33,6 +34,8 @@ REPLAY_FUNCTION = "replay_episode"
 def dataset_summary(reader: DatasetReader) -> dict:
     """Everything `info` prints, as a JSON-serializable dict."""
     spec = reader.spec
+    for k in reader.episode_ids:  # every episode's arrays finite (a DatasetError names the row)
+        reader.load_lowdim(k)
     attrs = {k: reader.episode_attrs(k) for k in reader.episode_ids}
     lengths = [reader.episode_length(k) for k in reader.episode_ids]
     flags = collections.Counter(f for a in attrs.values() for f in a.flags)
@@ -109,6 +112,9 @@ def run_info(args) -> int:
 def run_plot(args) -> int:
     from dipcom_drake.data import plots
 
+    cli_checks.output_dir("--out", args.out)
+    cli_checks.integer("--frame-episodes", args.frame_episodes, low=1)
+    cli_checks.integer("--frame-times", args.frame_times, low=1)
     with DatasetReader(args.path) as reader:
         stem = os.path.splitext(os.path.basename(args.path))[0]
         written = [plots.plot_force_profile(
@@ -124,6 +130,7 @@ def run_plot(args) -> int:
 
 
 def run_replay(args) -> int:
+    cli_checks.output_dir("--out", args.out)
     with DatasetReader(args.path) as reader:
         reader.episode_length(args.episode)  # a clear error for a missing episode, before sim
     try:
@@ -195,8 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except DatasetError as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (DatasetError, cli_checks.UsageError) as e:
+        print(f"error: {cli_checks.one_line(e)}", file=sys.stderr)
         return 2
 
 

@@ -26,6 +26,9 @@ import sys
 
 import numpy as np
 
+from dipcom_drake import cli_checks
+
+
 def playback_trajectory(actions: np.ndarray, period: float):
     """A zero-order hold that presents row k of `actions` around t = k period.
 
@@ -81,7 +84,9 @@ def replay_episode(path: str, episode: int, out: str | None = None,
     from dipcom_drake.scenario import ScenarioError, load_scenario_text
     from dipcom_drake.tasks import TASKS
 
-    with DatasetReader(path) as reader:
+    if out is not None:  # before any work: a path that cannot be written is refused
+        (cli_checks.output_file if out.endswith(".json") else cli_checks.output_dir)("--out", out)
+    with DatasetReader(path) as reader:  # non-finite rows are refused here, naming the row
         attrs = reader.episode_attrs(episode)
         recorded = reader.load_episode(episode, include_images=False)
         spec = reader.spec
@@ -112,6 +117,8 @@ def replay_episode(path: str, episode: int, out: str | None = None,
         "primary_metric": primary,
         "recorded": {"success": attrs.success, "metrics": attrs.metrics},
         "replayed": {"success": replay_success, "metrics": log.metrics},
+        # Recorded actions the cell did not execute (non-finite: the interpolator kept the last).
+        "actions_skipped": int(log.events.get("interpolator.rejected_action", 0)),
         "wall_time_s": log.wall_time,
     }
     if not quiet:
@@ -140,9 +147,11 @@ def format_report(report: dict) -> str:
         lines.append(f"  {primary}  recorded {rec}  replayed {rep}")
     lines.append(f"  success  recorded {report['recorded']['success']}  replayed "
                  f"{report['replayed']['success']}")
+    lines.append(f"  actions skipped  {report.get('actions_skipped', 0)} of {report['steps']}")
     return "\n".join(lines)
 
 
+@cli_checks.refusals()
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m dipcom_drake.replay", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -155,7 +164,7 @@ def main(argv=None) -> int:
     try:
         replay_episode(args.path, args.episode, out=args.out)
     except DatasetError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {cli_checks.one_line(e)}", file=sys.stderr)
         return 2
     return 0
 

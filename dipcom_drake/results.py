@@ -261,6 +261,15 @@ def machine_line(machine: dict) -> str:
             + (f"; load average at start {load[0]:.2f}" if load else ""))
 
 
+def safety_off_lines(policies: list[dict]) -> list[str]:
+    """A warning paragraph naming the policies whose rollouts ran without the safety layer
+    (the event rollout.SAFETY_OFF_EVENT), or nothing."""
+    off = [f"{p['display']} ({p['summary']['controller_events']['safety_layer_off']} rollouts)"
+           for p in policies if p["summary"]["controller_events"].get("safety_layer_off")]
+    return [f"**WARNING: safety layer OFF** for {', '.join(off)}: the policy drove the arms "
+            "without it.", ""] if off else []
+
+
 def task_markdown(results: dict) -> str:
     task = results["task"]
     policies = list(results["policies"].values())
@@ -272,6 +281,7 @@ def task_markdown(results: dict) -> str:
              f"SD is the sample standard deviation over rollouts. {_task(task).paper_note}. "
              "Our demonstrations are the scripted demonstrator (styles cycling 0, 1, 2), not "
              "people.", "",
+             *safety_off_lines(policies),
              *fault_section(policies, results.get("primary_metric")),
              "## Per policy", "", details_table(policies), "",
              "Normal force: the contact force of the tool on the task surface (the task's "

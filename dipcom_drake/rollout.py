@@ -35,6 +35,17 @@ REJECTION_PORTS = (("interpolator.rejected_action", "action_interpolator", "reje
                    ("ensemble.rejected_chunks", "temporal_ensemble", "rejected_chunks"))
 
 
+# The event that says a learned policy (or code's own action source) drove the arms without the
+# safety layer: 1 per episode, so an evaluation's sum counts those rollouts.
+SAFETY_OFF_EVENT = "safety_layer_off"
+
+
+def safety_layer_off(scenario: Scenario) -> bool:
+    """Whether a learned policy or a custom action source drives the resolved `scenario`
+    without the safety layer (the scripted demonstrator and hold do not need it)."""
+    return scenario.driver.kind in ("policy", "custom") and not scenario.safety.enabled
+
+
 @dataclass
 class EpisodeLog:
     scenario: Scenario
@@ -141,6 +152,11 @@ class StepRecorder:
             if system is not None and system.HasOutputPort(port_name):
                 port = system.GetOutputPort(port_name)
                 counts[key] = int(port.Eval(system.GetMyContextFromRoot(context))[0])
+        # Camera frames the faults dropped or froze (the previous frame delivered again).
+        cameras = [s for name, s in self._cell.systems.items() if name.endswith(".camera_faults")]
+        if cameras:
+            counts["faults.frames_dropped"] = sum(
+                int(s.faulty_output.Eval(s.GetMyContextFromRoot(context))[0]) for s in cameras)
         return counts
 
     def record(self, simulator: Simulator, episode_time: float) -> None:
@@ -191,7 +207,8 @@ class StepRecorder:
             scenario=scenario, times=np.asarray(self.times, dtype=float), obs=obs,
             actions=np.stack(self.actions) if self.actions else np.zeros((0, n_act)),
             signals={k: np.stack(v) for k, v in self.signals.items() if v},
-            events={name: end[name] - start.get(name, 0) for name in end},
+            events={name: end[name] - start.get(name, 0) for name in end}
+            | ({SAFETY_OFF_EVENT: 1} if safety_layer_off(scenario) else {}),
             wall_time=wall_time, style=style, seed=seed, policy=policy_name)
         # Kept for metrics and callers that read the final state (tests, visuals).
         log.cell = self._cell

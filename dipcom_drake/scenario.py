@@ -567,7 +567,14 @@ def load_scenario(name_or_path: str | Path, overrides: str | None = None) -> Sce
     text = path.read_text()
     if overrides:
         base = yaml.safe_load(text) or {}
-        extra = yaml.safe_load(overrides) or {}
+        try:
+            extra = yaml.safe_load(overrides) or {}
+        except yaml.YAMLError as e:
+            raise ScenarioError(f"--override {overrides!r}: not valid YAML "
+                                f"({' '.join(str(e).split())})") from None
+        if not isinstance(extra, dict):
+            raise ScenarioError(f"--override {overrides!r}: must be a YAML mapping, e.g. "
+                                f"'controller: {{period: 0.002}}'")
         _deep_merge(base, extra)
         text = yaml.safe_dump(base, sort_keys=False)
     return load_scenario_text(text, where=str(path))

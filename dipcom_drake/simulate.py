@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake import cli_checks
 from dipcom_drake.media import aim_meshcat_at_task, save_recording, start_recording, write_video
 from dipcom_drake.progress import redraw_interval
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
@@ -97,11 +97,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenario):
-    """Refuses a bad flag value before anything is built (parser.error: one line naming the
-    flag and its value, exit code 2). Returns the loaded learned policy and its checkpoint
-    directory, or (None, None)."""
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        parser.error(f"--duration {args.duration:g}: must be a positive number of seconds")
+    """Refuses a bad flag value before anything is built (parser.error or
+    cli_checks.UsageError: one line naming the flag and its value, exit code 2). Returns the
+    loaded learned policy and its checkpoint directory, or (None, None)."""
+    cli_checks.duration("--duration", args.duration, 2.0 / scenario.controller.action_rate)
+    cli_checks.seed("--seed", args.seed)
+    for flag in ("json", "log", "video", "record_html", "graphviz"):
+        cli_checks.output_file(f"--{flag.replace('_', '-')}", getattr(args, flag))
     cameras = scenario.camera_names
     if args.video_camera is not None and args.video_camera not in cameras:
         parser.error(f"--video-camera {args.video_camera}: task {scenario.task!r} has cameras "
@@ -121,7 +123,25 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenar
     except Exception as e:  # noqa: BLE001  (a mismatched or unreadable checkpoint)
         message = " ".join(str(e).split())
         parser.error(f"--policy {args.policy}: cannot run task {scenario.task!r}: {message}")
+    check_delay(args.faults, args.duration or scenario.task_config.episode_duration)
     return policy, path
+
+
+def check_delay(faults: str | None, duration: float) -> None:
+    """Refuses --faults whose inference delay is as long as the episode (the policy would
+    never act). Other bad fault specs are refused by run_scenario."""
+    if not faults:
+        return
+    from dipcom_drake.faults import parse_faults
+
+    try:
+        delay = parse_faults(faults).delay
+    except ValueError:
+        return  # named by run_scenario, with the parser's message
+    if delay >= duration:
+        cli_checks.refuse("--faults", faults, f"an inference delay of {delay:g} s is not shorter "
+                                              f"than the {duration:g} s episode: the policy "
+                                              f"would never act")
 
 
 def progress_with_rtf(bar, action_rate: float, every: int = 10):
@@ -163,6 +183,9 @@ def format_summary(result: dict) -> str:
                      f"{f['max_N']:.1f} N")
     events = {k: v for k, v in (result.get("controller_events") or {}).items() if v}
     lines.append("events    " + (", ".join(f"{k} {v}" for k, v in events.items()) or "none"))
+    if events.get("safety_layer_off"):  # rollout.SAFETY_OFF_EVENT
+        lines.append("WARNING   safety layer OFF: the policy drove the arms without it "
+                     "(--no-safety or safety.enabled false)")
     latency = result.get("policy_latency")
     if latency:
         lines.append(f"policy    {latency['chunks']} chunks, median {latency['median_ms']:.0f} ms,"
@@ -222,6 +245,7 @@ def run_scenario(args: argparse.Namespace, scenario, checkpoint):
     return scenario
 
 
+@cli_checks.refusals(ScenarioError)
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)

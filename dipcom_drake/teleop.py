@@ -35,6 +35,7 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem
 
+from dipcom_drake import cli_checks
 from dipcom_drake.cell import build_cell
 from dipcom_drake.recording import HUMAN_STYLE, dataset_spec, episode_attrs, episode_from_log
 from dipcom_drake.data import DatasetWriter
@@ -428,7 +429,15 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="base seed of the sensor noise (default: the scenario's)")
     p.add_argument("--no-cameras", action="store_true",
                    help="leave the cameras out (faster; episodes without images)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    try:  # before Meshcat starts
+        cli_checks.number("--duration-limit", args.duration_limit, 0.0, cli_checks.MAX_DURATION_S,
+                          low_open=True, unit="s")
+        cli_checks.seed("--seed", args.seed)
+        cli_checks.output_file("--out", args.out)
+    except cli_checks.UsageError as e:
+        p.error(cli_checks.one_line(e))
+    return args
 
 
 def main(argv=None) -> int:

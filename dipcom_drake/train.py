@@ -40,6 +40,8 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import BatchSampler, DataLoader, DistributedSampler, RandomSampler, Subset
 
+from dipcom_drake import cli_checks
+from dipcom_drake.data.schema import DatasetError
 from dipcom_drake.policies import POLICY_REGISTRY, PRESETS, PolicySpec, TorchPolicy, make_config
 from dipcom_drake.policies import checkpoint as ckpt
 from dipcom_drake.policies.base import saved_config_dict
@@ -110,11 +112,42 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def check_args(args) -> None:
+    """Refuses a bad flag, file or path before any work (cli_checks.UsageError, exit code 2)."""
+    c = cli_checks
+    for flag in ("steps", "batch", "save_every", "val_every", "log_every", "val_batches",
+                 "threads"):
+        c.integer(f"--{flag.replace('_', '-')}", getattr(args, flag), low=1)
+    for flag in ("warmup_steps", "val_episodes", "num_workers"):
+        c.integer(f"--{flag.replace('_', '-')}", getattr(args, flag), low=0)
+    c.number("--lr", args.lr, 0.0, low_open=True)
+    c.number("--weight-decay", args.weight_decay, 0.0)
+    c.number("--grad-clip", args.grad_clip, 0.0)
+    c.seed("--seed", args.seed)
+    c.torch_device("--device", args.device)
+    c.input_file("--dataset", args.dataset)
+    c.input_dir("--init-from", args.init_from)
+    if args.resume:
+        c.input_dir("--out", args.out)
+    c.output_dir("--out", args.out)
+    from dipcom_drake.data.reader import DatasetReader
+
+    with DatasetReader(args.dataset) as reader:  # a truncated or foreign file fails here
+        task = reader.spec.task
+    if args.init_from is not None and not args.resume:
+        # The whole checkpoint, read and checked (weights finite, its task the dataset's).
+        TorchPolicy.load(args.init_from, expected_task=task)
+
+
+class TrainingDiverged(RuntimeError):
+    """A non-finite loss or gradient: training stops before the optimizer step (exit code 1)."""
+
+
 def parse_overrides(items: list[str]) -> dict:
     out = {}
     for item in items:
         if "=" not in item:
-            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
+            raise cli_checks.UsageError(f"--set expects KEY=VALUE, got {item!r}")
         key, value = item.split("=", 1)
         try:
             out[key.strip()] = json.loads(value)
@@ -215,7 +248,7 @@ def save_checkpoint(out: Path, step: int, inference_policy: TorchPolicy, raw_pol
 
 def read_resume_state(last: Path):
     if not (last.exists() and (last / TRAIN_STATE_DIR / "state.json").is_file()):
-        raise SystemExit(f"--resume: no checkpoint with {TRAIN_STATE_DIR}/ at {last}")
+        raise cli_checks.UsageError(f"--resume: no checkpoint with {TRAIN_STATE_DIR}/ at {last}")
     state = ckpt.read_json(last / TRAIN_STATE_DIR / "state.json")
     return state
 
@@ -276,7 +309,7 @@ def load_data(args, cfg):
         ids = reader.select(include_failed=args.include_failed)
     k = args.val_episodes
     if k < 0 or (k > 0 and len(ids) <= k):
-        raise SystemExit(f"--val-episodes {k}: the dataset has {len(ids)} usable episode(s); "
+        raise cli_checks.UsageError(f"--val-episodes {k}: the dataset has {len(ids)} usable episode(s); "
                          f"need more than {k} (use --val-episodes 0 to train on all)")
     train_ids, val_ids = (ids[:-k], ids[-k:]) if k else (ids, [])
     h = cfg.horizons
@@ -381,17 +414,19 @@ def resolve_config(args, last: Path, is_main: bool):
         if args.init_from is not None:
             meta = read_init_checkpoint(args)
             config_class = POLICY_REGISTRY[args.policy].config_class
-            saved = saved_config_dict(meta["config"], config_class)
+            saved = saved_config_dict(meta["config"], config_class,
+                                      where=str(Path(args.init_from) / ckpt.CONFIG_FILE))
             base = config_class.from_dict(saved)
             return base.with_overrides(**overrides), meta.get("preset"), None
         return make_config(args.policy, args.preset, **overrides), args.preset, None
     resume_state = read_resume_state(last)
     meta = ckpt.read_json(last / ckpt.CONFIG_FILE)
     if meta["policy"] != args.policy:
-        raise SystemExit(f"--resume: {last / ckpt.CONFIG_FILE} holds policy {meta['policy']!r}, not {args.policy!r}")
+        raise cli_checks.UsageError(f"--resume: {last / ckpt.CONFIG_FILE} holds policy {meta['policy']!r}, not {args.policy!r}")
     # A run started before a config field keeps its value, as its checkpoints load.
     config_class = POLICY_REGISTRY[args.policy].config_class
-    cfg = config_class.from_dict(saved_config_dict(meta["config"], config_class))
+    cfg = config_class.from_dict(saved_config_dict(meta["config"], config_class,
+                                                   where=str(last / ckpt.CONFIG_FILE)))
     ignored = [f for f in ("lr", "weight_decay", "warmup_steps", "grad_clip", "batch")
                if getattr(args, f) is not None] + (["--set"] if args.overrides else [])
     if ignored and is_main:
@@ -404,7 +439,7 @@ def read_init_checkpoint(args) -> dict:
     directory = ckpt.check_checkpoint_dir(args.init_from)
     meta = ckpt.read_json(directory / ckpt.CONFIG_FILE)
     if meta.get("policy") != args.policy:
-        raise SystemExit(f"--init-from: {directory / ckpt.CONFIG_FILE} holds policy "
+        raise cli_checks.UsageError(f"--init-from: {directory / ckpt.CONFIG_FILE} holds policy "
                          f"{meta.get('policy')!r}, not {args.policy!r}")
     return meta
 
@@ -425,7 +460,7 @@ def init_weights_from(policy: TorchPolicy, state: dict, path: Path) -> list[str]
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     if missing or unexpected:
-        raise SystemExit(f"--init-from {path}: weights do not fit the new model: missing "
+        raise cli_checks.UsageError(f"--init-from {path}: weights do not fit the new model: missing "
                          f"{missing[:8]}, unexpected {unexpected[:8]}")
     widened, bad = [], []
     with torch.no_grad():
@@ -441,7 +476,7 @@ def init_weights_from(policy: TorchPolicy, state: dict, path: Path) -> list[str]
             else:
                 bad.append(f"{key}: checkpoint {tuple(source.shape)} vs model {tuple(target.shape)}")
     if bad:
-        raise SystemExit(f"--init-from {path}: tensor shapes differ: {bad[:8]}")
+        raise cli_checks.UsageError(f"--init-from {path}: tensor shapes differ: {bad[:8]}")
     return widened
 
 
@@ -548,6 +583,11 @@ def run_steps(args, cfg, ranks: Ranks, schedule: Schedule, policy, model, ema, o
             norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip_norm)
         else:
             norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), float("inf"))
+        if not (math.isfinite(info["loss"]) and math.isfinite(float(norm))):
+            kept = (out / "last").resolve() if (out / "last").exists() else "none"
+            raise TrainingDiverged(f"step {step + 1}: loss {info['loss']}, gradient norm "
+                                   f"{float(norm)}: training stopped before the optimizer step; "
+                                   f"nothing of this step is saved (last checkpoint: {kept})")
         opt.step()
         sched.step()
         if ema is not None:
@@ -583,21 +623,35 @@ def run_steps(args, cfg, ranks: Ranks, schedule: Schedule, policy, model, ema, o
     return step
 
 
+@cli_checks.refusals(DatasetError, ckpt.CheckpointError)
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    check_args(args)
+    try:
+        return train(args)
+    except TrainingDiverged as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+
+
+def train(args) -> int:
     ranks = setup_ranks(args)
     is_main, world = ranks.is_main, ranks.world
     if args.threads:
         torch.set_num_threads(args.threads)
     out: Path = args.out
     last = out / "last"
-    cfg, preset, resume_state = resolve_config(args, last, is_main)
-    total_steps = args.steps or cfg.train_steps
-    if total_steps < 1:
-        raise SystemExit("--steps must be >= 1")
-    save_every = args.save_every or max(1, total_steps // 10)
+    try:
+        cfg, preset, resume_state = resolve_config(args, last, is_main)
+    except (TypeError, ValueError) as e:  # an unknown --set key, a value the config refuses
+        if isinstance(e, cli_checks.UsageError):
+            raise
+        flags = " ".join([f"--set {o}" for o in args.overrides]) or "the flags"
+        raise cli_checks.UsageError(f"{flags}: {e}") from None
+    total_steps = args.steps if args.steps is not None else cfg.train_steps
+    save_every = args.save_every if args.save_every is not None else max(1, total_steps // 10)
     if cfg.batch_size % world:
-        raise SystemExit(f"batch size {cfg.batch_size} is not divisible by {world} DDP ranks")
+        raise cli_checks.UsageError(f"batch size {cfg.batch_size} is not divisible by {world} DDP ranks")
     per_rank_batch = cfg.batch_size // world
 
     train_ds, val_ds, stats, spec, data_hash, train_ids, val_ids = load_data(args, cfg)
@@ -617,7 +671,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{init_from['dataset_hash']} vs {data_hash})", file=sys.stderr)
     start_step = resume_state["step"] if resume_state else 0
     schedule = Schedule(start_step=start_step, total_steps=total_steps, save_every=save_every,
-                        val_every=args.val_every or save_every, log_every=args.log_every)
+                        val_every=args.val_every if args.val_every is not None else save_every,
+                        log_every=args.log_every)
     seed_everything(args.seed, start_step, ranks.rank)
     policy, ema, opt, sched, model = build_training(args, cfg, preset, spec, stats, ranks,
                                                     resume_state, last, total_steps)

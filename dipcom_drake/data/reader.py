@@ -7,7 +7,8 @@
 
 Opening checks the format name and version, the spec (against `expected_spec` if given) and
 the keys, shapes, dtypes and attributes of every episode, raising DatasetError naming the file
-and the problem. If a writer was killed while committing, opening first rolls its unfinished
+and the problem. Reading an episode's arrays checks that its observations, actions and
+timestamps are finite (a DatasetError names the episode, key and row). If a writer was killed while committing, opening first rolls its unfinished
 episode back (the same recovery a resumed writer does), which needs write access to the file.
 """
 
@@ -146,10 +147,20 @@ class DatasetReader:
         return self._h5["data"][episode_group_name(k)]
 
     def _read(self, dataset: h5py.Dataset, k: int, key: str) -> np.ndarray:
+        """The whole array; a float one must be finite (DatasetError naming episode, key, row)."""
         try:
-            return dataset[()]
+            array = dataset[()]
         except OSError as e:
             raise DatasetError(self.path, f"cannot read episode {k} key {key}: {e}") from None
+        if np.issubdtype(array.dtype, np.floating) and array.size:
+            finite = np.isfinite(array.reshape(len(array), -1))
+            if not finite.all():
+                row, column = (int(i[0]) for i in np.nonzero(~finite))
+                value = array.reshape(len(array), -1)[row, column]
+                raise DatasetError(self.path, f"episode {k} key {key} row {row} (column {column}) "
+                                              f"is {value}: observations and actions must be "
+                                              f"finite")
+        return array
 
     @property
     def h5(self) -> h5py.File:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar
@@ -348,7 +349,8 @@ class TorchPolicy(nn.Module, Policy):
             if bad:
                 raise ckpt.CheckpointMismatchError(f"{config_path}: field {'; field '.join(bad)}")
         try:
-            config = klass.config_class.from_dict(saved_config_dict(meta["config"], klass.config_class))
+            config = klass.config_class.from_dict(
+                saved_config_dict(meta["config"], klass.config_class, where=str(config_path)))
         except (TypeError, ValueError) as e:
             raise ckpt.CheckpointError(f"{config_path}: field 'config' is invalid: {e}") from e
         stats = MinMaxNormalizer.stats_from_tensors(ckpt.read_tensors(directory / ckpt.NORMALIZER_FILE))
@@ -360,23 +362,43 @@ class TorchPolicy(nn.Module, Policy):
         return policy
 
 
-# Fields added after checkpoints were shipped, with the value those checkpoints were made and
-# measured with (plain min-max normalization, ACT's per-step ensemble, learned position
-# embeddings only), not today's default.
-LEGACY_CONFIG_VALUES = {"norm_range_floors": None, "temporal_ensemble": "step",
-                        "fixed_position_encoding": False, "global_cond": False,
-                        "relative_positions": False}
+# The written migrations of saved configs: a field added after checkpoints were saved, the
+# value those checkpoints were made and measured with (not today's default), and what that meant.
+# A config.json without one of these fields loads with that value, and says so once; a missing
+# field with no migration here is an error naming it.
+CONFIG_MIGRATIONS = {
+    # field: (old value, what it meant, when the field was added)
+    "norm_range_floors": (None, "plain min-max normalization", "2026-12-16, 1fef5ab"),
+    "temporal_ensemble": ("step", "ACT's per-step ensemble", "2026-12-16, f9d0049"),
+    "fixed_position_encoding": (False, "learned position embeddings only", "2026-12-16, 0414a48"),
+    "global_cond": (False, "no global conditioning", "2026-12-17, a55f060"),
+    "relative_positions": (False, "absolute target positions", "2026-12-17, 76095a7"),
+    "use_contact_clock": (False, "no contact clock input", "2026-12-17, a16b390"),
+    "contact_clock_max": (10.0, "unused without the contact clock", "2026-12-17, a16b390"),
+}
+_announced: set[tuple[str, str]] = set()  # (where, field) already said in this process
 
 
-def saved_config_dict(config: Mapping[str, Any], config_class=None) -> dict:
-    """A checkpoint's saved config dict, with LEGACY_CONFIG_VALUES for the fields it predates
-    (checkpoint loading and ``train --resume`` read saved configs through this); with
-    `config_class`, only the legacy fields that class has (``global_cond`` is DIPCOM's)."""
-    legacy = LEGACY_CONFIG_VALUES
-    if config_class is not None:
-        names = {f.name for f in dataclasses.fields(config_class)}
-        legacy = {k: v for k, v in legacy.items() if k in names}
-    return {**legacy, **config}
+def saved_config_dict(config: Mapping[str, Any], config_class, where: str = "config.json") -> dict:
+    """A checkpoint's saved config dict, complete for `config_class` (checkpoint loading and
+    ``train --resume`` / ``--init-from`` read saved configs through this). A field of the class
+    missing from `config` takes its CONFIG_MIGRATIONS value, said once on stderr per `where` and
+    field; one with no migration is a CheckpointError naming it (`where`: the file, for
+    messages). Unknown fields are left for ``from_dict`` to refuse."""
+    names = [f.name for f in dataclasses.fields(config_class)]
+    missing = [n for n in names if n not in config]
+    unmigrated = [n for n in missing if n not in CONFIG_MIGRATIONS]
+    if unmigrated:
+        raise ckpt.CheckpointError(
+            f"{where}: field(s) {['config.' + n for n in unmigrated]} missing, and no written "
+            f"migration says what a checkpoint without them did (policies.base.CONFIG_MIGRATIONS)")
+    said = [n for n in missing if (where, n) not in _announced]
+    if said:
+        _announced.update((where, n) for n in said)
+        print(f"{where}: predates config field(s) {', '.join(said)}; loaded as before them: "
+              + "; ".join(f"{n}={CONFIG_MIGRATIONS[n][0]!r} ({CONFIG_MIGRATIONS[n][1]})"
+                          for n in said), file=sys.stderr)
+    return {**{n: CONFIG_MIGRATIONS[n][0] for n in missing}, **config}
 
 
 def _is_uint8(value) -> bool:

@@ -76,9 +76,21 @@ def read_json(path: Path) -> dict:
         raise CheckpointError(f"{path}: not valid JSON ({e})") from e
 
 
+def non_finite_tensors(tensors: dict[str, torch.Tensor]) -> list[str]:
+    """The names of the floating-point tensors in `tensors` holding a NaN or an infinity."""
+    return [k for k, v in tensors.items()
+            if v.is_floating_point() and v.numel() and not bool(torch.isfinite(v).all())]
+
+
 def write_tensors(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None) -> None:
+    """Write safetensors atomically; a tensor with a NaN or an infinity is refused (nothing
+    is written)."""
     path = Path(path)
     clean = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}
+    bad = non_finite_tensors(clean)
+    if bad:
+        raise CheckpointError(f"{path}: not written: non-finite values in {bad[:8]}"
+                              f"{' ...' if len(bad) > 8 else ''}")
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
@@ -96,9 +108,14 @@ def read_tensors(path: Path) -> dict[str, torch.Tensor]:
     if not path.is_file():
         raise CheckpointError(f"{path}: file missing")
     try:
-        return load_file(str(path))
+        tensors = load_file(str(path))
     except Exception as e:  # safetensors raises its own error types
         raise CheckpointError(f"{path}: cannot read safetensors ({e})") from e
+    bad = non_finite_tensors(tensors)
+    if bad:
+        raise CheckpointError(f"{path}: non-finite values in {bad[:8]}"
+                              f"{' ...' if len(bad) > 8 else ''}; refusing to load it")
+    return tensors
 
 
 def check_checkpoint_dir(directory: Path) -> Path:
