@@ -54,6 +54,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake import cli_checks
+
 SECTIONS = ("sim", "controller", "policy", "train", "closed-loop", "data")
 # Sections run only when named (not part of "all").
 EXTRA_SECTIONS = ("shipped",)
@@ -587,6 +589,7 @@ def bench_shipped(sizes: Sizes, reps: int, tasks=None, baseline: str | None = No
                 values.setdefault((task, "as read"), {}).setdefault(label, []).append(
                     result["real_time_factor"])
     return {"baseline": str(Path(baseline).resolve()) if baseline else None,
+            "safety_layer": "on",
             "rows": _side_by_side_rows(values, sizes.closed_loop_duration, "dipcom (shipped)")}
 
 
@@ -667,7 +670,7 @@ def bench_closed_loop(sizes: Sizes, reps: int, task: str = "peg") -> dict:
                 "p95": float(max(x["p95_ms"] for x in latencies)),
                 "chunks": int(sum(x["chunks"] for x in latencies))} if latencies else None,
         })
-    return {"rows": rows}
+    return {"safety_layer": "off", "rows": rows}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -974,8 +977,8 @@ def markdown(report: dict) -> str:
             lines += [f"## {name}", "", f"FAILED: `{section['error']}`", ""]
     for name, title in (("sim", "Simulation, scripted demonstrator, side by side with the "
                                  "baseline: real-time factor"),
-                        ("shipped", "Closed loop with the shipped DIPCOM, side by side with the "
-                                    "baseline: real-time factor")):
+                        ("shipped", "Closed loop with the shipped DIPCOM (safety layer on), side "
+                                    "by side with the baseline: real-time factor")):
         rows = s.get(name, {}).get("rows") or []
         if rows and "ratio" in rows[0]:
             lines.append(f"Baseline: `{s[name].get('baseline')}`")
@@ -1033,7 +1036,8 @@ def markdown(report: dict) -> str:
                 f"{r['speedup_denoising_samples']:.2f}x", str(r["threads"])]
                for r in p["rows"]])
     if "rows" in s.get("closed-loop", {}):
-        table("Closed loop: DIPCOM drives the cell (chunk latency measured in the loop)",
+        table("Closed loop: DIPCOM drives the cell (chunk latency measured in the loop; "
+              f"safety layer {s['closed-loop'].get('safety_layer', 'off').upper()})",
               ["task", "arms", "cameras", "preset", "To/Tp/Ta", "DDIM steps", "episode [s]",
                "torch threads", "real-time factor", "chunk latency median / p95 [ms]"],
               [[r["task"], str(r["arms"]), str(r["cameras"]), r["preset"],
@@ -1143,26 +1147,12 @@ def _check_args(parser, args) -> list[str]:
     if args.baseline is not None and not (Path(args.baseline) / "dipcom_drake").is_dir():
         parser.error(f"--baseline {args.baseline}: not a checkout of this project (no "
                      "dipcom_drake/ in it)")
-    device = args.device
-    if device != "cpu":
-        if not (device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit())):
-            parser.error(f"--device must be cpu, cuda or cuda:N, got {device!r}")
-        import torch
-
-        if not torch.cuda.is_available():
-            parser.error(f"--device {device}: no CUDA device is available on this machine")
-        if ":" in device and int(device[5:]) >= torch.cuda.device_count():
-            parser.error(f"--device {device}: only {torch.cuda.device_count()} CUDA device(s)")
-    json_path, _ = output_paths(args.out)
-    out = Path(args.out)
-    if out.suffix != ".json" and out.exists() and not out.is_dir():
-        parser.error(f"--out {args.out}: exists and is not a folder (give a folder or a .json)")
-    if out.suffix == ".json" and out.is_dir():
-        parser.error(f"--out {args.out}: is a folder, not a .json file")
-    parent = json_path.parent
-    existing = next((p for p in [parent, *parent.parents] if p.exists()), None)
-    if existing is not None and (not existing.is_dir() or not os.access(existing, os.W_OK)):
-        parser.error(f"--out {args.out}: cannot write under {existing}")
+    try:
+        cli_checks.torch_device("--device", args.device)
+        (cli_checks.output_file if Path(args.out).suffix == ".json"
+         else cli_checks.output_dir)("--out", args.out)
+    except cli_checks.UsageError as e:
+        parser.error(cli_checks.one_line(e))
     return sections
 
 

@@ -128,6 +128,23 @@ def torch_device(flag: str, value):
     return text
 
 
+def fault_delay(flag: str, spec: str | None, episode_s: float, where: str = "") -> None:
+    """Refuses a fault spec (dipcom_drake.faults) whose inference delay is not shorter than
+    the `episode_s` s episode (the policy would never act). A spec that does not parse is left
+    for the command to name with the parser's message."""
+    if not spec:
+        return
+    from dipcom_drake.faults import parse_faults
+
+    try:
+        delay = parse_faults(spec).delay
+    except ValueError:
+        return
+    if delay >= episode_s:
+        refuse(flag, spec, f"an inference delay of {delay:g} s is not shorter than the "
+                           f"{episode_s:g} s episode{where}: the policy would never act")
+
+
 # Paths -------------------------------------------------------------------------------------------
 
 def input_file(flag: str, path):

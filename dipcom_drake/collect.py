@@ -231,15 +231,6 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.episodes = TASKS[args.task].demonstrations
     if args.episodes < 0 or args.workers < 1:
         p.error("--episodes must be >= 0 and --workers >= 1")
-    try:
-        from dipcom_drake.scenario import load_scenario
-
-        rate = load_scenario(args.task).controller.action_rate
-        cli_checks.duration("--duration", args.duration, 2.0 / rate)
-        cli_checks.seed("--seed", args.seed)
-        cli_checks.output_file("--out", args.out)
-    except (cli_checks.UsageError, ScenarioError) as e:
-        p.error(cli_checks.one_line(e))
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
     if args.ray_address is not None and args.engine != "ray":
@@ -247,15 +238,24 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+def check_args(args: argparse.Namespace) -> None:
+    """Refuses a bad --duration, --seed or --out before any work (cli_checks.UsageError)."""
+    rate = load_scenario(args.task).controller.action_rate
+    cli_checks.duration("--duration", args.duration, 2.0 / rate)
+    cli_checks.seed("--seed", args.seed)
+    cli_checks.output_file("--out", args.out)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
+        check_args(args)
         collect(args.task, args.episodes, args.out, workers=args.workers, seed=args.seed,
                 resume=args.resume, overwrite=args.overwrite, duration=args.duration,
                 image_size=args.image_size, images=not args.no_images,
                 engine=engine_options(args))
-    except (DatasetError, ScenarioError, EngineError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (DatasetError, ScenarioError, EngineError, cli_checks.UsageError) as e:
+        print(f"error: {cli_checks.one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted; the episodes written so far are kept (continue with --resume)",

@@ -62,6 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake import cli_checks
 from dipcom_drake.engine import (
     EngineError, EngineOptions, add_engine_arguments, engine_session, frame_render_mode_for,
     run_jobs,
@@ -554,9 +555,11 @@ def main(argv=None) -> int:
             raise EvaluationError(f"unknown task {tasks[0]!r}; tasks: {', '.join(TASK_NAMES)}")
         if args.rollouts < 1 or args.workers < 1:
             raise EvaluationError("--rollouts and --workers must be >= 1")
-        if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
-            raise EvaluationError(f"--duration {args.duration:g}: must be a positive number of "
-                                  f"seconds")
+        rate = load_scenario(tasks[0]).controller.action_rate
+        cli_checks.duration("--duration", args.duration, 2.0 / rate)
+        cli_checks.integer("--seed", args.seed, 0, cli_checks.MAX_SEED - args.rollouts + 1)
+        cli_checks.torch_device("--device", args.device)
+        cli_checks.output_dir("--out", args.out)
         names = [n.strip() for n in args.policies.split(",") if n.strip()]
         if args.demos and "scripted" not in names:
             names.insert(0, "scripted")
@@ -576,6 +579,9 @@ def main(argv=None) -> int:
                     parse_faults(spec)
                 except ValueError as e:
                     raise EvaluationError(f"--faults {spec!r}: {e}") from e
+                for task in tasks:
+                    cli_checks.fault_delay("--faults", spec, args.duration or load_scenario(
+                        task).task_config.episode_duration, where=f" of {task}")
         # Everything is resolved and checked before the first simulation.
         refs = {task: resolve_policies(names, task, args.device) for task in tasks}
         for task in tasks:
@@ -583,8 +589,8 @@ def main(argv=None) -> int:
             if args.video_camera is not None and args.video_camera not in cams:
                 raise EvaluationError(f"--video-camera {args.video_camera!r}: task {task!r} has "
                                       f"cameras {cams}")
-    except (EvaluationError, ScenarioError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (EvaluationError, ScenarioError, cli_checks.UsageError) as e:
+        print(f"error: {cli_checks.one_line(e)}", file=sys.stderr)
         return 2
 
     options = EvalOptions(rollouts=args.rollouts, seed=args.seed, duration=args.duration,

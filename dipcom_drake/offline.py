@@ -31,6 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake import cli_checks
+from dipcom_drake.data.schema import DatasetError
+from dipcom_drake.policies.checkpoint import CheckpointError
 from dipcom_drake.layout import (
     ACTION_DIM_PER_ARM, GRIPPER, POSITION, ROT6D, STIFFNESS, rotation_6d_to_matrix,
 )
@@ -159,17 +162,19 @@ def evaluate_offline(checkpoint: str | Path, dataset_path: str | Path, episodes=
     with DatasetReader(dataset_path) as reader:
         data_task, rate = reader.spec.task, float(reader.spec.action_rate_hz)
     if data_task != policy.spec.task:
-        raise SystemExit(f"{checkpoint}: the policy is for task {policy.spec.task!r} but "
+        raise cli_checks.UsageError(f"{checkpoint}: the policy is for task {policy.spec.task!r} but "
                          f"{dataset_path} holds {data_task!r}")
     if episodes is None:
         meta_path = checkpoint / TRAIN_META_FILE
         meta = read_json(meta_path) if meta_path.is_file() else {}
         episodes = meta.get("val_episodes") or []
         if not episodes:
-            raise SystemExit(f"{checkpoint}: no validation episodes recorded in {TRAIN_META_FILE}; "
+            raise cli_checks.UsageError(f"{checkpoint}: no validation episodes recorded in {TRAIN_META_FILE}; "
                              "name held-out episodes with --episodes")
     h = policy.horizons
-    replan = int(replan or h.Ta)
+    replan = h.Ta if replan is None else cli_checks.integer("--replan-steps", replan, 1, h.Tp)
+    with DatasetReader(dataset_path) as reader:
+        reader.select(episodes, include_failed=True)  # an episode the file lacks is named
     data = WindowDataset(dataset_path, To=h.To, Tp=h.Tp, episodes=list(episodes),
                          include_failed=True, in_memory=True)
     torch.manual_seed(seed)
@@ -249,8 +254,15 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+@cli_checks.refusals(DatasetError, CheckpointError)
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    cli_checks.integer("--replan-steps", args.replan_steps, low=1)
+    cli_checks.integer("--threads", args.threads, low=1)
+    cli_checks.seed("--seed", args.seed)
+    cli_checks.input_dir("--checkpoint", args.checkpoint)
+    cli_checks.input_file("--dataset", args.dataset)
+    cli_checks.output_dir("--out", args.out)
     if args.threads:
         import torch
 
@@ -260,7 +272,7 @@ def main(argv=None) -> int:
         try:
             episodes = [int(v) for v in args.episodes.split(",")]
         except ValueError:
-            build_parser().error(f"--episodes: expected comma-separated integers, got {args.episodes!r}")
+            cli_checks.refuse("--episodes", args.episodes, "expected comma-separated integers")
     report = evaluate_offline(args.checkpoint, args.dataset, episodes, args.out, args.replan_steps,
                               seed=args.seed, progress=not args.no_progress)
     print(markdown(report))

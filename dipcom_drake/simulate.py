@@ -123,25 +123,9 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenar
     except Exception as e:  # noqa: BLE001  (a mismatched or unreadable checkpoint)
         message = " ".join(str(e).split())
         parser.error(f"--policy {args.policy}: cannot run task {scenario.task!r}: {message}")
-    check_delay(args.faults, args.duration or scenario.task_config.episode_duration)
+    cli_checks.fault_delay("--faults", args.faults,
+                           args.duration or scenario.task_config.episode_duration)
     return policy, path
-
-
-def check_delay(faults: str | None, duration: float) -> None:
-    """Refuses --faults whose inference delay is as long as the episode (the policy would
-    never act). Other bad fault specs are refused by run_scenario."""
-    if not faults:
-        return
-    from dipcom_drake.faults import parse_faults
-
-    try:
-        delay = parse_faults(faults).delay
-    except ValueError:
-        return  # named by run_scenario, with the parser's message
-    if delay >= duration:
-        cli_checks.refuse("--faults", faults, f"an inference delay of {delay:g} s is not shorter "
-                                              f"than the {duration:g} s episode: the policy "
-                                              f"would never act")
 
 
 def progress_with_rtf(bar, action_rate: float, every: int = 10):

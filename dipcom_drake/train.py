@@ -127,8 +127,6 @@ def check_args(args) -> None:
     c.torch_device("--device", args.device)
     c.input_file("--dataset", args.dataset)
     c.input_dir("--init-from", args.init_from)
-    if args.resume:
-        c.input_dir("--out", args.out)
     c.output_dir("--out", args.out)
     from dipcom_drake.data.reader import DatasetReader
 

@@ -58,7 +58,7 @@ def test_quick_run_of_every_section_writes_json_and_markdown(tmp_path):
     (["sim", "--out", "X", "--reps", "two"], "--reps: must be a whole number"),
     (["sim", "--out", "X", "--tasks", "peg,pegs"], "unknown task(s) ['pegs']"),
     (["sim", "--out", "X", "--duration", "-1"], "--duration: must be in (0, 600] seconds"),
-    (["sim", "--out", "X", "--device", "gpu"], "--device must be cpu, cuda or cuda:N"),
+    (["sim", "--out", "X", "--device", "gpu"], "--device gpu: must be cpu, cuda, cuda:N"),
     (["sim", "--out", "X", "--threads", "-2"], "--threads: must be between 1 and 1000"),
     (["sim"], "the following arguments are required: --out"),
 ])

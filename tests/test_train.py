@@ -14,6 +14,7 @@ import torch
 pytest.importorskip("dipcom_drake.data.sampler", reason="dipcom_drake.data (sampler, writer) not available")
 
 from dipcom_drake import train  # noqa: E402
+from dipcom_drake.cli_checks import UsageError  # noqa: E402
 from dipcom_drake.data.schema import DatasetSpec  # noqa: E402
 from dipcom_drake.data.synthetic import make_synthetic_dataset  # noqa: E402
 from dipcom_drake.policies import CheckpointMismatchError, load_policy  # noqa: E402
@@ -83,16 +84,18 @@ def test_train_cli_writes_checkpoints_and_resumes(policy, dataset, tmp_path):
         load_policy(out / "last", expected_task="grinding")
 
 
-def test_resume_without_checkpoint_fails_clearly(dataset, tmp_path):
-    with pytest.raises(SystemExit, match="no checkpoint"):
-        train.main(["--policy", "dipcom", "--dataset", str(dataset), "--out", str(tmp_path / "none"),
-                    "--preset", "tiny", "--resume", "--no-progress"])
+def test_resume_without_checkpoint_fails_clearly(dataset, tmp_path, capsys):
+    assert train.main(["--policy", "dipcom", "--dataset", str(dataset), "--out",
+                       str(tmp_path / "none"), "--preset", "tiny", "--resume",
+                       "--no-progress"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
 
 
-def test_too_many_validation_episodes(dataset, tmp_path):
-    with pytest.raises(SystemExit, match="val-episodes"):
-        train.main(["--policy", "compact", "--dataset", str(dataset), "--out", str(tmp_path / "x"),
-                    "--preset", "tiny", "--val-episodes", "3", "--no-progress"])
+def test_too_many_validation_episodes(dataset, tmp_path, capsys):
+    assert train.main(["--policy", "compact", "--dataset", str(dataset), "--out",
+                       str(tmp_path / "x"), "--preset", "tiny", "--val-episodes", "3",
+                       "--no-progress"]) == 2
+    assert "val-episodes" in capsys.readouterr().err
 
 
 def test_failed_episodes_are_left_out_unless_included(tmp_path):
@@ -205,7 +208,7 @@ def test_offline_check_of_a_trained_checkpoint(dataset, tmp_path):
     assert pred.shape == (20, 16)
     errors = offline.action_errors(pred, demo)
     assert max(float(v.max()) for v in errors.values()) < 1e-3
-    with pytest.raises(SystemExit, match="task"):
+    with pytest.raises(UsageError, match="task"):
         other = make_synthetic_dataset(tmp_path / "other.h5", DatasetSpec(
             task="grinding", arms=("r1",), cameras=("wrist",), image_shape=(32, 32)), 1, 10)
         offline.evaluate_offline(out / "last", other, episodes=[0], progress=False)

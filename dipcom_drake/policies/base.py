@@ -372,6 +372,8 @@ CONFIG_MIGRATIONS = {
     "temporal_ensemble": ("step", "ACT's per-step ensemble", "2026-12-16, f9d0049"),
     "fixed_position_encoding": (False, "learned position embeddings only", "2026-12-16, 0414a48"),
     "global_cond": (False, "no global conditioning", "2026-12-17, a55f060"),
+    "timestep_spacing": ("trailing", "DDIM inference from t = N - 1, as such checkpoints load "
+                                     "since the field was added", "2026-12-16, d7ff22f"),
     "relative_positions": (False, "absolute target positions", "2026-12-17, 76095a7"),
     "use_contact_clock": (False, "no contact clock input", "2026-12-17, a16b390"),
     "contact_clock_max": (10.0, "unused without the contact clock", "2026-12-17, a16b390"),
