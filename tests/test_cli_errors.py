@@ -3,7 +3,7 @@ naming the culprit, no traceback, nothing written (docs/errors.md lists the case
 
 The cases call each command's ``main(argv)`` in this process (an argparse refusal is the
 SystemExit(2) a user sees); two run as ``python -m`` subprocesses to check the exit code a
-shell sees. The bad datasets and checkpoints are made here: the synthetic data helpers' dataset
+shell sees. The bad datasets and checkpoints are made here: a dataset of data.synthetic
 with a NaN or an inf written into one row, a truncated file, copies of a shipped checkpoint
 with a NaN weight, a truncated weight file or a config field removed.
 """
