@@ -163,14 +163,14 @@ def evaluate_offline(checkpoint: str | Path, dataset_path: str | Path, episodes=
         data_task, rate = reader.spec.task, float(reader.spec.action_rate_hz)
     if data_task != policy.spec.task:
         raise cli_checks.UsageError(f"{checkpoint}: the policy is for task {policy.spec.task!r} but "
-                         f"{dataset_path} holds {data_task!r}")
+                                    f"{dataset_path} holds {data_task!r}")
     if episodes is None:
         meta_path = checkpoint / TRAIN_META_FILE
         meta = read_json(meta_path) if meta_path.is_file() else {}
         episodes = meta.get("val_episodes") or []
         if not episodes:
             raise cli_checks.UsageError(f"{checkpoint}: no validation episodes recorded in {TRAIN_META_FILE}; "
-                             "name held-out episodes with --episodes")
+                                        "name held-out episodes with --episodes")
     h = policy.horizons
     replan = h.Ta if replan is None else cli_checks.integer("--replan-steps", replan, 1, h.Tp)
     with DatasetReader(dataset_path) as reader:

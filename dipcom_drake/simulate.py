@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -104,6 +105,10 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenar
     cli_checks.seed("--seed", args.seed)
     for flag in ("json", "log", "video", "record_html", "graphviz"):
         cli_checks.output_file(f"--{flag.replace('_', '-')}", getattr(args, flag))
+    if args.graphviz is not None and args.graphviz.suffix != ".dot" and not shutil.which("dot"):
+        cli_checks.refuse("--graphviz", args.graphviz, "writing it needs Graphviz `dot` "
+                                                       "(apt-get install graphviz); or give a "
+                                                       ".dot path")
     cameras = scenario.camera_names
     if args.video_camera is not None and args.video_camera not in cameras:
         parser.error(f"--video-camera {args.video_camera}: task {scenario.task!r} has cameras "

@@ -308,7 +308,7 @@ def load_data(args, cfg):
     k = args.val_episodes
     if k < 0 or (k > 0 and len(ids) <= k):
         raise cli_checks.UsageError(f"--val-episodes {k}: the dataset has {len(ids)} usable episode(s); "
-                         f"need more than {k} (use --val-episodes 0 to train on all)")
+                                    f"need more than {k} (use --val-episodes 0 to train on all)")
     train_ids, val_ids = (ids[:-k], ids[-k:]) if k else (ids, [])
     h = cfg.horizons
     inc = args.include_failed
@@ -438,7 +438,7 @@ def read_init_checkpoint(args) -> dict:
     meta = ckpt.read_json(directory / ckpt.CONFIG_FILE)
     if meta.get("policy") != args.policy:
         raise cli_checks.UsageError(f"--init-from: {directory / ckpt.CONFIG_FILE} holds policy "
-                         f"{meta.get('policy')!r}, not {args.policy!r}")
+                                    f"{meta.get('policy')!r}, not {args.policy!r}")
     return meta
 
 
@@ -459,7 +459,7 @@ def init_weights_from(policy: TorchPolicy, state: dict, path: Path) -> list[str]
     unexpected = sorted(set(state) - set(own))
     if missing or unexpected:
         raise cli_checks.UsageError(f"--init-from {path}: weights do not fit the new model: missing "
-                         f"{missing[:8]}, unexpected {unexpected[:8]}")
+                                    f"{missing[:8]}, unexpected {unexpected[:8]}")
     widened, bad = [], []
     with torch.no_grad():
         for key, target in own.items():
