@@ -134,7 +134,10 @@ def check_args(args) -> None:
         task = reader.spec.task
     if args.init_from is not None and not args.resume:
         # The whole checkpoint, read and checked (weights finite, its task the dataset's).
-        TorchPolicy.load(args.init_from, expected_task=task)
+        try:
+            TorchPolicy.load(args.init_from, expected_task=task)
+        except ckpt.CheckpointError as e:
+            c.refuse("--init-from", args.init_from, str(e))
 
 
 class TrainingDiverged(RuntimeError):
