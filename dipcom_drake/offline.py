@@ -160,10 +160,19 @@ def evaluate_offline(checkpoint: str | Path, dataset_path: str | Path, episodes=
     checkpoint = Path(checkpoint)
     policy = load_policy(checkpoint)
     with DatasetReader(dataset_path) as reader:
-        data_task, rate = reader.spec.task, float(reader.spec.action_rate_hz)
+        data_spec = reader.spec
+    data_task, rate = data_spec.task, float(data_spec.action_rate_hz)
     if data_task != policy.spec.task:
         raise cli_checks.UsageError(f"{checkpoint}: the policy is for task {policy.spec.task!r} but "
                                     f"{dataset_path} holds {data_task!r}")
+    lacking = [c for c in policy.spec.cameras if c not in data_spec.cameras]
+    if tuple(data_spec.arms) != tuple(policy.spec.arms) or lacking or (
+            policy.spec.cameras and tuple(data_spec.image_shape) != tuple(policy.spec.image_shape[1:])):
+        raise cli_checks.UsageError(
+            f"{checkpoint}: the policy reads arms {list(policy.spec.arms)}, cameras "
+            f"{list(policy.spec.cameras)} at {tuple(policy.spec.image_shape[1:])}; {dataset_path} "
+            f"holds arms {list(data_spec.arms)}, cameras {list(data_spec.cameras)} at "
+            f"{tuple(data_spec.image_shape)}")
     if episodes is None:
         meta_path = checkpoint / TRAIN_META_FILE
         meta = read_json(meta_path) if meta_path.is_file() else {}

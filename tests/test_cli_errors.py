@@ -35,9 +35,12 @@ UNWRITABLE = "/proc/nope"  # a folder nobody can create
 def files(tmp_path_factory):
     """{name: path} of the good and broken inputs."""
     folder = tmp_path_factory.mktemp("inputs")
-    spec = DatasetSpec(task="grinding", arms=("r1",), cameras=("wrist_r1",), image_shape=(32, 32))
+    # The cameras and image size of the shipped grinding checkpoints (offline reads them).
+    spec = DatasetSpec(task="grinding", arms=("r1",), cameras=("r1_wrist",), image_shape=(96, 96))
     good = make_synthetic_dataset(folder / "good.h5", spec, n_episodes=3, T=30, seed=0)
-    out = {"good": good}
+    other = DatasetSpec(task="grinding", arms=("r1",), cameras=("wrist",), image_shape=(32, 32))
+    out = {"good": good, "other_cameras": make_synthetic_dataset(folder / "other_cameras.h5",
+                                                                 other, n_episodes=1, T=10)}
     for name, key, value in (("nan_actions", "actions", np.nan),
                              ("inf_wrench", "obs/r1.wrench", np.inf)):
         path = folder / f"{name}.h5"
@@ -225,6 +228,8 @@ CASES = [
     ("offline NaN dataset", "offline", _offline(dataset="{nan_actions}", ) + ["--episodes", "1"],
      "episode 1 key actions row 5"),
     ("offline other task", "offline", _offline(checkpoint=str(SHIPPED / "peg_compact")), "peg"),
+    ("offline cameras not the checkpoint's", "offline", _offline(dataset="{other_cameras}"),
+     "cameras ['r1_wrist']"),
     ("offline out unwritable", "offline", _offline("--out", UNWRITABLE), f"--out {UNWRITABLE}"),
     # evaluate
     ("evaluate seed negative", "evaluate", [*EVAL, "--seed", "-1", "--out", "{OUT}"], "--seed -1"),
