@@ -118,6 +118,8 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenar
                      f"scenario has none)")
     if args.policy in ("hold", "scripted"):
         return None, None
+    cli_checks.fault_delay("--faults", args.faults,  # (the delay acts on learned policies)
+                           args.duration or scenario.task_config.episode_duration)
     from dipcom_drake.policy_runner import load_policy_for
 
     try:
@@ -128,8 +130,6 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenar
     except Exception as e:  # noqa: BLE001  (a mismatched or unreadable checkpoint)
         message = " ".join(str(e).split())
         parser.error(f"--policy {args.policy}: cannot run task {scenario.task!r}: {message}")
-    cli_checks.fault_delay("--faults", args.faults,
-                           args.duration or scenario.task_config.episode_duration)
     return policy, path
 
 
