@@ -8,8 +8,9 @@
 Opening checks the format name and version, the spec (against `expected_spec` if given) and
 the keys, shapes, dtypes and attributes of every episode, raising DatasetError naming the file
 and the problem. Reading an episode's arrays checks that its observations, actions and
-timestamps are finite (a DatasetError names the episode, key and row). If a writer was killed while committing, opening first rolls its unfinished
-episode back (the same recovery a resumed writer does), which needs write access to the file.
+timestamps are finite (a DatasetError names the episode, key and row). If a writer was killed
+while committing, opening first rolls its unfinished episode back (the same recovery a resumed
+writer does), which needs write access to the file.
 """
 
 from __future__ import annotations
@@ -181,6 +182,25 @@ class DatasetReader:
     def __repr__(self) -> str:
         return (f"DatasetReader({self.path!r}, task={self.spec.task!r}, "
                 f"episodes={self.n_episodes}, steps={self.n_steps})")
+
+
+def wrench_tared(path: str | os.PathLike, episodes=None) -> bool:
+    """Whether the F/T readings of the episodes (default: all) were tared (their scenario's
+    ``wrench_sensor.tare``; episodes recorded before the tare existed were not). Mixed
+    episodes are an error naming one of each."""
+    import yaml
+
+    seen: dict[bool, int] = {}
+    with DatasetReader(path) as reader:
+        for k in (reader.episode_ids() if episodes is None else episodes):
+            text = reader.episode_attrs(k).scenario_yaml or ""
+            scenario = yaml.safe_load(text) or {}
+            tare = bool((scenario.get("wrench_sensor") or {}).get("tare", False))
+            seen.setdefault(tare, k)
+    if len(seen) > 1:
+        raise DatasetError(path, f"episode {seen[True]} has tared F/T readings and episode "
+                                 f"{seen[False]} has not; train on one kind")
+    return bool(next(iter(seen), False))
 
 
 def count_episodes(path: str | os.PathLike) -> int:

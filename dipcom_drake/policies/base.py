@@ -377,6 +377,7 @@ CONFIG_MIGRATIONS = {
     "relative_positions": (False, "absolute target positions", "2026-12-17, 76095a7"),
     "use_contact_clock": (False, "no contact clock input", "2026-12-17, a16b390"),
     "contact_clock_max": (10.0, "unused without the contact clock", "2026-12-17, a16b390"),
+    "wrench_tare": (False, "F/T readings not tared", "2026-12-21, ecd5540"),
 }
 _announced: set[tuple[str, str]] = set()  # (where, field) already said in this process
 
