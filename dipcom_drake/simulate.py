@@ -244,7 +244,10 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     args.policy = resolve_default_policy(args.policy, scenario.task, scenario.driver)
-    loaded, checkpoint = check_args(parser, args, scenario)
+    try:
+        loaded, checkpoint = check_args(parser, args, scenario)
+    except cli_checks.UsageError as e:  # in argparse's form, as simulate's other flag errors
+        parser.error(cli_checks.one_line(e))
     print(f"policy: {args.policy}", file=sys.stderr)
     try:
         scenario = run_scenario(args, scenario, checkpoint)

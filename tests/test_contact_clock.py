@@ -5,6 +5,7 @@ PolicySystem at run time (the same values), in the policies' state tokens, and `
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -178,7 +179,8 @@ def test_policy_reads_the_clock_only_when_configured(name, tmp_path):
 
 
 @pytest.mark.parametrize("policy_name", ["dipcom", "compact"])
-def test_init_from_widens_the_state_token_and_starts_where_the_checkpoint_was(policy_name, tmp_path):
+def test_init_from_widens_the_state_token_and_starts_where_the_checkpoint_was(policy_name, tmp_path,
+                                                                              capsys):
     torch.set_num_threads(1)
     spec = DatasetSpec(task="test_task", arms=("r1",), cameras=("wrist",), image_shape=(32, 32))
     dataset = make_synthetic_dataset(tmp_path / "tiny.h5", spec, n_episodes=3, T=20, seed=0)
@@ -207,9 +209,11 @@ def test_init_from_widens_the_state_token_and_starts_where_the_checkpoint_was(po
     assert meta["init_from"]["step"] == 3
     # Another policy's checkpoint, or one that cannot be widened, is refused by name.
     other = "compact" if policy_name == "dipcom" else "dipcom"
-    with pytest.raises(SystemExit, match="holds policy"):
-        train.main(common[:1] + [other] + common[2:] + ["--out", str(tmp_path / "x"), "--steps", "1",
-                                                        "--init-from", str(tmp_path / "base" / "last")])
-    with pytest.raises(SystemExit, match="shapes differ|do not fit"):
-        train.main(common + ["--out", str(tmp_path / "y"), "--steps", "1", "--set", "d_model=48",
-                             "--init-from", str(tmp_path / "base" / "last")])
+    capsys.readouterr()
+    assert train.main(common[:1] + [other] + common[2:] + [
+        "--out", str(tmp_path / "x"), "--steps", "1",
+        "--init-from", str(tmp_path / "base" / "last")]) == 2
+    assert "holds policy" in capsys.readouterr().err
+    assert train.main(common + ["--out", str(tmp_path / "y"), "--steps", "1", "--set", "d_model=48",
+                                "--init-from", str(tmp_path / "base" / "last")]) == 2
+    assert re.search("shapes differ|do not fit", capsys.readouterr().err)
