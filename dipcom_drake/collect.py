@@ -30,12 +30,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 import sys
 import time
 
-from dipcom_drake.data import DatasetError, DatasetReader, DatasetWriter
+from dipcom_drake import cli_checks
+from dipcom_drake.data import DatasetError, DatasetReader, DatasetWriter, journal
 from dipcom_drake.engine import (
     EngineError, EngineOptions, add_engine_arguments, engine_options, engine_session,
     frame_render_mode_for, in_job_order, run_jobs,
@@ -172,6 +172,7 @@ def _collect(task, episodes, out, seed, resume, duration, image_size, images, pr
              spec, tqdm) -> list[dict]:
     writer = DatasetWriter(out, spec, mode="a" if resume else "w")
     summaries = []
+    fresh = writer.n_episodes == 0  # a failure before the first episode is written removes it
     try:
         _check_existing(writer, task, seed)
         render = frame_render_mode_for(engine)
@@ -203,8 +204,15 @@ def _collect(task, episodes, out, seed, resume, duration, image_size, images, pr
             say(format_summary(result["summary"]))
         if bar is not None:
             bar.close()
-    finally:
+    except BaseException:
+        failed_empty = fresh and writer.n_episodes == 0
         writer.close()
+        if failed_empty:  # nothing collected: leave no file that blocks a rerun
+            for leftover in (out, journal.lock_path(out)):
+                if os.path.exists(leftover):
+                    os.remove(leftover)
+        raise
+    writer.close()
     return summaries
 
 
@@ -239,8 +247,6 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.episodes = TASKS[args.task].demonstrations
     if args.episodes < 0 or args.workers < 1:
         p.error("--episodes must be >= 0 and --workers >= 1")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        p.error(f"--duration {args.duration:g}: must be a positive number of seconds")
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
     if args.ray_address is not None and args.engine != "ray":
@@ -248,15 +254,24 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+def check_args(args: argparse.Namespace) -> None:
+    """Refuses a bad --duration, --seed or --out before any work (cli_checks.UsageError)."""
+    rate = load_scenario(args.task).controller.action_rate
+    cli_checks.duration("--duration", args.duration, 2.0 / rate)
+    cli_checks.seed("--seed", args.seed)
+    cli_checks.output_file("--out", args.out)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
+        check_args(args)
         collect(args.task, args.episodes, args.out, workers=args.workers, seed=args.seed,
                 resume=args.resume, overwrite=args.overwrite, duration=args.duration,
                 image_size=args.image_size, images=not args.no_images,
                 engine=engine_options(args))
-    except (DatasetError, ScenarioError, EngineError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (DatasetError, ScenarioError, EngineError, cli_checks.UsageError) as e:
+        print(f"error: {cli_checks.one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted; the episodes written so far are kept (continue with --resume)",

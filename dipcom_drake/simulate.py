@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake import cli_checks
 from dipcom_drake.media import aim_meshcat_at_task, save_recording, start_recording, write_video
 from dipcom_drake.progress import redraw_interval
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
@@ -97,11 +98,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenario):
-    """Refuses a bad flag value before anything is built (parser.error: one line naming the
-    flag and its value, exit code 2). Returns the loaded learned policy and its checkpoint
-    directory, or (None, None)."""
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        parser.error(f"--duration {args.duration:g}: must be a positive number of seconds")
+    """Refuses a bad flag value before anything is built (parser.error or
+    cli_checks.UsageError: one line naming the flag and its value, exit code 2). Returns the
+    loaded learned policy and its checkpoint directory, or (None, None)."""
+    cli_checks.duration("--duration", args.duration, 2.0 / scenario.controller.action_rate)
+    cli_checks.seed("--seed", args.seed)
+    for flag in ("json", "log", "video", "record_html", "graphviz"):
+        cli_checks.output_file(f"--{flag.replace('_', '-')}", getattr(args, flag))
+    if args.graphviz is not None and args.graphviz.suffix != ".dot" and not shutil.which("dot"):
+        cli_checks.refuse("--graphviz", args.graphviz, "writing it needs Graphviz `dot` "
+                                                       "(apt-get install graphviz); or give a "
+                                                       ".dot path")
     cameras = scenario.camera_names
     if args.video_camera is not None and args.video_camera not in cameras:
         parser.error(f"--video-camera {args.video_camera}: task {scenario.task!r} has cameras "
@@ -111,6 +118,8 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, scenar
                      f"scenario has none)")
     if args.policy in ("hold", "scripted"):
         return None, None
+    cli_checks.fault_delay("--faults", args.faults,  # (the delay acts on learned policies)
+                           args.duration or scenario.task_config.episode_duration)
     from dipcom_drake.policy_runner import load_policy_for
 
     try:
@@ -163,6 +172,9 @@ def format_summary(result: dict) -> str:
                      f"{f['max_N']:.1f} N")
     events = {k: v for k, v in (result.get("controller_events") or {}).items() if v}
     lines.append("events    " + (", ".join(f"{k} {v}" for k, v in events.items()) or "none"))
+    if events.get("safety_layer_off"):  # rollout.SAFETY_OFF_EVENT
+        lines.append("WARNING   safety layer OFF: the policy drove the arms without it "
+                     "(--no-safety or safety.enabled false)")
     latency = result.get("policy_latency")
     if latency:
         lines.append(f"policy    {latency['chunks']} chunks, median {latency['median_ms']:.0f} ms,"
@@ -222,6 +234,7 @@ def run_scenario(args: argparse.Namespace, scenario, checkpoint):
     return scenario
 
 
+@cli_checks.refusals(ScenarioError)
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -231,7 +244,10 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     args.policy = resolve_default_policy(args.policy, scenario.task, scenario.driver)
-    loaded, checkpoint = check_args(parser, args, scenario)
+    try:
+        loaded, checkpoint = check_args(parser, args, scenario)
+    except cli_checks.UsageError as e:  # in argparse's form, as simulate's other flag errors
+        parser.error(cli_checks.one_line(e))
     print(f"policy: {args.policy}", file=sys.stderr)
     try:
         scenario = run_scenario(args, scenario, checkpoint)
