@@ -269,7 +269,7 @@ def test_evaluate_on_ray_gives_the_rollouts_of_the_local_engine(ray_cluster, tin
     b = json.loads((on_ray / "results.json").read_text())
     assert (a["engine"], b["engine"], b["ray_address"]) == ("local", "ray", ray_cluster)
     ra, rb = a["policies"]["peg_tiny"]["rollouts"], b["policies"]["peg_tiny"]["rollouts"]
-    assert [r["seed"] for r in ra] == [r["seed"] for r in rb] == [1000, 1001]
+    assert [r["seed"] for r in ra] == [r["seed"] for r in rb] == [2000, 2001]  # selection
     assert all(r["policy_latency_s"] for r in rb)  # the policy really ran on Ray
     for x, y in zip(ra, rb):
         assert {k: x[k] for k in ROLLOUT_KEYS} == {k: y[k] for k in ROLLOUT_KEYS}

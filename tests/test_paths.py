@@ -76,8 +76,13 @@ def test_evaluate_path_stats_per_task_rule():
     stats = path_stats(TASKS["grinding"].path_stats, {"r1": path}, forces, rate)
     assert stats["lifts"] == 1 and stats["circle_radius_mm"] == pytest.approx(12.0, rel=0.03)
     assert stats["landing_speed_mm_s"] == pytest.approx(600.0)  # 6 cm down within the 0.1 s window
-    assert set(path_stats(TASKS["eraser"].path_stats, {"r1": path}, forces, rate)) == {
-        "lifts", "landing_speed_mm_s"}
+    # The circle turns counter-clockwise; it pressed 4 s, lifted, pressed 5 s: median 4.5 s.
+    assert stats["counter_clockwise"] == 1.0
+    assert stats["press_time_s"] == pytest.approx(4.5)
+    eraser = path_stats(TASKS["eraser"].path_stats, {"r1": path}, forces, rate)
+    assert set(eraser) == {"lifts", "landing_speed_mm_s", "press_time_s", "strokes_toward_plus_x"}
+    reverse = path_stats(TASKS["grinding"].path_stats, {"r1": path * [1, -1, 1]}, forces, rate)
+    assert reverse["counter_clockwise"] == 0.0
     assert path_stats(TASKS["peg"].path_stats, {"r1": path}, forces, rate) == {}
     summary = path_summary([{"paths": {"r1": path}, "path_stats": stats},
                             {"paths": {"r1": path + [0, 0.002, 0]}, "path_stats": stats}])
