@@ -14,6 +14,7 @@ gym = pytest.importorskip("gymnasium")
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import dipcom_drake.envs  # noqa: E402,F401  (registers the ids)
+from dipcom_drake.scenario import load_scenario  # noqa: E402
 from dipcom_drake.envs import ENV_IDS  # noqa: E402
 from dipcom_drake.envs.progress import PROGRESS  # noqa: E402
 
@@ -135,9 +136,13 @@ def test_shipped_dipcom_through_peg_env_gives_evaluates_metrics():
     ref = resolve_policy("dipcom", "peg")
     record = run_rollout(RolloutJob(task="peg", policy=ref, index=0, seed=seed, style=0,
                                     duration=duration))
-    env = gym.make("dipcom_drake/Peg-v0", cameras=ref.cameras, image_size=ref.image_shape,
-                   duration=duration)
     adapter = PolicyAdapter.load("dipcom", "peg")
+    # The env reads the F/T sensor the way the checkpoint was trained (evaluate's cell does the
+    # same from the checkpoint's config; the shipped peg DIPCOM predates the tare).
+    scenario = load_scenario("peg")
+    scenario.wrench_sensor.tare = bool(adapter.policy.config.wrench_tare)
+    env = gym.make("dipcom_drake/Peg-v0", scenario=scenario, cameras=ref.cameras,
+                   image_size=ref.image_shape, duration=duration)
     obs, info = env.reset(seed=seed)
     adapter.reset(env.unwrapped.scenario, seed)
     while True:
