@@ -550,15 +550,21 @@ def task_param_names(task: str) -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(params_class))
 
 
-def _check_task_params(task: str, params: dict, where: str) -> None:
-    names = task_param_names(task)
-    for key in params:
+def _check_known_keys(keys, names: tuple, what: str, section: str, task: str,
+                      where: str) -> None:
+    """Every key of a task_config mapping is one of `names`, else an error naming the key and a
+    close match (the task parameters, the variation ranges)."""
+    for key in keys:
         if key not in names:
             close = difflib.get_close_matches(str(key), names, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             allowed = f"valid keys: {', '.join(names)}" if names else f"task {task!r} takes none"
-            raise ScenarioError(f"{where}: unknown task parameter 'task_config.params.{key}'"
+            raise ScenarioError(f"{where}: unknown {what} 'task_config.{section}.{key}'"
                                 f"{hint}; {allowed}")
+
+
+def _check_task_params(task: str, params: dict, where: str) -> None:
+    _check_known_keys(params, task_param_names(task), "task parameter", "params", task, where)
 
 
 def _check_task_variation(task: str, task_config: TaskConfig, where: str) -> None:
@@ -571,12 +577,8 @@ def _check_task_variation(task: str, task_config: TaskConfig, where: str) -> Non
              f"task_config.text must hold ASCII letters only, got {task_config.text!r}")
     cls = TASKS[task].variation_class
     names = tuple(f.name for f in dataclasses.fields(cls)) if cls is not None else ()
+    _check_known_keys(task_config.variation, names, "variation range", "variation", task, where)
     for key, value in task_config.variation.items():
-        if key not in names:
-            close = difflib.get_close_matches(str(key), names, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ScenarioError(f"{where}: unknown variation range 'task_config.variation.{key}'"
-                                f"{hint}; valid keys: {', '.join(names)}")
         _require(math.isfinite(float(value)) and float(value) >= 0, where,
                  f"task_config.variation.{key} must be finite and >= 0, got {value!r}")
 
