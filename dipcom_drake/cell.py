@@ -92,8 +92,9 @@ def resolved_scenario(scenario: Scenario, policy=None, custom: bool = False) -> 
             driver.ensemble_k = getattr(config, "ensemble_k", 0.01)
         if driver.replan_steps is None:
             driver.replan_steps = int(policy.horizons.Ta)
-        if driver.init_noise_scale is None and hasattr(config, "init_noise_scale"):
-            driver.init_noise_scale = float(config.init_noise_scale)
+        for key in ("init_noise_scale", "warm_start", "best_of"):
+            if getattr(driver, key) is None and hasattr(config, key):
+                setattr(driver, key, getattr(config, key))
         # The F/T readings as the policy was trained on them (tared or not).
         run.wrench_sensor.tare = bool(getattr(config, "wrench_tare", run.wrench_sensor.tare))
     run.safety.enabled = scenario.safety_enabled if not custom else bool(scenario.safety.enabled)

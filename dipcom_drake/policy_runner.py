@@ -74,11 +74,13 @@ def load_policy_for(scenario: Scenario, policy: str, device: str | None = None):
         if tuple(spec.image_shape) != shape:
             raise ValueError(f"{path}: policy images {spec.image_shape} but camera {cam!r} renders "
                              f"{shape}; set the camera size in the scenario")
-    scale = scenario.driver.init_noise_scale
-    if scale is not None:
-        if not hasattr(loaded.config, "init_noise_scale"):
-            raise ValueError(f"{path}: driver.init_noise_scale {scale:g} is set, but a "
-                             f"{type(loaded.config).__name__} has no start noise to scale")
-        loaded.config.init_noise_scale = float(scale)
+    for key in ("init_noise_scale", "warm_start", "best_of"):
+        value = getattr(scenario.driver, key)
+        if value is None:
+            continue
+        if not hasattr(loaded.config, key):
+            raise ValueError(f"{path}: driver.{key} {value:g} is set, but a "
+                             f"{type(loaded.config).__name__} has no {key}")
+        setattr(loaded.config, key, type(getattr(loaded.config, key))(value))
     loaded.eval()
     return loaded, path

@@ -255,6 +255,12 @@ class DriverConfig:
     # checkpoint's (1: sampled as trained). Lower values are a low-temperature deployment
     # mode (0: DDIM's deterministic path from the zero chunk); reports name it.
     init_noise_scale: Optional[float] = None
+    # policy (DIPCOM): keep consecutive chunks on one plan, a named deployment mode (see
+    # DipcomConfig): warm_start in [0, 1) starts each chunk's denoising from the previous
+    # chunk's remaining actions, noised; best_of K keeps the one of K draws closest to them.
+    # null: the checkpoint's (0 and 1: sampled as trained).
+    warm_start: Optional[float] = None
+    best_of: Optional[int] = None
     # policy: torch threads for inference; null: torch's setting (1 avoids OpenMP spin-waits).
     num_threads: Optional[int] = 1
     # policy: torch device, e.g. "cuda"; null: cpu.
@@ -519,6 +525,10 @@ def _validate_run(s: Scenario, where: str) -> None:
     _require(d.init_noise_scale is None or (math.isfinite(d.init_noise_scale)
                                              and 0 <= d.init_noise_scale <= 1), where,
              f"driver.init_noise_scale must be in [0, 1] or null, got {d.init_noise_scale}")
+    _require(d.warm_start is None or (math.isfinite(d.warm_start) and 0 <= d.warm_start < 1),
+             where, f"driver.warm_start must be in [0, 1) or null, got {d.warm_start}")
+    _require(d.best_of is None or d.best_of >= 1, where,
+             f"driver.best_of must be >= 1 or null, got {d.best_of}")
     _require(d.num_threads is None or d.num_threads >= 1, where,
              f"driver.num_threads must be >= 1 or null, got {d.num_threads}")
     safety = s.safety

@@ -222,6 +222,44 @@ def test_policy_system_queries_at_its_period_with_the_right_history():
     assert policy.calls[0]["observation.state"].shape == (1, 2, 10)
 
 
+class _PlanPolicy(_RecordingPolicy):
+    """A fake policy that reads the plan: records each query's ``plan`` keyword."""
+
+    uses_plan = True
+
+    def __init__(self, to):
+        super().__init__(to)
+        self.plans = []
+
+    def predict_action_chunk(self, obs, **kwargs):
+        self.plans.append(kwargs.get("plan"))
+        a = super().predict_action_chunk(obs)
+        a[..., 1] = np.arange(TP)  # action i of the chunk says i
+        return a
+
+
+def test_policy_system_gives_a_plan_reading_policy_the_rest_of_its_last_chunk():
+    """Query n gets the previous chunk's actions from step n on (Tp - Ta of them); the first
+    query none; a policy without ``uses_plan`` is never passed the keyword."""
+    policy = _PlanPolicy(to=1)
+    builder = DiagramBuilder()
+    system = builder.AddSystem(PolicySystem(policy, ["r1"], [], PERIOD, replan_steps=3, To=1))
+    for name, size in (("pose_measured", 9), ("wrench_measured", 6), ("gripper_width_measured", 1)):
+        builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(size))).get_output_port(),
+                        system.inputs[f"r1.{name}"])
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(7 * PERIOD + 1e-6)
+    assert len(policy.plans) == 3 and policy.plans[0] is None
+    for call, plan in enumerate(policy.plans[1:], start=1):
+        assert plan.shape == (1, TP - 3, 16)
+        np.testing.assert_array_equal(plan[0, :, 1], np.arange(3, TP))  # from step 3 of it on
+        np.testing.assert_array_equal(plan[0, :, 0], call)  # of the chunk queried just before
+    assert PolicySystem._plan(None, 5) is None
+    chunk = ActionChunk(0, np.full((TP, 16), np.nan))
+    assert PolicySystem._plan(chunk, 3) is None  # a broken chunk is no plan
+    assert PolicySystem._plan(ActionChunk(0, np.zeros((TP, 16))), TP) is None  # used up
+
+
 def test_policy_system_gives_each_frame_the_action_commanded_before_it():
     """previous_action = [t, ...]: frame n carries the value read at step n - 1 (frame 0 the
     value at step 0), as the dataset's row t carries actions[t - 1] (row 0 for t = 0)."""

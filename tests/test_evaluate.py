@@ -134,18 +134,23 @@ def test_faults_run_next_to_the_clean_condition_on_the_same_seeds(tiny_checkpoin
 def test_a_named_deployment_mode_runs_beside_the_policy_as_trained(tiny_checkpoint, tmp_path):
     out = tmp_path / "eval"
     code = evaluate.main(["--task", "peg", "--policies",
-                          f"{tiny_checkpoint},{tiny_checkpoint}:init_noise_scale=0",
+                          f"{tiny_checkpoint},{tiny_checkpoint}:init_noise_scale=0,"
+                          f"{tiny_checkpoint}:warm_start=0.5:best_of=2",
                           "--rollouts", "1", "--duration", "0.3", "--split", "test", "--no-video",
                           "--no-html", "--out", str(out), "--no-progress"])
     assert code == 0
     results = json.loads((out / "results.json").read_text())
-    assert list(results["policies"]) == ["peg_tiny", "peg_tiny:init_noise_scale=0.0"]
+    assert list(results["policies"]) == ["peg_tiny", "peg_tiny:init_noise_scale=0.0",
+                                         "peg_tiny:warm_start=0.5:best_of=2"]
     assert results["seed"] == 5000 and results["split"] == "test 5000"
     zero = results["policies"]["peg_tiny:init_noise_scale=0.0"]
     assert zero["display"].endswith("deployed with init_noise_scale=0.0")
     ran = (out / results["files"]["scenarios"]["peg_tiny:init_noise_scale=0.0"]).read_text()
     assert "init_noise_scale: 0.0" in ran
     assert "init_noise_scale: 1.0" in (out / results["files"]["scenarios"]["peg_tiny"]).read_text()
+    plan = (out / results["files"]["scenarios"]["peg_tiny:warm_start=0.5:best_of=2"]).read_text()
+    assert "warm_start: 0.5" in plan and "best_of: 2" in plan
+    assert "warm_start: 0.0" in ran and "best_of: 1" in ran
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -515,6 +515,78 @@ def test_init_noise_scale_scales_the_sampled_start(spec, data):
         make_config("dipcom", "tiny", init_noise_scale=1.5)
 
 
+def _model_units(policy, chunk, obs):
+    """A chunk (B, Tp, Da) in the units the sampler works in (normalized, tcp-relative)."""
+    return policy._plan_in_model_units(chunk, obs)[0]
+
+
+def test_plan_is_ignored_unless_warm_start_or_best_of(spec, data):
+    """Sampled as trained (warm_start 0, best_of 1) a plan changes nothing, bit for bit."""
+    torch.manual_seed(2)
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data)).eval()
+    obs = observation(data)
+    plan = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(1))[:, 2:]
+    assert not policy.uses_plan
+    a = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(5))
+    b = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(5), plan=plan)
+    assert torch.equal(a, b)
+
+
+def test_warm_start_pulls_the_chunk_toward_the_plan(spec, data):
+    """warm_start s: the chunk starts from the plan noised to step round(s * steps), so it lies
+    nearer the plan than fresh samples do, the nearer the larger s; the first chunk (no plan)
+    is the as-trained sample; a plan of the wrong shape or with NaN is refused."""
+    torch.manual_seed(2)
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data), num_inference_steps=10).eval()
+    obs = observation(data)
+    batch = next(iter(obs.values())).shape[0]
+    # A plan far from what the untrained model predicts: every action at the range's edge.
+    plan = policy.normalizer.unnormalize("action", torch.full((batch, spec.Tp, spec.action_dim), 0.9))
+    target = _model_units(policy, plan, obs)
+    fresh = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(5))
+
+    def distance(s):
+        policy.config.warm_start = s
+        chunk = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(5), plan=plan)
+        return float((_model_units(policy, chunk, obs) - target).square().mean())
+
+    d_fresh = float((_model_units(policy, fresh, obs) - target).square().mean())
+    d3, d9 = distance(0.3), distance(0.9)
+    assert d9 < d3 < d_fresh
+    assert policy.uses_plan
+    torch.testing.assert_close(policy.predict_action_chunk(
+        obs, generator=torch.Generator().manual_seed(5)), fresh)  # no plan: as trained
+    with pytest.raises(ValueError, match="plan has shape"):
+        policy.predict_action_chunk(obs, plan=plan[:, :, :3])
+    with pytest.raises(ValueError, match="non-finite"):
+        policy.predict_action_chunk(obs, plan=torch.full_like(plan, float("nan")))
+    with pytest.raises(ValueError, match="warm_start"):
+        make_config("dipcom", "tiny", warm_start=1.0)
+
+
+def test_best_of_keeps_the_draw_nearest_the_plan(spec, data):
+    """best_of K: K chunks from one (B K)-row noise draw, the one nearest the plan's L actions
+    kept; each returned chunk is one of the K, and no other is nearer the plan."""
+    torch.manual_seed(2)
+    policy = make_policy("dipcom", spec, "tiny", stats_of(data)).eval()
+    obs = observation(data)
+    batch, k = next(iter(obs.values())).shape[0], 4
+    plan = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(1))[:, 3:]
+    length = spec.Tp - 3
+    eps = torch.randn(batch * k, spec.Tp, spec.action_dim, generator=torch.Generator().manual_seed(5))
+    candidates = torch.stack([policy.predict_action_chunk(obs, noise=eps[j::k]) for j in range(k)], 1)
+    policy.config.best_of = k
+    chosen = policy.predict_action_chunk(obs, generator=torch.Generator().manual_seed(5), plan=plan)
+    norm = policy.normalizer.normalize
+    for b in range(batch):
+        errors = [float((norm("action", candidates[b, j, :length]) - norm("action", plan[b])
+                         ).square().mean()) for j in range(k)]
+        match = [j for j in range(k) if torch.allclose(candidates[b, j], chosen[b], atol=1e-5)]
+        assert match == [int(np.argmin(errors))], (b, errors)
+    with pytest.raises(ValueError, match="best_of"):
+        make_config("dipcom", "tiny", best_of=0)
+
+
 @pytest.mark.parametrize("preset", sorted(PRESETS["dipcom"]))
 def test_ddim_first_inference_step_is_pure_noise(preset, spec, data, tmp_path):
     """The sampler starts from Gaussian noise, so the first DDIM step must be t = N - 1 (alpha_bar

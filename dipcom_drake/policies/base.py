@@ -378,6 +378,8 @@ CONFIG_MIGRATIONS = {
     "use_contact_clock": (False, "no contact clock input", "2026-12-17, a16b390"),
     "contact_clock_max": (10.0, "unused without the contact clock", "2026-12-17, a16b390"),
     "wrench_tare": (False, "F/T readings not tared", "2026-12-21, ecd5540"),
+    "warm_start": (0.0, "every chunk sampled from pure noise", "2026-12-21, 0.2.0"),
+    "best_of": (1, "one draw per chunk", "2026-12-21, 0.2.0"),
 }
 _announced: set[tuple[str, str]] = set()  # (where, field) already said in this process
 

@@ -22,6 +22,7 @@ class _History:
     pending: tuple = ()  # (release_step, ActionChunk), oldest first
     last_action: object = None  # previous_action as read at the last update (16 n), or None
     clocks: tuple = ()  # one ContactClock per arm (empty before the first step)
+    last_chunk: object = None  # the ActionChunk of the last query, or None
 
 
 class PolicySystem(LeafSystem):
@@ -58,6 +59,10 @@ class PolicySystem(LeafSystem):
     contact from the wrench readings up to that step (:mod:`dipcom_drake.contact_clock`, the
     same code the dataset sampler runs on the recorded rows), kept in the Context's state.
     Policies without ``use_contact_clock`` ignore it.
+
+    A policy whose ``uses_plan`` is true (DIPCOM with ``warm_start`` or ``best_of``) also gets
+    ``plan``: the actions of its previous chunk still to come at this step (none when that
+    chunk is used up or not finite).
 
     Works with any policy of :mod:`dipcom_drake.policies` (``predict_action_chunk`` taking the
     data-contract observation dict with a batch of 1). Its inference runs inside the event, so
@@ -153,6 +158,7 @@ class PolicySystem(LeafSystem):
         frames = frames[-self._To:]
         pending = list(history.pending)
         latency = None
+        last_chunk = history.last_chunk
         if step % self._Ta == 0:
             start = time.perf_counter()
             kwargs = {}
@@ -160,11 +166,14 @@ class PolicySystem(LeafSystem):
                 import torch
 
                 kwargs["generator"] = torch.Generator().manual_seed(self._seed + step)
+            if getattr(self._policy, "uses_plan", False):
+                kwargs["plan"] = self._plan(history.last_chunk, step)
             chunk = self._policy.predict_action_chunk(self._observation(frames), **kwargs)
             latency = time.perf_counter() - start
             actions = np.asarray(chunk.detach().cpu().numpy() if hasattr(chunk, "detach")
                                  else chunk, dtype=float)[0]
-            pending.append((step + self._delay_steps, ActionChunk(step, actions, latency)))
+            last_chunk = ActionChunk(step, actions, latency)
+            pending.append((step + self._delay_steps, last_chunk))
         released = [c for release, c in pending if release <= step]
         pending = [(r, c) for r, c in pending if r > step]
         if released:
@@ -173,4 +182,12 @@ class PolicySystem(LeafSystem):
             state.get_mutable_discrete_state(self._latency_index).set_value([latency])
         state.get_mutable_abstract_state(self._history_index).set_value(
             _History(frames=tuple(frames), pending=tuple(pending), last_action=last_action,
-                     clocks=clocks))
+                     clocks=clocks, last_chunk=last_chunk))
+
+    @staticmethod
+    def _plan(chunk, step: int):
+        """(1, L, Da): `chunk`'s actions from action step `step` on, or None."""
+        if chunk is None or not 0 <= step - chunk.start_step < len(chunk.actions):
+            return None
+        rest = np.asarray(chunk.actions[step - chunk.start_step:], dtype=np.float32)
+        return rest[None] if np.isfinite(rest).all() else None

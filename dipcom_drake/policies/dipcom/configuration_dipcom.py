@@ -38,6 +38,16 @@ class DipcomConfig(PolicyConfig):
     # distribution; below 1 the chunks concentrate on the likelier modes, a "temperature").
     # Like Ta, a deployment setting that does not change the weights.
     init_noise_scale: float = 1.0
+    # Inference: keeping consecutive chunks on one plan (deployment settings too; both off is
+    # the policy sampled as trained). A fresh sample per chunk may switch modes between chunks
+    # (a circle drawn the other way round, a stroke begun again); these condition each chunk
+    # after the first on the previous chunk's actions still to come ("the plan"):
+    # warm_start s in [0, 1): the DDIM path starts at its step round(s * steps) from the plan
+    # noised to that step's level (SDEdit's start; 0: from pure noise);
+    warm_start: float = 0.0
+    # best_of K >= 1: K chunks are drawn per query and the one closest to the plan (mean square
+    # over the plan's actions, normalized action units) is kept; the first chunk: one draw.
+    best_of: int = 1
 
     def __post_init__(self):
         super().__post_init__()
@@ -59,6 +69,10 @@ class DipcomConfig(PolicyConfig):
             raise ValueError(f"noise_draws must be an int >= 1, got {self.noise_draws!r}")
         if not (0.0 <= self.init_noise_scale <= 1.0):
             raise ValueError(f"init_noise_scale must be in [0, 1], got {self.init_noise_scale!r}")
+        if not (0.0 <= self.warm_start < 1.0):
+            raise ValueError(f"warm_start must be in [0, 1), got {self.warm_start!r}")
+        if not isinstance(self.best_of, int) or isinstance(self.best_of, bool) or self.best_of < 1:
+            raise ValueError(f"best_of must be an int >= 1, got {self.best_of!r}")
         if self.clip_sample_range <= 0:
             raise ValueError("clip_sample_range must be > 0")
 

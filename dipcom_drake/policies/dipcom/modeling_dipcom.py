@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler
@@ -129,27 +130,77 @@ class DipcomPolicy(TorchPolicy):
             loss = err.mean()
         return loss, {"loss": float(loss.detach())}
 
+    @property
+    def uses_plan(self) -> bool:
+        """Whether a query reads the previous chunk's remaining actions (``plan=``)."""
+        return self.config.warm_start > 0 or self.config.best_of > 1
+
     @torch.inference_mode()
     def predict_action_chunk(self, obs, noise: torch.Tensor | None = None,
                              generator: torch.Generator | None = None,
-                             num_inference_steps: int | None = None) -> torch.Tensor:
-        """(B, Tp, Da) unnormalized actions. ``noise`` (B, Tp, Da) or ``generator`` fix the sample."""
+                             num_inference_steps: int | None = None,
+                             plan=None) -> torch.Tensor:
+        """(B, Tp, Da) unnormalized actions. ``noise`` (B, Tp, Da) or ``generator`` fix the sample.
+
+        ``plan`` (B, L, Da), unnormalized: the previous chunk's actions for this chunk's first
+        L steps (None: no previous chunk). With ``warm_start`` or ``best_of`` (see the config)
+        it keeps this chunk on that plan; otherwise it is ignored."""
         o = self.prepare_observation(obs)
         batch = next(iter(o.values())).shape[0]
         memory = self.model.encode(o)
         shape = (batch, self.spec.Tp, self.spec.action_dim)
         device = memory.device
+        prior = None if plan is None or not self.uses_plan else self._plan_in_model_units(plan, obs)
+        draws = self.config.best_of if prior is not None else 1
         if noise is None:
             sample_device = generator.device if generator is not None else device
-            x = torch.randn(shape, generator=generator, device=sample_device).to(device, memory.dtype)
-            x = x * self.config.init_noise_scale
+            eps = torch.randn((batch * draws, *shape[1:]), generator=generator,
+                              device=sample_device).to(device, memory.dtype)
+            x = eps * self.config.init_noise_scale
         else:
-            if tuple(noise.shape) != shape:
-                raise ValueError(f"noise has shape {tuple(noise.shape)}, expected {shape}")
-            x = noise.to(device=device, dtype=memory.dtype)
+            if tuple(noise.shape) != shape or draws > 1:
+                raise ValueError(f"noise has shape {tuple(noise.shape)}, expected {shape}"
+                                 + (" (and best_of 1)" if draws > 1 else ""))
+            eps = x = noise.to(device=device, dtype=memory.dtype)
         scheduler = self.set_inference_timesteps(num_inference_steps or self.config.num_inference_steps,
                                                  device=device)
-        for t in scheduler.timesteps:
-            pred = self.model.denoise(x, t.expand(batch), memory)
+        timesteps = scheduler.timesteps
+        if draws > 1:
+            memory = memory.repeat_interleave(draws, dim=0)
+        if prior is not None and self.config.warm_start > 0:
+            # SDEdit: the plan noised to the level of step `skip`, denoised from there.
+            skip = min(int(round(self.config.warm_start * len(timesteps))), len(timesteps) - 1)
+            timesteps = timesteps[skip:]
+            x = scheduler.add_noise(prior[0].repeat_interleave(draws, dim=0), eps, timesteps[:1])
+        for t in timesteps:
+            pred = self.model.denoise(x, t.expand(batch * draws), memory)
             x = scheduler.step(pred, t, x).prev_sample
-        return self.finalize_actions(x, obs[STATE_KEY])
+        if draws == 1:
+            return self.finalize_actions(x, obs[STATE_KEY])
+        # The K executable chunks, compared with the plan in normalized action units.
+        state = torch.as_tensor(obs[STATE_KEY], device=device, dtype=torch.float32)
+        chunks = self.finalize_actions(x, state.repeat_interleave(draws, dim=0))
+        plan_norm, length = prior[2], prior[1]
+        err = (self.normalizer.normalize(ACTION_KEY, chunks[:, :length])
+               - plan_norm[:, :length].repeat_interleave(draws, dim=0)).square()
+        best = err.mean(dim=(1, 2)).reshape(batch, draws).argmin(dim=1)
+        return chunks.reshape(batch, draws, *shape[1:])[torch.arange(batch, device=device), best]
+
+    def _plan_in_model_units(self, plan, obs) -> tuple[torch.Tensor, int, torch.Tensor]:
+        """The plan (B, L, Da) -> ((B, Tp, Da) in the model's output units, L, (B, Tp, Da)
+        normalized): normalized, relative to the observation's tcp with ``relative_positions``,
+        its last action repeated past L (as the dataset sampler pads a chunk's end)."""
+        p = torch.as_tensor(np.asarray(plan) if not torch.is_tensor(plan) else plan,
+                            dtype=torch.float32, device=self.device)
+        b, Tp, Da = next(iter(obs.values())).shape[0], self.spec.Tp, self.spec.action_dim
+        if p.dim() != 3 or p.shape[0] != b or p.shape[2] != Da or not 1 <= p.shape[1]:
+            raise ValueError(f"plan has shape {tuple(p.shape)}, expected ({b}, L, {Da}) with L >= 1")
+        if not bool(torch.isfinite(p).all()):
+            raise ValueError("plan has non-finite actions")
+        length = min(int(p.shape[1]), Tp)
+        p = p[:, :Tp]
+        if length < Tp:
+            p = torch.cat((p, p[:, -1:].expand(b, Tp - length, Da)), dim=1)
+        normalized = self.normalizer.normalize(ACTION_KEY, p)
+        ref = self.position_reference(obs[STATE_KEY])
+        return (normalized if ref is None else normalized - ref), length, normalized
