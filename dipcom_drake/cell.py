@@ -92,7 +92,7 @@ def resolved_scenario(scenario: Scenario, policy=None, custom: bool = False) -> 
             driver.ensemble_k = getattr(config, "ensemble_k", 0.01)
         if driver.replan_steps is None:
             driver.replan_steps = int(policy.horizons.Ta)
-        for key in ("init_noise_scale", "warm_start", "best_of"):
+        for key in ("init_noise_scale", "warm_start", "best_of", "latent_scale"):
             if getattr(driver, key) is None and hasattr(config, key):
                 setattr(driver, key, getattr(config, key))
         # The F/T readings as the policy was trained on them (tared or not).

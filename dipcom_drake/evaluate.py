@@ -22,7 +22,7 @@ the start and scene ``TASKS[task].randomize(scenario, S + i)`` draws, as the dem
 were collected (the scripted demonstrator runs style i % 3), so policies are compared on the
 same scenes; a learned policy's sampling noise is seeded with S + i too. Learned policies run
 as trained (DIPCOM sampled from noise); ``NAME:init_noise_scale=0`` (or ``replan_steps``,
-``ensemble``, ``ensemble_k``, ``warm_start``, ``best_of``) adds a named deployment mode as its own row. results.md gives
+``ensemble``, ``ensemble_k``, ``warm_start``, ``best_of``; Comp-ACT's ``latent_scale``) adds a named deployment mode as its own row. results.md gives
 Wilson 95 % intervals of success rates, bootstrap intervals of means, DIPCOM - Comp-ACT paired
 differences on the same seeds with a sign test, and path spreads against the demonstrators'. Rollouts run on the local engine (``--workers`` spawned processes) or
 as Ray tasks (``--engine ray [--ray-address HOST:PORT]``, see dipcom_drake.engine), each
@@ -144,7 +144,8 @@ class PolicyRef:
 # Deployment settings a policy name may carry after a colon (NAME:KEY=VALUE[:KEY=VALUE]): the
 # driver fields of dipcom_drake.scenario.DriverConfig they set, and their types.
 DEPLOYMENT_KEYS = {"init_noise_scale": float, "replan_steps": int, "ensemble": str,
-                   "ensemble_k": float, "warm_start": float, "best_of": int}
+                   "ensemble_k": float, "warm_start": float, "best_of": int,
+                   "latent_scale": float}
 
 
 def split_deployment(name: str) -> tuple[str, tuple]:

@@ -74,7 +74,7 @@ def load_policy_for(scenario: Scenario, policy: str, device: str | None = None):
         if tuple(spec.image_shape) != shape:
             raise ValueError(f"{path}: policy images {spec.image_shape} but camera {cam!r} renders "
                              f"{shape}; set the camera size in the scenario")
-    for key in ("init_noise_scale", "warm_start", "best_of"):
+    for key in ("init_noise_scale", "warm_start", "best_of", "latent_scale"):
         value = getattr(scenario.driver, key)
         if value is None:
             continue

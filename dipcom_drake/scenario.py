@@ -261,6 +261,9 @@ class DriverConfig:
     # null: the checkpoint's (0 and 1: sampled as trained).
     warm_start: Optional[float] = None
     best_of: Optional[int] = None
+    # policy (Comp-ACT): z ~ latent_scale * N(0, I) at inference; null: the checkpoint's (0:
+    # ACT's z = 0). Above 0 a named deployment mode, Comp-ACT sampled like DIPCOM.
+    latent_scale: Optional[float] = None
     # policy: torch threads for inference; null: torch's setting (1 avoids OpenMP spin-waits).
     num_threads: Optional[int] = 1
     # policy: torch device, e.g. "cuda"; null: cpu.
@@ -529,6 +532,8 @@ def _validate_run(s: Scenario, where: str) -> None:
              where, f"driver.warm_start must be in [0, 1) or null, got {d.warm_start}")
     _require(d.best_of is None or d.best_of >= 1, where,
              f"driver.best_of must be >= 1 or null, got {d.best_of}")
+    _require(d.latent_scale is None or (math.isfinite(d.latent_scale) and 0 <= d.latent_scale <= 1),
+             where, f"driver.latent_scale must be in [0, 1] or null, got {d.latent_scale}")
     _require(d.num_threads is None or d.num_threads >= 1, where,
              f"driver.num_threads must be >= 1 or null, got {d.num_threads}")
     safety = s.safety

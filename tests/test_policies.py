@@ -724,6 +724,25 @@ def test_compact_is_deterministic_and_masks_padding(spec, data):
     assert l1 == pytest.approx(l2, abs=1e-6)
 
 
+def test_compact_latent_scale_samples_z_from_the_scaled_prior(spec, data):
+    """latent_scale 0: z = 0 whatever the generator (ACT); s > 0: z = s * the generator's
+    N(0, I) draw, so chunks vary with the seed and equal a given noise's chunk; s > 1 refused."""
+    torch.manual_seed(3)
+    policy = make_policy("compact", spec, "tiny", stats_of(data)).eval()
+    obs = observation(data)
+    batch = next(iter(obs.values())).shape[0]
+    g = lambda seed: torch.Generator().manual_seed(seed)  # noqa: E731
+    zero = policy.predict_action_chunk(obs, generator=g(1))
+    assert torch.equal(zero, policy.predict_action_chunk(obs, generator=g(2)))
+    policy.config.latent_scale = 0.5
+    a, b = policy.predict_action_chunk(obs, generator=g(1)), policy.predict_action_chunk(obs, generator=g(2))
+    assert not torch.allclose(a, b) and not torch.allclose(a, zero)
+    eps = torch.randn(batch, policy.config.latent_dim, generator=g(1))
+    torch.testing.assert_close(a, policy.predict_action_chunk(obs, noise=eps))
+    with pytest.raises(ValueError, match="latent_scale"):
+        make_config("compact", "tiny", latent_scale=1.5)
+
+
 @pytest.mark.parametrize("name", POLICIES)
 def test_two_arms_two_cameras_through_a_dataloader(name):
     spec = tiny_spec(arms=("r1", "r2"), cameras=("front", "wrist_r1"), hw=(40, 36))

@@ -150,6 +150,7 @@ def test_a_task_scenario_holds_its_arms_without_safety_or_faults_by_default(task
     ("driver: {replan_steps: 0}", "driver.replan_steps must be >= 1"),
     ("driver: {warm_start: 1.0}", "driver.warm_start must be in [0, 1) or null"),
     ("driver: {best_of: 0}", "driver.best_of must be >= 1 or null"),
+    ("driver: {latent_scale: 2}", "driver.latent_scale must be in [0, 1] or null"),
     ("safety: {enabled: 1}", "safety.enabled must be bool"),
     ("safety: {max_contact_force: -1}", "safety.max_contact_force must be > 0"),
     ("faults: {nan_chunks: 2}", "faults: fault nan_chunks is a probability"),

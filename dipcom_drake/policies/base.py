@@ -380,6 +380,7 @@ CONFIG_MIGRATIONS = {
     "wrench_tare": (False, "F/T readings not tared", "2026-12-21, ecd5540"),
     "warm_start": (0.0, "every chunk sampled from pure noise", "2026-12-21, 0.2.0"),
     "best_of": (1, "one draw per chunk", "2026-12-21, 0.2.0"),
+    "latent_scale": (0.0, "z = 0 at inference", "2026-12-21, 0.2.0"),
 }
 _announced: set[tuple[str, str]] = set()  # (where, field) already said in this process
 

@@ -14,7 +14,10 @@ class CompactConfig(PolicyConfig):
     Defaults are the paper-sized model; see PRESETS.
     """
 
-    latent_dim: int = 32  # size of the CVAE latent z (z = 0 at inference)
+    latent_dim: int = 32  # size of the CVAE latent z
+    # Inference: z ~ latent_scale * N(0, I), the CVAE's prior scaled; 0 is ACT's z = 0 (its
+    # prior's mean, as deployed in the paper), 1 samples the prior. A deployment setting.
+    latent_scale: float = 0.0
     n_vae_encoder_layers: int = 4  # layers of the CVAE encoder over (state, action chunk)
     kl_weight: float = 10.0  # beta: weight of the KL term
     ema_decay: float | None = None  # ACT trains without EMA
@@ -23,6 +26,8 @@ class CompactConfig(PolicyConfig):
         super().__post_init__()
         if self.latent_dim < 1 or self.n_vae_encoder_layers < 1:
             raise ValueError("latent_dim and n_vae_encoder_layers must be >= 1")
+        if not 0.0 <= self.latent_scale <= 1.0:
+            raise ValueError(f"latent_scale must be in [0, 1], got {self.latent_scale!r}")
         if self.kl_weight < 0:
             raise ValueError(f"kl_weight must be >= 0, got {self.kl_weight}")
 

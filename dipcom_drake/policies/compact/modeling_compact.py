@@ -99,8 +99,17 @@ class CompactPolicy(TorchPolicy):
     @torch.inference_mode()
     def predict_action_chunk(self, obs, noise: torch.Tensor | None = None,
                              generator: torch.Generator | None = None) -> torch.Tensor:
-        """(B, Tp, Da) unnormalized actions with z = 0 (``noise``/``generator`` are unused)."""
+        """(B, Tp, Da) unnormalized actions with z = latent_scale * ``noise`` (B, latent_dim),
+        or drawn from ``generator``; z = 0 with latent_scale 0 (ACT's inference)."""
         o = self.prepare_observation(obs)
         batch = next(iter(o.values())).shape[0]
-        z = torch.zeros(batch, self.config.latent_dim, device=self.device)
+        shape = (batch, self.config.latent_dim)
+        z = torch.zeros(shape, device=self.device)
+        if self.config.latent_scale > 0:
+            if noise is None:
+                sample_device = generator.device if generator is not None else self.device
+                noise = torch.randn(shape, generator=generator, device=sample_device)
+            elif tuple(noise.shape) != shape:
+                raise ValueError(f"noise has shape {tuple(noise.shape)}, expected {shape}")
+            z = self.config.latent_scale * noise.to(self.device, torch.float32)
         return self.finalize_actions(self.model(o, z), obs[STATE_KEY])
