@@ -1,5 +1,5 @@
 # Task B, pencil eraser: R1 holds the eraser over the notepad with "OSX" on it; wrist + front cameras.
-# Loaded strictly by dipcom_drake.scenario.load_scenario("eraser"): unknown keys are errors.
+# Loaded strictly by dipcom_drake.scenario_load.load_scenario("eraser"): unknown keys are errors.
 # Tools that are never released (pestle, eraser) are welded to the gripper for speed
 # (grasp: weld); set grasp: friction to hold them by the finger pads (slower, see docs/cell.md).
 # Field meanings: see the dataclasses in dipcom_drake/scenario.py (one comment per field).

@@ -1,5 +1,5 @@
 # Task C, bimanual round peg insertion: R1 holds the peg, R2 holds the mating part; two wrist cameras + front camera. Hole 2 mm larger than the peg.
-# Loaded strictly by dipcom_drake.scenario.load_scenario("peg"): unknown keys are errors.
+# Loaded strictly by dipcom_drake.scenario_load.load_scenario("peg"): unknown keys are errors.
 # The mating part, never released, is welded to R2's gripper for speed (grasp: weld); set
 # grasp: friction to hold it by the finger pads (slower, see docs/cell.md). The peg is held by friction.
 # Field meanings: see the dataclasses in dipcom_drake/scenario.py (one comment per field).

@@ -345,7 +345,7 @@ def profile_sim(task: str, duration: float, seed: int = 0, render: str = "auto")
     Python systems' (and the recorder's) time. A second run without cameras splits rendering
     off the rest (with the frames in a worker, `render`, that row is what the worker costs the
     loop: the transfers and the wait for the last frames)."""
-    from dipcom_drake.scenario import load_scenario
+    from dipcom_drake.scenario_load import load_scenario
 
     out = {}
     for cameras in (True, False):
@@ -388,7 +388,7 @@ def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None
     from dipcom_drake.cell import build_cell
     from dipcom_drake.policy_runner import checkpoint_name, load_policy_for
     from dipcom_drake.rollout import needs_frame_hold
-    from dipcom_drake.scenario import load_scenario
+    from dipcom_drake.scenario_load import load_scenario
     from dipcom_drake.tasks import TASKS
 
     scenario = load_scenario(task)
@@ -411,7 +411,7 @@ def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None
 
 
 def bench_sim(sizes: Sizes, reps: int, tasks=None, render: str = "auto") -> dict:
-    from dipcom_drake.scenario import load_scenario
+    from dipcom_drake.scenario_load import load_scenario
 
     tasks = tuple(tasks or sizes.sim_tasks)
     rows = []
@@ -478,7 +478,10 @@ try:
     from dipcom_drake.cell import expert_action_source
 except ImportError:  # (older checkouts kept it in rollout)
     from dipcom_drake.rollout import expert_action_source
-from dipcom_drake.scenario import load_scenario
+try:
+    from dipcom_drake.scenario_load import load_scenario
+except ImportError:  # (older checkouts loaded scenarios in scenario)
+    from dipcom_drake.scenario import load_scenario
 try:  # (checkouts that can render a recording's frames in a worker)
     from dipcom_drake.benchmark import _scripted_cell
 except ImportError:
@@ -626,7 +629,7 @@ def bench_closed_loop(sizes: Sizes, reps: int, task: str = "peg") -> dict:
     from dipcom_drake.cell import build_cell
     from dipcom_drake.policies.timing import synthetic_batch
     from dipcom_drake.rollout import latency_summary
-    from dipcom_drake.scenario import load_scenario
+    from dipcom_drake.scenario_load import load_scenario
 
     scenario = load_scenario(task)
     with tempfile.TemporaryDirectory() as folder:
@@ -685,7 +688,7 @@ def _controller_diagram(which: str):
     from dipcom_drake.cell import initial_action
     from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform, solve_ik
     from dipcom_drake.layout import ACTION_TARGETS, POSE, POSITION, STIFFNESS, arm_block
-    from dipcom_drake.scenario import load_scenario
+    from dipcom_drake.scenario_load import load_scenario
     from dipcom_drake.systems.impedance_controller import CartesianImpedanceController
     from dipcom_drake.systems.safety import SafetyLayer, safety_config_for
 

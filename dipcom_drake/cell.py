@@ -35,11 +35,12 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from dipcom_drake.grasp import squeeze_width
 from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform
 from dipcom_drake.layout import arm_block, pack_action, pack_arm_action, unpack_arm_action
 from dipcom_drake.faults import FaultyPolicy, apply_sensor_faults
 from dipcom_drake.scenario import Scenario
-from dipcom_drake.station import StationInfo, make_station, squeeze_width
+from dipcom_drake.station import StationInfo, make_station
 from dipcom_drake.systems.action_interpolator import ActionInterpolator
 from dipcom_drake.systems.camera_faults import CameraFaults
 from dipcom_drake.systems.chunk_jitter import ChunkJitter

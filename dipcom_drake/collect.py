@@ -43,7 +43,8 @@ from dipcom_drake.engine import (
 from dipcom_drake.recording import (
     dataset_spec, episode_attrs, episode_from_log, episode_scenario, with_image_size,
 )
-from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
+from dipcom_drake.scenario import TASK_NAMES, ScenarioError
+from dipcom_drake.scenario_load import load_scenario
 
 # One episode (runs in the parent or in a worker process) ---------------------------------------
 

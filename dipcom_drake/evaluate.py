@@ -80,9 +80,8 @@ from dipcom_drake.results import (
     paper_table, task_markdown, write_csv, write_force_profiles, write_paths,
 )
 from dipcom_drake.splits import SPLITS, describe_seeds, split_seeds
-from dipcom_drake.scenario import (
-    TASK_NAMES, Scenario, ScenarioError, load_scenario, scenario_to_yaml,
-)
+from dipcom_drake.scenario import TASK_NAMES, Scenario, ScenarioError, scenario_to_yaml
+from dipcom_drake.scenario_load import load_scenario
 
 SPECIAL_POLICIES = ("scripted", "hold")
 LEARNED_FAMILIES = ("dipcom", "compact")

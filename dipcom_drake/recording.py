@@ -12,9 +12,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from dipcom_drake.data import DatasetSpec, EpisodeAttrs
-from dipcom_drake.scenario import (
-    Scenario, ScenarioError, load_scenario, scenario_to_yaml, validate_scenario,
-)
+from dipcom_drake.scenario import Scenario, ScenarioError, scenario_to_yaml
+from dipcom_drake.scenario_load import load_scenario, validate_scenario
 
 # Style id stored for a human (teleoperated) demonstration.
 HUMAN_STYLE = -1

@@ -81,7 +81,8 @@ def replay_episode(path: str, episode: int, out: str | None = None,
     from dipcom_drake.recording import episode_success
     from dipcom_drake.data import DatasetError, DatasetReader
     from dipcom_drake.rollout import run_episode
-    from dipcom_drake.scenario import ScenarioError, load_scenario_text
+    from dipcom_drake.scenario import ScenarioError
+    from dipcom_drake.scenario_load import load_scenario_text
     from dipcom_drake.tasks import TASKS
 
     if out is not None:  # before any work: a path that cannot be written is refused

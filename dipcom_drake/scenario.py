@@ -6,16 +6,18 @@ gripper holds, the fixed objects, the cameras, the wrench sensors, the controlle
 drives the arms (``driver``), the safety layer (``safety``), the injected faults (``faults``)
 and the task's own parameters. ``dipcom_drake.cell.build_cell(scenario)`` builds exactly that
 run; the command lines load a scenario and apply their flags to it, and the resolved scenario
-saved with a run says what ran. Files are loaded strictly: an unknown or misspelled key, a
-value of the wrong type or an out-of-range value raises :class:`ScenarioError` naming the file
-and the key.
+saved with a run says what ran. Files are loaded strictly
+(:mod:`dipcom_drake.scenario_load`, which also checks the task's own keys against the task
+registry): an unknown or misspelled key, a value of the wrong type or an out-of-range value
+raises :class:`ScenarioError` naming the file and the key.
 
-    scenario = load_scenario("peg")                 # diagrams/peg.yaml
-    scenario = load_scenario("path/to/my.yaml")     # any file
+    scenario = load_scenario("peg")                 # scenario_load: diagrams/peg.yaml
     text = scenario_to_yaml(scenario)               # the resolved scenario, saved with data
 
-Loading goes through ``pydrake.common.yaml.yaml_load_typed`` after a structural pass of our own
-that gives messages with the file, the dotted key path and a spelling suggestion.
+This module holds the dataclasses and the checks that need nothing but the scenario: the
+structural pass over parsed YAML (:func:`check_structure`: messages with the file, the dotted
+key path and a spelling suggestion) and the value checks (:func:`validate_values`); it imports
+no task.
 """
 
 
@@ -352,14 +354,14 @@ class Scenario:
 
 
 # ------------------------------------------------------------------------------------------------
-# Strict loading.
+# Strict checks (the loader, with the task keys: dipcom_drake.scenario_load).
 
 
 def _type_name(tp) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def _check(value, tp, path: str, where: str) -> None:
+def check_structure(value, tp, path: str, where: str) -> None:
     """Structural check of parsed YAML `value` against the annotation `tp`."""
     origin = typing.get_origin(tp)
     if origin is typing.Union:  # Optional[T]: null or a T
@@ -381,21 +383,21 @@ def _check(value, tp, path: str, where: str) -> None:
                 raise ScenarioError(
                     f"{where}: unknown key {sub_path!r}{hint}; allowed keys: {', '.join(names)}"
                 )
-            _check(sub, hints[key], sub_path, where)
+            check_structure(sub, hints[key], sub_path, where)
         return
     if origin is list:
         (item_tp,) = typing.get_args(tp)
         if not isinstance(value, list):
             raise ScenarioError(f"{where}: {path} must be a list, got {value!r}")
         for i, item in enumerate(value):
-            _check(item, item_tp, f"{path}[{i}]", where)
+            check_structure(item, item_tp, f"{path}[{i}]", where)
         return
     if origin is dict:
         _, val_tp = typing.get_args(tp)
         if not isinstance(value, dict):
             raise ScenarioError(f"{where}: {path} must be a mapping, got {value!r}")
         for key, item in value.items():
-            _check(item, val_tp, f"{path}.{key}", where)
+            check_structure(item, val_tp, f"{path}.{key}", where)
         return
     ok = {
         float: isinstance(value, (int, float)) and not isinstance(value, bool),
@@ -407,239 +409,134 @@ def _check(value, tp, path: str, where: str) -> None:
         raise ScenarioError(f"{where}: {path} must be {_type_name(tp)}, got {value!r}")
 
 
-def _require(cond: bool, where: str, message: str) -> None:
+def require(cond: bool, where: str, message: str) -> None:
     if not cond:
         raise ScenarioError(f"{where}: {message}")
 
 
-def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
-    """Value checks that a type check cannot do; raises ScenarioError naming the key."""
-    _require(s.task in TASK_NAMES, where, f"task {s.task!r} is not one of {TASK_NAMES}")
-    _require(s.plant.time_step > 0, where, "plant.time_step must be > 0")
-    _require(
+def validate_values(s: Scenario, where: str = "<scenario>") -> None:
+    """Value checks that a type check cannot do, of every section but the task's own keys
+    (those: ``scenario_load.validate_scenario``); raises ScenarioError naming the key."""
+    require(s.task in TASK_NAMES, where, f"task {s.task!r} is not one of {TASK_NAMES}")
+    require(s.plant.time_step > 0, where, "plant.time_step must be > 0")
+    require(
         s.plant.contact_model in ("hydroelastic_with_fallback", "hydroelastic", "point"),
         where,
         f"plant.contact_model {s.plant.contact_model!r} is not supported",
     )
-    _require(
+    require(
         s.plant.discrete_contact_approximation in ("lagged", "similar", "sap", "tamsi"),
         where,
         f"plant.discrete_contact_approximation {s.plant.discrete_contact_approximation!r} unknown",
     )
     names = [a.name for a in s.arms]
-    _require(names == list(ARM_NAMES), where, f"arms must be named {list(ARM_NAMES)}, got {names}")
+    require(names == list(ARM_NAMES), where, f"arms must be named {list(ARM_NAMES)}, got {names}")
     c = s.controller
     for i, arm in enumerate(s.arms):
         key = f"arms[{i}]"
         for vec_key, n in (("base_position", 3), ("base_rpy_deg", 3), ("seed_q", 6),
                            ("initial_tcp_position", 3), ("initial_tcp_rpy_deg", 3)):
-            _require(len(getattr(arm, vec_key)) == n, where, f"{key}.{vec_key} needs {n} values")
-        _require(0.0 <= arm.initial_gripper_width <= 0.085, where,
+            require(len(getattr(arm, vec_key)) == n, where, f"{key}.{vec_key} needs {n} values")
+        require(0.0 <= arm.initial_gripper_width <= 0.085, where,
                  f"{key}.initial_gripper_width {arm.initial_gripper_width} outside [0, 0.085] m")
-        _require(arm.held_object == "" or arm.held_object in s.objects, where,
+        require(arm.held_object == "" or arm.held_object in s.objects, where,
                  f"{key}.held_object {arm.held_object!r} is not a key of objects")
         for mode_key in ("stiffness_low", "stiffness_high"):
             mode: StiffnessMode = getattr(arm, mode_key)
-            _require(len(mode.position) == 3 and len(mode.rotation) == 3, where,
+            require(len(mode.position) == 3 and len(mode.rotation) == 3, where,
                      f"{key}.{mode_key} needs 3 position and 3 rotation values")
             for v in mode.position:
-                _require(c.min_translational_stiffness <= v <= c.max_translational_stiffness,
+                require(c.min_translational_stiffness <= v <= c.max_translational_stiffness,
                          where, f"{key}.{mode_key}.position value {v} outside controller bounds "
                          f"[{c.min_translational_stiffness}, {c.max_translational_stiffness}] N/m")
             for v in mode.rotation:
-                _require(c.min_rotational_stiffness <= v <= c.max_rotational_stiffness,
+                require(c.min_rotational_stiffness <= v <= c.max_rotational_stiffness,
                          where, f"{key}.{mode_key}.rotation value {v} outside controller bounds "
                          f"[{c.min_rotational_stiffness}, {c.max_rotational_stiffness}] N m/rad")
-    _require(any(a.active for a in s.arms), where, "at least one arm must be active")
+    require(any(a.active for a in s.arms), where, "at least one arm must be active")
     for name, obj in s.objects.items():
         key = f"objects.{name}"
-        _require(obj.model != "", where, f"{key}.model is empty")
-        _require((MODELS_DIR / obj.model).is_file(), where,
+        require(obj.model != "", where, f"{key}.model is empty")
+        require((MODELS_DIR / obj.model).is_file(), where,
                  f"{key}.model {obj.model!r} not found under {MODELS_DIR}")
-        _require(obj.mounting in ("fixed", "free"), where,
+        require(obj.mounting in ("fixed", "free"), where,
                  f"{key}.mounting must be 'fixed' or 'free', got {obj.mounting!r}")
-        _require(obj.grasp in ("friction", "weld"), where,
+        require(obj.grasp in ("friction", "weld"), where,
                  f"{key}.grasp must be 'friction' or 'weld', got {obj.grasp!r}")
-        _require(0.0 < obj.grasp_width <= 0.085, where, f"{key}.grasp_width outside (0, 0.085]")
+        require(0.0 < obj.grasp_width <= 0.085, where, f"{key}.grasp_width outside (0, 0.085]")
     held = [a.held_object for a in s.arms if a.held_object]
-    _require(len(held) == len(set(held)), where, "two arms hold the same object")
+    require(len(held) == len(set(held)), where, "two arms hold the same object")
     for name in held:
-        _require(s.objects[name].mounting == "free", where,
+        require(s.objects[name].mounting == "free", where,
                  f"objects.{name} is held, so its mounting must be 'free'")
     cam_names = [cam.name for cam in s.cameras]
-    _require(len(cam_names) == len(set(cam_names)), where, f"duplicate camera names {cam_names}")
+    require(len(cam_names) == len(set(cam_names)), where, f"duplicate camera names {cam_names}")
     for i, cam in enumerate(s.cameras):
         key = f"cameras[{i}]"
-        _require(cam.parent == "world" or cam.parent in [f"{n}.gripper" for n in ARM_NAMES],
+        require(cam.parent == "world" or cam.parent in [f"{n}.gripper" for n in ARM_NAMES],
                  where, f"{key}.parent {cam.parent!r} must be 'world' or '<arm>.gripper'")
-        _require(8 <= cam.width <= 1920 and 8 <= cam.height <= 1080, where,
+        require(8 <= cam.width <= 1920 and 8 <= cam.height <= 1080, where,
                  f"{key} image size {cam.width}x{cam.height} out of range")
-        _require(0 < cam.fov_y_deg < 170, where, f"{key}.fov_y_deg out of range")
-        _require(cam.fps > 0, where, f"{key}.fps must be > 0")
-    _require(c.period > 0 and c.action_rate > 0, where, "controller period and rate must be > 0")
-    _require(c.max_force > 0 and c.max_torque > 0, where, "controller saturation must be > 0")
-    _require(c.damping_reference in ("twist", "error"), where,
+        require(0 < cam.fov_y_deg < 170, where, f"{key}.fov_y_deg out of range")
+        require(cam.fps > 0, where, f"{key}.fps must be > 0")
+    require(c.period > 0 and c.action_rate > 0, where, "controller period and rate must be > 0")
+    require(c.max_force > 0 and c.max_torque > 0, where, "controller saturation must be > 0")
+    require(c.damping_reference in ("twist", "error"), where,
              f"controller.damping_reference must be 'twist' or 'error', got {c.damping_reference!r}")
-    _require(c.max_target_speed > 0 and c.max_target_angular_speed > 0, where,
+    require(c.max_target_speed > 0 and c.max_target_angular_speed > 0, where,
              "controller.max_target_speed and max_target_angular_speed must be > 0")
-    _require(math.isfinite(c.target_twist_time_constant) and 0 <= c.target_twist_time_constant <= 1,
+    require(math.isfinite(c.target_twist_time_constant) and 0 <= c.target_twist_time_constant <= 1,
              where, "controller.target_twist_time_constant must be in [0, 1] s, got "
              f"{c.target_twist_time_constant!r}")
     _validate_run(s, where)
-    _require(s.task_config.episode_duration > 0, where, "task_config.episode_duration must be > 0")
-    _check_task_params(s.task, s.task_config.params, where)
-    _check_task_variation(s.task, s.task_config, where)
+    require(s.task_config.episode_duration > 0, where, "task_config.episode_duration must be > 0")
     ws = s.wrench_sensor
-    _require(ws.force_noise_std >= 0 and ws.torque_noise_std >= 0, where,
+    require(ws.force_noise_std >= 0 and ws.torque_noise_std >= 0, where,
              "wrench_sensor noise std must be >= 0")
     for v in list(ws.force_bias) + list(ws.torque_bias) + [ws.force_noise_std]:
-        _require(math.isfinite(v), where, "wrench_sensor values must be finite")
-    _require(math.isfinite(ws.force_drift_rate), where,
+        require(math.isfinite(v), where, "wrench_sensor values must be finite")
+    require(math.isfinite(ws.force_drift_rate), where,
              f"wrench_sensor.force_drift_rate must be finite, got {ws.force_drift_rate!r}")
-    _require(math.isfinite(ws.tare_duration) and 0 < ws.tare_duration <= 5.0, where,
+    require(math.isfinite(ws.tare_duration) and 0 < ws.tare_duration <= 5.0, where,
              f"wrench_sensor.tare_duration must be in (0, 5] s, got {ws.tare_duration!r}")
 
 
 def _validate_run(s: Scenario, where: str) -> None:
     """Checks of the driver, safety and faults sections."""
     d = s.driver
-    _require(d.kind in DRIVER_KINDS, where,
+    require(d.kind in DRIVER_KINDS, where,
              f"driver.kind {d.kind!r} is not one of {', '.join(DRIVER_KINDS)}")
-    _require(d.style >= 0, where, f"driver.style must be >= 0, got {d.style}")
-    _require(d.kind != "policy" or d.checkpoint != "", where,
+    require(d.style >= 0, where, f"driver.style must be >= 0, got {d.style}")
+    require(d.kind != "policy" or d.checkpoint != "", where,
              "driver.checkpoint is empty (driver.kind 'policy' needs one)")
-    _require(d.replan_steps is None or d.replan_steps >= 1, where,
+    require(d.replan_steps is None or d.replan_steps >= 1, where,
              f"driver.replan_steps must be >= 1 or null, got {d.replan_steps}")
-    _require(math.isfinite(d.delay) and d.delay >= 0, where,
+    require(math.isfinite(d.delay) and d.delay >= 0, where,
              f"driver.delay must be finite and >= 0, got {d.delay}")
-    _require(d.ensemble is None or d.ensemble in ENSEMBLE_MODES, where,
+    require(d.ensemble is None or d.ensemble in ENSEMBLE_MODES, where,
              f"driver.ensemble {d.ensemble!r} is not one of {', '.join(ENSEMBLE_MODES)} or null")
-    _require(d.ensemble_k is None or (math.isfinite(d.ensemble_k) and d.ensemble_k >= 0), where,
+    require(d.ensemble_k is None or (math.isfinite(d.ensemble_k) and d.ensemble_k >= 0), where,
              f"driver.ensemble_k must be finite and >= 0 or null, got {d.ensemble_k}")
-    _require(d.init_noise_scale is None or (math.isfinite(d.init_noise_scale)
+    require(d.init_noise_scale is None or (math.isfinite(d.init_noise_scale)
                                              and 0 <= d.init_noise_scale <= 1), where,
              f"driver.init_noise_scale must be in [0, 1] or null, got {d.init_noise_scale}")
-    _require(d.num_threads is None or d.num_threads >= 1, where,
+    require(d.num_threads is None or d.num_threads >= 1, where,
              f"driver.num_threads must be >= 1 or null, got {d.num_threads}")
     safety = s.safety
     for name in ("max_target_speed", "max_target_angular_speed"):
         value = getattr(safety, name)
-        _require(math.isfinite(value) and value > 0, where,
+        require(math.isfinite(value) and value > 0, where,
                  f"safety.{name} must be finite and > 0, got {value}")
-    _require(safety.max_contact_force > 0, where,
+    require(safety.max_contact_force > 0, where,
              f"safety.max_contact_force must be > 0, got {safety.max_contact_force}")
-    _require(0 <= safety.joint_limit_margin < math.pi, where,
+    require(0 <= safety.joint_limit_margin < math.pi, where,
              f"safety.joint_limit_margin must be in [0, pi), got {safety.joint_limit_margin}")
-    _require(0 <= safety.backoff_duration < math.inf, where,
+    require(0 <= safety.backoff_duration < math.inf, where,
              f"safety.backoff_duration must be finite and >= 0, got {safety.backoff_duration}")
     try:
         FaultConfig(**dataclasses.asdict(s.faults))
     except ValueError as e:
         raise ScenarioError(f"{where}: faults: {e}") from None
-
-
-def task_param_names(task: str) -> tuple[str, ...]:
-    """The keys ``task_config.params`` may hold for `task`: the fields of its
-    ``Task.params_class`` (the powder bed of grinding, the pencil marks of the eraser; the
-    insertion tasks take none)."""
-    from dipcom_drake.tasks import TASKS
-
-    params_class = TASKS[task].params_class
-    if params_class is None:
-        return ()
-    return tuple(f.name for f in dataclasses.fields(params_class))
-
-
-def _check_known_keys(keys, names: tuple, what: str, section: str, task: str,
-                      where: str) -> None:
-    """Every key of a task_config mapping is one of `names`, else an error naming the key and a
-    close match (the task parameters, the variation ranges)."""
-    for key in keys:
-        if key not in names:
-            close = difflib.get_close_matches(str(key), names, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            allowed = f"valid keys: {', '.join(names)}" if names else f"task {task!r} takes none"
-            raise ScenarioError(f"{where}: unknown {what} 'task_config.{section}.{key}'"
-                                f"{hint}; {allowed}")
-
-
-def _check_task_params(task: str, params: dict, where: str) -> None:
-    _check_known_keys(params, task_param_names(task), "task parameter", "params", task, where)
-
-
-def _check_task_variation(task: str, task_config: TaskConfig, where: str) -> None:
-    from dipcom_drake.tasks import TASKS
-
-    scale = task_config.variation_scale
-    _require(math.isfinite(scale) and scale >= 0, where,
-             f"task_config.variation_scale must be finite and >= 0, got {scale!r}")
-    _require(all(c.isalpha() and c.isascii() for c in task_config.text), where,
-             f"task_config.text must hold ASCII letters only, got {task_config.text!r}")
-    cls = TASKS[task].variation_class
-    names = tuple(f.name for f in dataclasses.fields(cls)) if cls is not None else ()
-    _check_known_keys(task_config.variation, names, "variation range", "variation", task, where)
-    for key, value in task_config.variation.items():
-        _require(math.isfinite(float(value)) and float(value) >= 0, where,
-                 f"task_config.variation.{key} must be finite and >= 0, got {value!r}")
-
-
-def resolve_scenario_path(name_or_path: str | Path) -> Path:
-    """A task name maps to diagrams/<task>.yaml; anything else is a path."""
-    text = str(name_or_path)
-    if text in TASK_NAMES:
-        return DIAGRAMS_DIR / f"{text}.yaml"
-    return Path(text)
-
-
-def load_scenario_text(text: str, where: str = "<string>") -> Scenario:
-    from pydrake.common.yaml import yaml_load_typed
-
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"{where}: not valid YAML: {e}") from e
-    if raw is None:
-        raw = {}
-    _check(raw, Scenario, "", where)
-    try:
-        scenario = yaml_load_typed(schema=Scenario, data=text)
-    except Exception as e:  # Drake's own strict parser: report with the file name.
-        raise ScenarioError(f"{where}: {e}") from e
-    validate_scenario(scenario, where)
-    return scenario
-
-
-def load_scenario(name_or_path: str | Path, overrides: str | None = None) -> Scenario:
-    """Loads a task's scenario by name or a scenario file, strictly.
-
-    `overrides` is an optional YAML string merged over the file's top-level mapping
-    (e.g. "random_seed: 3").
-    """
-    path = resolve_scenario_path(name_or_path)
-    if not path.is_file():
-        raise ScenarioError(f"{path}: scenario file not found (tasks: {', '.join(TASK_NAMES)})")
-    text = path.read_text()
-    if overrides:
-        base = yaml.safe_load(text) or {}
-        try:
-            extra = yaml.safe_load(overrides) or {}
-        except yaml.YAMLError as e:
-            raise ScenarioError(f"--override {overrides!r}: not valid YAML "
-                                f"({' '.join(str(e).split())})") from None
-        if not isinstance(extra, dict):
-            raise ScenarioError(f"--override {overrides!r}: must be a YAML mapping, e.g. "
-                                f"'controller: {{period: 0.002}}'")
-        _deep_merge(base, extra)
-        text = yaml.safe_dump(base, sort_keys=False)
-    return load_scenario_text(text, where=str(path))
-
-
-def _deep_merge(base: dict, extra: dict) -> None:
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _deep_merge(base[key], value)
-        else:
-            base[key] = value
 
 
 def scenario_to_yaml(scenario: Scenario) -> str:

@@ -31,7 +31,8 @@ import numpy as np
 from dipcom_drake import cli_checks
 from dipcom_drake.media import aim_meshcat_at_task, save_recording, start_recording, write_video
 from dipcom_drake.progress import redraw_interval
-from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
+from dipcom_drake.scenario import TASK_NAMES, ScenarioError
+from dipcom_drake.scenario_load import load_scenario
 
 
 def write_graphviz(diagram, path: Path) -> None:

@@ -56,6 +56,7 @@ from dipcom_drake.kinematics import (
     GRIPPER_URDF, UR5E_URDF, base_transform, make_arm_control_model,
     rpy_deg_transform, solve_ik,
 )
+from dipcom_drake.grasp import initial_gripper_width
 from dipcom_drake.scenario import MODELS_DIR, CameraConfig, Scenario
 from dipcom_drake.systems.sensors import (
     ArmSensors, GripperCommand, GripperWidthSensor,
@@ -195,10 +196,6 @@ def add_plant_and_models(builder: DiagramBuilder, scenario: Scenario):
     return plant, scene_graph, info
 
 
-# Gap left between the pads and a welded tool, so the pads look closed but never touch it.
-WELDED_TOOL_PAD_GAP = 0.004
-
-
 def _is_compliant(inspector, geometry_id) -> bool:
     # (The compliance-type enum has no Python binding; only compliant geometry has a modulus.)
     props = inspector.GetProximityProperties(geometry_id)
@@ -232,28 +229,6 @@ def _match_pads_to_held_object(plant, scene_graph, info, scenario, arm_name) -> 
                     props.RemoveProperty("hydroelastic", key)
             AddRigidHydroelasticProperties(hint, props)
             scene_graph.AssignRole(plant.get_source_id(), g, props, RoleAssign.kReplace)
-
-
-def initial_gripper_width(scenario: Scenario, arm_name: str) -> float:
-    """The gripper opening at t = 0: the held object's width (friction grasp), a little more
-    (welded tool), or the arm's configured width."""
-    arm = scenario.arm(arm_name)
-    if not arm.held_object:
-        return arm.initial_gripper_width
-    obj = scenario.objects[arm.held_object]
-    if obj.grasp == "friction":
-        return obj.grasp_width
-    return min(obj.grasp_width + WELDED_TOOL_PAD_GAP, 0.085)
-
-
-def squeeze_width(scenario: Scenario, arm_name: str) -> float:
-    """The width command that holds the arm's object: a little narrower than the object, so the
-    force-limited finger PD squeezes it (friction grasp); the start width otherwise."""
-    arm = scenario.arm(arm_name)
-    width = initial_gripper_width(scenario, arm_name)
-    if arm.held_object and scenario.objects[arm.held_object].grasp == "friction":
-        width = max(0.0, width - 0.01)
-    return width
 
 
 class PerceptionPoseMirror(LeafSystem):

@@ -39,10 +39,10 @@ from dipcom_drake import cli_checks
 from dipcom_drake.cell import build_cell
 from dipcom_drake.recording import HUMAN_STYLE, dataset_spec, episode_attrs, episode_from_log
 from dipcom_drake.data import DatasetWriter
+from dipcom_drake.grasp import squeeze_width
 from dipcom_drake.kinematics import rpy_deg_transform
 from dipcom_drake.rollout import StepRecorder
 from dipcom_drake.scenario import TASK_NAMES, Scenario
-from dipcom_drake.station import squeeze_width
 from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.tasks import TASKS
 
@@ -444,7 +444,7 @@ def main(argv=None) -> int:
     from pydrake.geometry import StartMeshcat
 
     from dipcom_drake.data import DatasetError
-    from dipcom_drake.scenario import load_scenario
+    from dipcom_drake.scenario_load import load_scenario
 
     args = parse_args(argv)
     scenario = load_scenario(args.task)

@@ -322,7 +322,8 @@ def test_policy_system_delay_releases_later():
 # ------------------------------------------------------------------------------------------------
 # A tiny trained policy runs closed loop in every task's diagram.
 
-from dipcom_drake.scenario import TASK_NAMES, load_scenario  # noqa: E402
+from dipcom_drake.scenario import TASK_NAMES  # noqa: E402
+from dipcom_drake.scenario_load import load_scenario  # noqa: E402
 
 
 def _tiny_trained_policy(scenario, tmp_path, name, **overrides):

@@ -18,7 +18,7 @@ from dipcom_drake import collect
 from dipcom_drake.data import DatasetReader, count_episodes
 from dipcom_drake.data.schema import FLAG_FAILED_TASK
 from dipcom_drake.replay import replay_episode
-from dipcom_drake.scenario import load_scenario_text
+from dipcom_drake.scenario_load import load_scenario_text
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHORT = ["--task", "peg", "--duration", "1", "--no-images"]  # 30 steps per episode

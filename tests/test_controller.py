@@ -9,7 +9,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from dipcom_drake.cell import build_cell, initial_action
 from dipcom_drake.kinematics import make_arm_control_model
-from dipcom_drake.scenario import load_scenario
+from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.systems.impedance_controller import EVENT_NAMES, CartesianImpedanceController
 
 # The grinding scene with the pestle welded and the tcp in free air above the mortar.

@@ -14,7 +14,7 @@ gym = pytest.importorskip("gymnasium")
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import dipcom_drake.envs  # noqa: E402,F401  (registers the ids)
-from dipcom_drake.scenario import load_scenario  # noqa: E402
+from dipcom_drake.scenario_load import load_scenario  # noqa: E402
 from dipcom_drake.envs import ENV_IDS  # noqa: E402
 from dipcom_drake.envs.progress import PROGRESS  # noqa: E402
 

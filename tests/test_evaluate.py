@@ -9,7 +9,7 @@ import pytest
 
 from dipcom_drake import evaluate
 from dipcom_drake.results import paper_table
-from dipcom_drake.scenario import load_scenario
+from dipcom_drake.scenario_load import load_scenario
 
 IMAGE_SHAPE = (32, 32)  # the tiny policy's resolution: evaluate renders its camera at this size
 CAMERA = "r1_wrist"

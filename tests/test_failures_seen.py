@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from dipcom_drake import simulate
-from dipcom_drake.scenario import ScenarioError, load_scenario
+from dipcom_drake.scenario import ScenarioError
+from dipcom_drake.scenario_load import load_scenario
 
 
 def test_actions_the_interpolator_rejects_are_counted_in_the_controller_events():

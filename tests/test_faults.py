@@ -18,7 +18,7 @@ from dipcom_drake.faults import (
 from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform, solve_ik
 from dipcom_drake.layout import r6_to_matrix
 from dipcom_drake.policies.config import Horizons
-from dipcom_drake.scenario import load_scenario
+from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.systems.action_interpolator import ActionInterpolator
 from dipcom_drake.systems.camera_faults import CameraFaults
 from dipcom_drake.systems.chunk_jitter import ChunkJitter

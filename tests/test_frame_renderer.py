@@ -9,7 +9,7 @@ from pydrake.systems.analysis import Simulator
 from dipcom_drake.cell import build_cell, expert_action_source
 from dipcom_drake.frame_renderer import FrameRenderer
 from dipcom_drake.rollout import StepRecorder, frame_render_mode, run_episode
-from dipcom_drake.scenario import load_scenario
+from dipcom_drake.scenario_load import load_scenario
 
 
 def _scripted(task):

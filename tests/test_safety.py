@@ -9,7 +9,8 @@ from pydrake.systems.analysis import Simulator
 from dipcom_drake.cell import initial_action
 from dipcom_drake.kinematics import make_arm_control_model, rotation_log, rpy_deg_transform, solve_ik
 from dipcom_drake.layout import matrix_to_r6, robust_r6_to_matrix
-from dipcom_drake.scenario import TASK_NAMES, load_scenario
+from dipcom_drake.scenario import TASK_NAMES
+from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.systems.safety import (
     EVENT_NAMES, SafetyConfig, SafetyLayer, WorkspaceBox, safety_config_for,
 )

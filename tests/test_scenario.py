@@ -2,10 +2,8 @@
 
 import pytest
 
-from dipcom_drake.scenario import (
-    TASK_NAMES, ScenarioError, load_scenario, load_scenario_text, resolve_scenario_path,
-    scenario_to_yaml,
-)
+from dipcom_drake.scenario import TASK_NAMES, ScenarioError, scenario_to_yaml
+from dipcom_drake.scenario_load import load_scenario, load_scenario_text, resolve_scenario_path
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
@@ -24,7 +22,7 @@ def test_the_task_registry_holds_the_named_scenarios_and_their_facts():
     """scenario.TASK_NAMES (written out for the command lines) is the registry's order, and each
     Task holds the facts the safety layer, recording, collect and evaluate read from it."""
     from dipcom_drake.recording import episode_success
-    from dipcom_drake.scenario import task_param_names
+    from dipcom_drake.scenario_load import task_param_names
     from dipcom_drake.tasks import TASKS
     from dipcom_drake.tasks.pencil import PencilParams
     from dipcom_drake.tasks.powder import PowderParams

@@ -6,7 +6,7 @@ import pytest
 
 from dipcom_drake.cell import expert_action_source
 from dipcom_drake.rollout import run_episode
-from dipcom_drake.scenario import load_scenario
+from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.tasks import TASKS
 
 

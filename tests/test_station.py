@@ -5,7 +5,8 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from dipcom_drake.cell import build_cell
-from dipcom_drake.scenario import TASK_NAMES, load_scenario
+from dipcom_drake.scenario import TASK_NAMES
+from dipcom_drake.scenario_load import load_scenario
 
 G = 9.81
 PORTS_PER_ARM = ("actuation", "gripper_width_command")
@@ -172,7 +173,7 @@ def test_a_policy_loads_after_the_cameras_rendered():
 
     code = ("from pydrake.systems.analysis import Simulator\n"
             "from dipcom_drake.cell import build_cell, expert_action_source\n"
-            "from dipcom_drake.scenario import load_scenario\n"
+            "from dipcom_drake.scenario_load import load_scenario\n"
             "sc = load_scenario('peg')\n"
             "cell = build_cell(sc, cameras=True, action_source=expert_action_source(sc, 0, 0))\n"
             "sim = Simulator(cell.diagram); sim.Initialize(); sim.AdvanceTo(0.07)\n"

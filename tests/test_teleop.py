@@ -9,7 +9,7 @@ from pydrake.systems.analysis import Simulator
 
 from dipcom_drake.recording import HUMAN_STYLE, with_image_size
 from dipcom_drake.data import DatasetReader, count_episodes
-from dipcom_drake.scenario import load_scenario
+from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.teleop import MeshcatTeleop, TeleopActionSystem, TeleopCommand, TeleopSession
 
 PERIOD = 1.0 / 30.0

@@ -5,7 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dipcom_drake.scenario import ScenarioError, load_scenario, scenario_to_yaml
+from dipcom_drake.scenario import ScenarioError, scenario_to_yaml
+from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.splits import SPLITS, describe_seeds, split_of_seed, split_seeds
 from dipcom_drake.stats import (
     bootstrap_interval, paired_difference, rate_with_interval, sign_test, wilson_interval,

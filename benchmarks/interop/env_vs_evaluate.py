@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     from dipcom_drake.envs import ENV_IDS
     from dipcom_drake.envs.policy_adapter import PolicyAdapter
     from dipcom_drake.evaluate import RolloutJob, resolve_policy, run_rollout
-    from dipcom_drake.scenario import load_scenario
+    from dipcom_drake.scenario_load import load_scenario
 
     env_id = {task: i for i, task in ENV_IDS.items()}[args.task]
     duration = args.duration or load_scenario(args.task).task_config.episode_duration

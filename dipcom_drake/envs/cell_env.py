@@ -50,7 +50,8 @@ from gymnasium import spaces
 from dipcom_drake.layout import (
     GRIPPER_DIM, POSITION_DIM, ROT6D_DIM, STIFFNESS_DIM, WRENCH_DIM,
 )
-from dipcom_drake.scenario import Scenario, load_scenario, scenario_to_yaml
+from dipcom_drake.scenario import Scenario, scenario_to_yaml
+from dipcom_drake.scenario_load import load_scenario
 
 # Bounds of a target tcp position in the action space [m] (each axis, world frame); the safety
 # layer's workspace boxes are the binding limits.

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from dipcom_drake.grasp import squeeze_width
 from dipcom_drake.kinematics import rpy_deg_transform
 from dipcom_drake.layout import (
     POSITION, ROT6D, matrix_to_r6, pack_action, pack_arm_action, r6_to_matrix,
 )
 from dipcom_drake.scenario import Scenario
-from dipcom_drake.station import squeeze_width
 
 
 def arm_action(position, R, width, stiffness) -> np.ndarray:

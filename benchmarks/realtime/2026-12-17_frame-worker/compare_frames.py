@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 
-from dipcom_drake.scenario import load_scenario
+from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.rollout import run_episode
 task = sys.argv[1]
 logs = []

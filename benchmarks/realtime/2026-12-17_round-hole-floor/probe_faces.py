@@ -13,7 +13,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.common import RandomGenerator
 
 from dipcom_drake.cell import build_cell, expert_action_source
-from dipcom_drake.scenario import load_scenario
+from dipcom_drake.scenario_load import load_scenario
 
 p = argparse.ArgumentParser()
 p.add_argument("--task", default="peg")
