@@ -691,6 +691,7 @@ def _controller_diagram(which: str):
     from dipcom_drake.scenario_load import load_scenario
     from dipcom_drake.systems.impedance_controller import CartesianImpedanceController
     from dipcom_drake.systems.safety import SafetyLayer, safety_config_for
+    from dipcom_drake.tasks import TASKS
 
     scenario = load_scenario("peg")
     arms = scenario.active_arms
@@ -713,7 +714,8 @@ def _controller_diagram(which: str):
     targets = {f"{a}.{name}": constant(arm_block(target, i)[ACTION_TARGETS[name]])
                for i, a in enumerate(arms) for name in ("target_pose", "stiffness")}
     if which in ("safety", "both"):
-        layer = builder.AddSystem(SafetyLayer(arms, models, safety_config_for(scenario), a0))
+        layer = builder.AddSystem(SafetyLayer(
+            arms, models, safety_config_for(scenario, TASKS[scenario.task].workspace), a0))
         builder.Connect(constant(target), layer.action_input)
         for i, a in enumerate(arms):
             builder.Connect(states[a], layer.inputs[f"{a}.state_estimated"])

@@ -51,6 +51,7 @@ from dipcom_drake.systems.policy_system import PolicySystem
 from dipcom_drake.systems.safety import add_safety_layer, safety_config_for
 from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.systems.temporal_ensemble import TemporalEnsemble
+from dipcom_drake.tasks import TASKS
 
 
 @dataclass
@@ -103,8 +104,6 @@ def resolved_scenario(scenario: Scenario, policy=None, custom: bool = False) -> 
 
 def expert_action_source(scenario: Scenario, style: int, seed: int):
     """An action source running the task's scripted demonstrator in `style`, seeded by `seed`."""
-    from dipcom_drake.tasks import TASKS
-
     task = TASKS[scenario.task]
     if task.make_expert is None:
         raise ValueError(f"task {scenario.task!r} has no scripted demonstrator")
@@ -220,8 +219,6 @@ def _add_station_and_task(builder, scenario: Scenario, meshcat, cameras: bool, f
     builder.AddNamedSystem("station", station)
     cell = Cell(diagram=None, station=station, info=info, scenario=scenario)
     if task_systems:
-        from dipcom_drake.tasks import TASKS
-
         cell.task_ports = TASKS[scenario.task].add_systems(builder, cell)
     return cell
 
@@ -264,7 +261,7 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
     targets = interpolator.ports
     if scenario.safety.enabled:
         layer = add_safety_layer(builder, station, interpolator.action_output, scenario,
-                                 safety_config_for(scenario), a0)
+                                 safety_config_for(scenario, TASKS[scenario.task].workspace), a0)
         cell.systems["safety_layer"] = layer
         targets = layer.ports
     for arm in scenario.arms:

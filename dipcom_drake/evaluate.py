@@ -178,10 +178,8 @@ def resolve_policy(name: str, task: str, device: str | None = None) -> PolicyRef
 
 
 def _resolve_policy(name: str, task: str, device, deployment) -> PolicyRef:
-    from dipcom_drake.tasks import TASKS
-
     if name in SPECIAL_POLICIES:
-        if name == "scripted" and TASKS[task].make_expert is None:
+        if name == "scripted" and _task(task).make_expert is None:
             raise EvaluationError(f"task {task!r} has no scripted demonstrator")
         return PolicyRef(name=name, label=name, kind=name, family=name)
 
@@ -241,9 +239,7 @@ def rollout_scenario(task: str, ref: PolicyRef, seed: int,
                      video_camera: str | None = None) -> Scenario:
     """The scenario of rollout `seed` of `ref`: the randomized start, the policy's cameras at
     its image size, plus `video_camera`; no other cameras."""
-    from dipcom_drake.tasks import TASKS
-
-    scenario = copy.deepcopy(TASKS[task].randomize(load_scenario(task), seed))
+    scenario = copy.deepcopy(_task(task).randomize(load_scenario(task), seed))
     scenario.random_seed = int(seed)
     keep = set(ref.cameras) | ({video_camera} if video_camera else set())
     scenario.cameras = [c for c in scenario.cameras if c.name in keep]
@@ -302,7 +298,6 @@ def run_rollout(job: RolloutJob) -> dict:
     the caller to write, so a rollout on another machine writes nothing there."""
     from dipcom_drake.recording import plain_scenario
     from dipcom_drake.rollout import chunk_latencies, needs_frame_hold, run_episode
-    from dipcom_drake.tasks import TASKS
 
     scenario = job_scenario(job)
     meshcat = None
@@ -341,7 +336,7 @@ def run_rollout(job: RolloutJob) -> dict:
         "style": job.style if job.policy.kind == "scripted" else None,
         "metrics": {k: float(v) if np.isfinite(v) else None for k, v in log.metrics.items()},
         "force": log.contact_force_summary(), "forces": forces, "paths": paths,
-        "path_stats": path_stats(TASKS[job.task].path_stats, paths, forces,
+        "path_stats": path_stats(_task(job.task).path_stats, paths, forces,
                                  scenario.controller.action_rate),
         "controller_events": dict(log.events), "policy_latency_s": latency.tolist(),
         "sim_time_s": sim_time, "wall_time_s": log.wall_time,
@@ -413,8 +408,6 @@ class EvalOptions:
 
 def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
               duration: float, video_camera: str | None) -> list[RolloutJob]:
-    from dipcom_drake.tasks import TASKS
-
     html_owner = next((r for r in refs if r.kind == "learned"), refs[0]) if options.html else None
     render = frame_render_mode_for(options.engine_options)
     jobs = []
@@ -423,7 +416,7 @@ def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
             record_video = options.video and i == 0 and video_camera is not None
             jobs.append(RolloutJob(
                 task=task, policy=ref, index=i, seed=options.seed + i,
-                style=i % TASKS[task].num_styles, duration=duration,
+                style=i % _task(task).num_styles, duration=duration,
                 video_camera=video_camera if record_video else None,
                 video_path=str(out / "videos" / f"{ref.label}.mp4") if record_video else None,
                 html_path=str(out / "rollout.html") if ref is html_owner and i == 0 else None,
@@ -544,9 +537,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
 
 
 def _primary_metric(task: str) -> str:
-    from dipcom_drake.tasks import TASKS
-
-    return TASKS[task].primary_metric
+    return _task(task).primary_metric
 
 
 def _json_default(value):

@@ -26,6 +26,7 @@ from dipcom_drake.systems.impedance_controller import CartesianImpedanceControll
 from dipcom_drake.systems.policy_system import PolicySystem
 from dipcom_drake.systems.safety import EVENT_NAMES, SafetyLayer, safety_config_for
 from dipcom_drake.systems.temporal_ensemble import EMPTY_CHUNK, ActionChunk, TemporalEnsemble
+from dipcom_drake.tasks import TASKS
 
 ACTION_PERIOD = 1.0 / 30.0
 
@@ -327,7 +328,7 @@ def test_garbage_policy_through_safety_never_commands_out_of_bounds():
     a0 = initial_action(scenario)
     config = FaultConfig(nan_chunks=0.2, garbage_chunks=0.5, jitter=0.05)
     policy = FaultyPolicy(_DriftPolicy(a0, Tp=8, Ta=2), config, seed=1)
-    safety = safety_config_for(scenario)
+    safety = safety_config_for(scenario, TASKS[scenario.task].workspace)
     models = {a: make_arm_control_model(scenario, a) for a in arms}
 
     builder = DiagramBuilder()

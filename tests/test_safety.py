@@ -14,8 +14,14 @@ from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.systems.safety import (
     EVENT_NAMES, SafetyConfig, SafetyLayer, WorkspaceBox, safety_config_for,
 )
+from dipcom_drake.tasks import TASKS
 
 PERIOD = 1e-3
+
+
+def config_for(scenario, **overrides) -> SafetyConfig:
+    """The SafetyConfig a cell gives the scenario's safety layer (its task's workspace)."""
+    return safety_config_for(scenario, TASKS[scenario.task].workspace, **overrides)
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +44,7 @@ class Harness:
     def __init__(self, scenario, models, a0, q0, config=None):
         self.scenario = scenario
         self.arms = scenario.active_arms
-        self.config = config or safety_config_for(scenario)
+        self.config = config or config_for(scenario)
         self.layer = SafetyLayer(self.arms, models, self.config, a0)
         self.simulator = Simulator(self.layer)
         self.context = self.simulator.get_mutable_context()
@@ -118,7 +124,7 @@ def test_nominal_action_passes_unchanged_and_without_delay(peg):
 
 def test_direct_feedthrough_only_where_declared(peg):
     scenario, models, a0, q0 = peg
-    layer = SafetyLayer(scenario.active_arms, models, safety_config_for(scenario), a0)
+    layer = SafetyLayer(scenario.active_arms, models, config_for(scenario), a0)
     action = layer.action_input.get_index()
     assert layer.HasDirectFeedthrough(action, layer.ports["r1.target_pose"].get_index())
     assert layer.HasDirectFeedthrough(layer.inputs["r2.wrench_measured"].get_index(),
@@ -169,7 +175,7 @@ def test_random_garbage_never_leaves_the_bounds(peg):
 
 def test_rate_limit_holds_and_then_reaches_the_target(peg):
     scenario, models, a0, q0 = peg
-    cfg = safety_config_for(scenario, max_target_speed=0.5, max_target_angular_speed=2.0)
+    cfg = config_for(scenario, max_target_speed=0.5, max_target_angular_speed=2.0)
     h = Harness(scenario, models, a0, q0, cfg)
     a = a0.copy()
     a[0:3] += [0.05, -0.03, 0.04]  # 7.07 cm: 142 periods at 0.5 mm per period
@@ -193,7 +199,7 @@ def test_rate_limit_holds_and_then_reaches_the_target(peg):
 
 def test_contact_force_limit_backs_off_then_resumes(peg):
     scenario, models, a0, q0 = peg
-    cfg = safety_config_for(scenario, max_contact_force=30.0, backoff_duration=0.05)
+    cfg = config_for(scenario, max_contact_force=30.0, backoff_duration=0.05)
     h = Harness(scenario, models, a0, q0, cfg)
     X = models["r1"].tcp_pose(q0["r1"])  # the measured pose (the start pose, to IK tolerance)
     measured = np.concatenate([X.translation(), matrix_to_r6(X.rotation().matrix())])
@@ -228,7 +234,7 @@ def test_contact_force_limit_backs_off_then_resumes(peg):
 
 def test_joint_limit_margin_pulls_the_target_back(peg):
     scenario, models, a0, q0 = peg
-    cfg = safety_config_for(scenario, max_target_speed=100.0, max_target_angular_speed=100.0,
+    cfg = config_for(scenario, max_target_speed=100.0, max_target_angular_speed=100.0,
                             joint_limit_margin=0.2)
     model = models["r1"]
     q = q0["r1"].copy()
@@ -269,14 +275,14 @@ def test_initial_action_is_clamped_into_bounds(peg):
     bad = a0.copy()
     bad[0] = 5.0
     bad[10:16] = 1e6
-    layer = SafetyLayer(scenario.active_arms, models, safety_config_for(scenario), bad)
+    layer = SafetyLayer(scenario.active_arms, models, config_for(scenario), bad)
     ctx = layer.CreateDefaultContext()
     x = ctx.get_discrete_state_vector().value()
-    assert x[0] == safety_config_for(scenario).workspace["r1"].upper[0]
-    assert np.all(x[10:16] <= safety_config_for(scenario).stiffness_upper)
+    assert x[0] == config_for(scenario).workspace["r1"].upper[0]
+    assert np.all(x[10:16] <= config_for(scenario).stiffness_upper)
     bad[3:9] = 0.0
     with pytest.raises(ValueError, match="degenerate"):
-        SafetyLayer(scenario.active_arms, models, safety_config_for(scenario), bad)
+        SafetyLayer(scenario.active_arms, models, config_for(scenario), bad)
 
 
 # Lowest / highest targets of the scripted demonstrators (from 10-20 s episodes of every task,
@@ -294,7 +300,7 @@ DEMO_TARGET_RANGES = {
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_workspace_boxes_contain_starts_and_demonstrations(task):
     scenario = load_scenario(task)
-    cfg = safety_config_for(scenario)
+    cfg = config_for(scenario)
     assert sorted(cfg.workspace) == sorted(scenario.active_arms)
     for arm, box in cfg.workspace.items():
         start = np.asarray(scenario.arm(arm).initial_tcp_position)
@@ -317,7 +323,7 @@ def test_config_validation():
     with pytest.raises(ValueError, match="joint_limit_margin"):
         SafetyConfig(joint_limit_margin=-0.1)
     with pytest.raises(ValueError, match="unknown SafetyConfig fields"):
-        safety_config_for(load_scenario("peg"), max_speed=1.0)
+        config_for(load_scenario("peg"), max_speed=1.0)
     assert SafetyConfig(max_contact_force=math.inf).max_contact_force == math.inf
     cfg = SafetyConfig(workspace={"r1": {"lower": [0, 0, 0], "upper": [1, 1, 1]}})
     assert isinstance(cfg.workspace["r1"], WorkspaceBox)
@@ -326,10 +332,10 @@ def test_config_validation():
 def test_the_scenarios_safety_settings_reach_the_layer_config():
     scenario = load_scenario("peg", overrides="safety: {max_contact_force: 40.0, "
                                               "backoff_duration: 0.1, joint_limit_margin: 0.2}")
-    cfg = safety_config_for(scenario)
+    cfg = config_for(scenario)
     assert (cfg.max_contact_force, cfg.backoff_duration, cfg.joint_limit_margin) == (40.0, 0.1, 0.2)
     # The defaults are the layer's own defaults.
-    default, plain = safety_config_for(load_scenario("peg")), SafetyConfig()
+    default, plain = config_for(load_scenario("peg")), SafetyConfig()
     for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
                  "max_contact_force", "backoff_duration"):
         assert getattr(default, name) == getattr(plain, name), name

@@ -9,10 +9,11 @@ of every active arm) and the Cartesian impedance controllers:
    station: <arm>.state_estimated, <arm>.pose_measured, <arm>.wrench_measured
 ```
 
-``safety_config_for(scenario)`` gives the layer's :class:`SafetyConfig` (the scenario's
-``safety`` settings, workspace boxes from the task's ``Task.workspace`` placed in the
-scenario's geometry, stiffness bounds from its controller); ``add_safety_layer`` adds the layer
-to a builder and connects its measured inputs to the station.
+``safety_config_for(scenario, task_workspace)`` gives the layer's :class:`SafetyConfig` (the
+scenario's ``safety`` settings, workspace boxes from the task's ``Task.workspace``, handed in by
+the cell's builder, placed in the scenario's geometry, stiffness bounds from its controller);
+``add_safety_layer`` adds the layer to a builder and connects its measured inputs to the
+station.
 """
 
 from __future__ import annotations
@@ -163,9 +164,11 @@ class SafetyConfig:
 # Per-task workspace boxes.
 
 
-def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
-    """Boxes of the active arms' target tcp positions for the scenario's task: its
-    ``Task.workspace`` offsets (dipcom_drake.tasks) added to the anchors of this scenario.
+def workspace_boxes_for(scenario, task_workspace) -> dict[str, WorkspaceBox]:
+    """Boxes of the active arms' target tcp positions for the scenario's task: the offsets of
+    `task_workspace` (its ``Task.workspace``, {arm: (anchor, lower, upper)}: see
+    dipcom_drake.tasks.base) added to the anchors of this scenario (anchor "start": the arm's
+    initial tcp position, else the object of that name).
 
     The box bounds the TARGET, which a soft press puts below the contact surface by F/K
     (grinding at 300 N/m and 20 N: 7 cm), so its floor is below the surfaces. The tasks' boxes
@@ -173,11 +176,8 @@ def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
     0.006, peg r1 to 0.23) with at least 4 cm to spare (tests/test_safety.py checks the start
     poses and these numbers; the contact-force limit, not the box, bounds how hard a tool
     presses)."""
-    from dipcom_drake.tasks import TASKS  # (tasks use systems; this one reads a task's fact)
-
-    task = TASKS.get(scenario.task)
     boxes = {}
-    for arm, (anchor, lower, upper) in (task.workspace if task else {}).items():
+    for arm, (anchor, lower, upper) in task_workspace.items():
         if arm not in scenario.active_arms:
             continue
         if anchor == "start":
@@ -190,15 +190,16 @@ def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
     return boxes
 
 
-def safety_config_for(scenario, **overrides) -> SafetyConfig:
+def safety_config_for(scenario, task_workspace, **overrides) -> SafetyConfig:
     """The SafetyConfig of a scenario: its ``safety`` settings (speeds, joint margin, contact
-    force limit and back-off), its task's workspace boxes, and its controller's stiffness bounds
-    and period; ``overrides`` replace fields (e.g. ``max_contact_force=40.0``)."""
+    force limit and back-off), the workspace boxes of its task's `task_workspace`
+    (``TASKS[scenario.task].workspace``, see :func:`workspace_boxes_for`), and its controller's
+    stiffness bounds and period; ``overrides`` replace fields (e.g. ``max_contact_force=40.0``)."""
     c = scenario.controller
     settings = {name: getattr(scenario.safety, name)
                 for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
                              "max_contact_force", "backoff_duration")}
-    fields = dict(workspace=workspace_boxes_for(scenario), period=c.period, **settings,
+    fields = dict(workspace=workspace_boxes_for(scenario, task_workspace), period=c.period, **settings,
                   min_translational_stiffness=c.min_translational_stiffness,
                   max_translational_stiffness=c.max_translational_stiffness,
                   min_rotational_stiffness=c.min_rotational_stiffness,
