@@ -26,6 +26,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from dipcom_drake.config_checks import check_fields
 from dipcom_drake.kinematics import make_arm_control_model, rotation_exp, rotation_log
 from dipcom_drake.systems.impedance_controller import plant_step_schedule
 from dipcom_drake.layout import (
@@ -116,19 +117,15 @@ class SafetyConfig:
     period: float = 1e-3
 
     def __post_init__(self):
-        def positive(name):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0 and not math.isnan(value)):
-                raise ValueError(f"SafetyConfig.{name} must be > 0, got {value!r}")
+        def positive(value) -> bool:
+            return isinstance(value, (int, float)) and value > 0 and not math.isnan(value)
 
-        for name in ("max_target_speed", "max_target_angular_speed", "period",
-                     "min_translational_stiffness", "min_rotational_stiffness",
-                     "max_contact_force", "backoff_translational_stiffness",
-                     "backoff_rotational_stiffness"):
-            positive(name)
-        for name in ("max_target_speed", "max_target_angular_speed", "period"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"SafetyConfig.{name} must be finite")
+        check_fields(self, positive, "> 0", names=(
+            "max_target_speed", "max_target_angular_speed", "period",
+            "min_translational_stiffness", "min_rotational_stiffness", "max_contact_force",
+            "backoff_translational_stiffness", "backoff_rotational_stiffness"))
+        check_fields(self, math.isfinite, "finite", show_value=False,
+                     names=("max_target_speed", "max_target_angular_speed", "period"))
         if not (self.min_translational_stiffness <= self.max_translational_stiffness
                 and self.min_rotational_stiffness <= self.max_rotational_stiffness):
             raise ValueError("SafetyConfig: min stiffness must be <= max stiffness")

@@ -92,6 +92,7 @@ import numpy as np
 from pydrake.geometry import GeometryInstance
 from pydrake.math import RigidTransform
 
+from dipcom_drake.config_checks import check_fields, not_negative
 from dipcom_drake.tasks.contact import (
     ContactGridSystem, GridSamples, PlanarGrid, params_from_dict,
 )
@@ -155,11 +156,9 @@ class PencilParams:
     visual_thickness: float = 0.0002
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            if f.name.startswith("text_center"):
-                continue
-            if float(getattr(self, f.name)) < 0.0:
-                raise ValueError(f"PencilParams.{f.name} must be >= 0")
+        check_fields(self, not_negative, ">= 0", show_value=False,
+                     names=[f.name for f in dataclasses.fields(self)
+                            if not f.name.startswith("text_center")])
         if self.marks_cell_size <= 0 or self.marks_update_period <= 0:
             raise ValueError("PencilParams: marks_cell_size and marks_update_period must be > 0")
 

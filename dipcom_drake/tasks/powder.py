@@ -105,13 +105,13 @@ Metric: the percentage of fine powder by mass, :func:`percent_fine`.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import GeometryInstance
 from pydrake.math import RigidTransform, RotationMatrix
 
+from dipcom_drake.config_checks import check_fields, not_negative
 from dipcom_drake.tasks.contact import (
     ContactGridSystem, GridSamples, PlanarGrid, params_from_dict,
 )
@@ -164,9 +164,7 @@ class PowderParams:
     visual_thickness: float = 0.001
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            if float(getattr(self, f.name)) < 0.0:
-                raise ValueError(f"PowderParams.{f.name} must be >= 0")
+        check_fields(self, not_negative, ">= 0", show_value=False)
         if self.powder_cell_size <= 0 or self.powder_radius <= 0:
             raise ValueError("PowderParams: powder_radius and powder_cell_size must be > 0")
         if self.initial_fine_fraction > 1.0:

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
+from dipcom_drake.config_checks import check_fields
 from dipcom_drake.kinematics import rpy_deg_transform
 
 ARM_STREAM, SCENE_STREAM = 7919, 7920
@@ -49,11 +50,8 @@ def variation_ranges(cls, scenario, seed: int | None = None):
 
 def check_ranges(instance) -> None:
     """Every range finite and >= 0 (for a variation dataclass's __post_init__)."""
-    for f in dataclasses.fields(instance):
-        value = float(getattr(instance, f.name))
-        if not np.isfinite(value) or value < 0:
-            raise ValueError(f"{type(instance).__name__}.{f.name} must be finite and >= 0, "
-                             f"got {value!r}")
+    check_fields(instance, lambda value: np.isfinite(float(value)) and float(value) >= 0,
+                 "finite and >= 0")
 
 
 def unit_draws(rng: np.random.Generator, n: int) -> np.ndarray:
