@@ -82,13 +82,13 @@ def aggregate(records: list[dict]) -> dict:
 
 
 def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict:
-    """Per-rollout tool-path numbers of the first arm (dipcom_drake.paths) for a task's
+    """Per-rollout tool-path numbers of the first arm (dipcom_drake.toolpaths) for a task's
     ``Task.path_stats`` rule: "circles", the circle radius while pressed [mm] and the lifts;
     "lifts", the lifts; both: the median downward speed at touchdowns from the air [mm/s];
     None, nothing."""
-    from dipcom_drake.paths import circle_radius, count_lifts, landing_speeds
+    from dipcom_drake.toolpaths import circle_radius, count_lifts, landing_speeds
 
-    from dipcom_drake.paths import contact_phases, stroke_direction, turning_direction
+    from dipcom_drake.toolpaths import contact_phases, stroke_direction, turning_direction
 
     if rule is None or "r1" not in paths or "r1.contact_normal_force" not in forces:
         return {}
@@ -113,7 +113,7 @@ def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict
 def path_summary(records: list[dict]) -> dict:
     """Across one policy's rollouts: the spread of each arm's tcp path [mm] (mean pairwise
     distance at equal fractions of the duration) and the mean of the per-rollout numbers."""
-    from dipcom_drake.paths import path_spread
+    from dipcom_drake.toolpaths import path_spread
 
     arms = sorted({arm for r in records for arm in r.get("paths", {})})
     out = {"spread_mm": {}}
@@ -530,7 +530,7 @@ def write_force_profiles(out: Path, task: str, refs, records: list[dict], rate: 
 
 def write_paths(out: Path, task: str, refs, records: list[dict]) -> None:
     """paths.npz (every tcp path, "<policy>/<rollout>/<arm>") and paths.png (r1's, per policy)."""
-    from dipcom_drake.paths import plot_paths
+    from dipcom_drake.toolpaths import plot_paths
 
     path_arrays = {f"{r['policy']}/{r['rollout']}/{arm}": p for r in records
                    for arm, p in r.get("paths", {}).items()}

@@ -85,7 +85,7 @@ def test_evaluate_two_rollouts_writes_every_file(tiny_checkpoint, tmp_path):
     # Tool paths: both arms' tcp paths of every rollout, their spread across the 2 rollouts.
     paths = np.load(out / "paths.npz")
     assert paths["scripted/1/r2"].shape == (30, 3)
-    from dipcom_drake.paths import path_spread
+    from dipcom_drake.toolpaths import path_spread
 
     spread = results["policies"]["scripted"]["summary"]["paths"]["spread_mm"]
     assert spread["r1"] == pytest.approx(

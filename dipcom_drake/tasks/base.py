@@ -91,7 +91,7 @@ class Task:
     # Called between simulation steps with (cell, root context): visual updates of task state
     # that must write the SceneGraph context (a system cannot write another's context).
     between_steps: Callable | None = None
-    # Per-rollout tool-path numbers evaluate reports (dipcom_drake.paths): "circles" (circle
+    # Per-rollout tool-path numbers evaluate reports (dipcom_drake.toolpaths): "circles" (circle
     # radius while pressed and lifts), "lifts", or None (only the spread across rollouts).
     path_stats: str | None = None
     # (metrics) -> bool: the verdict on an episode (the dataset's `success`, evaluation rates).

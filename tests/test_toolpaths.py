@@ -1,9 +1,9 @@
-"""Tool-path statistics (dipcom_drake.paths): spread, circle radius and lifts against hand values."""
+"""Tool-path statistics (dipcom_drake.toolpaths): spread, circle radius and lifts against hand values."""
 
 import numpy as np
 import pytest
 
-from dipcom_drake.paths import (
+from dipcom_drake.toolpaths import (
     circle_radius, count_lifts, landing_speeds, path_spread, plot_paths, resample_path,
 )
 
