@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from dipcom_drake import cli_checks
+from dipcom_drake.progress import real_time_factor
 
 SECTIONS = ("sim", "controller", "policy", "train", "closed-loop", "data")
 # Sections run only when named (not part of "all").
@@ -373,8 +374,8 @@ def profile_sim(task: str, duration: float, seed: int = 0, render: str = "auto")
     rows.append({"system": "rendering (the run with cameras minus the one without)",
                  "ms_per_sim_s": 1e3 * max(0.0, rest - rest_nc) / duration,
                  "calls_per_sim_s": None, "fraction": max(0.0, rest - rest_nc) / wall})
-    return {"task": task, "sim_s": duration, "wall_s": wall, "real_time_factor": duration / wall,
-            "render": render, "rows": rows}
+    return {"task": task, "sim_s": duration, "wall_s": wall,
+            "real_time_factor": real_time_factor(duration, wall), "render": render, "rows": rows}
 
 
 def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None:
@@ -406,8 +407,8 @@ def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None
     rows.append({"system": "Drake C++ (plant step, rendering the frames read, dispatch)",
                  "ms_per_sim_s": 1e3 * rest / duration, "calls_per_sim_s": None,
                  "fraction": rest / wall})
-    return {"task": task, "sim_s": duration, "wall_s": wall, "real_time_factor": duration / wall,
-            "rows": rows}
+    return {"task": task, "sim_s": duration, "wall_s": wall,
+            "real_time_factor": real_time_factor(duration, wall), "rows": rows}
 
 
 def bench_sim(sizes: Sizes, reps: int, tasks=None, render: str = "auto") -> dict:
@@ -426,7 +427,7 @@ def bench_sim(sizes: Sizes, reps: int, tasks=None, render: str = "auto") -> dict
             for rep in range(reps):
                 wall, _ = _timed_rollout(cell, sizes.sim_duration, seed=rep,
                                          cameras_read=cameras, renderer=renderer)
-                rtf.append(sizes.sim_duration / wall)
+                rtf.append(real_time_factor(sizes.sim_duration, wall))
         finally:
             if renderer is not None:
                 renderer.close()
@@ -512,6 +513,7 @@ for task in tasks:
         if renderer is not None:
             cpu += (renderer.cpu_seconds() or 0.0) - worker_cpu
             renderer.close()
+        # (The ratios written out: older checkouts have no progress.real_time_factor.)
         rows.append({"task": task, "cameras": len(scenario.cameras) if cameras else 0,
                      "frames": (None if not cameras else "worker" if renderer is not None
                                 else "inline"),
@@ -655,7 +657,7 @@ def bench_closed_loop(sizes: Sizes, reps: int, task: str = "peg") -> dict:
             policy.reset()
             wall, log = _timed_rollout(cell, sizes.closed_loop_duration, seed=rep,
                                        cameras_read=False)
-            results[threads][0].append(sizes.closed_loop_duration / wall)
+            results[threads][0].append(real_time_factor(sizes.closed_loop_duration, wall))
             latency = latency_summary(log)
             if latency is not None:
                 results[threads][1].append(latency)

@@ -75,6 +75,7 @@ from dipcom_drake.engine import (
     run_jobs,
 )
 from dipcom_drake.media import save_recording, start_recording, write_video
+from dipcom_drake.progress import real_time_factor
 from dipcom_drake.results import (
     aggregate, combined_markdown, diversity, paired_comparisons, path_stats, path_summary,
     paper_table, task_markdown, write_csv, write_force_profiles, write_paths,
@@ -340,7 +341,7 @@ def run_rollout(job: RolloutJob) -> dict:
                                  scenario.controller.action_rate),
         "controller_events": dict(log.events), "policy_latency_s": latency.tolist(),
         "sim_time_s": sim_time, "wall_time_s": log.wall_time,
-        "real_time_factor": sim_time / log.wall_time if log.wall_time > 0 else None,
+        "real_time_factor": real_time_factor(sim_time, log.wall_time),
         "video": job.video_path, "html": job.html_path, "files": files,
     }
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake.progress import real_time_factor
 from dipcom_drake.scenario import TASK_NAMES
 
 
@@ -77,7 +78,7 @@ def aggregate(records: list[dict]) -> dict:
         "max_policy_latency_ms": float(1e3 * latencies.max()) if latencies.size else None,
         "policy_queries": int(latencies.size),
         "sim_time_s": sim, "wall_time_s": wall,
-        "real_time_factor": sim / wall if wall > 0 else None,
+        "real_time_factor": real_time_factor(sim, wall),
     }
 
 

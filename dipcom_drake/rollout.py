@@ -21,6 +21,7 @@ from pydrake.systems.analysis import Simulator
 from dipcom_drake.cell import Cell, build_cell
 from dipcom_drake.engine import usable_cores
 from dipcom_drake.layout import ACTION_DIM_PER_ARM
+from dipcom_drake.progress import real_time_factor
 from dipcom_drake.scenario import Scenario
 from dipcom_drake.systems.impedance_controller import EVENT_NAMES
 from dipcom_drake.systems.safety import safety_event_counts
@@ -363,7 +364,7 @@ def summary(log: EpisodeLog) -> dict:
         "seed": log.seed,
         "sim_time_s": log.duration + 1.0 / log.scenario.controller.action_rate,
         "wall_time_s": log.wall_time,
-        "real_time_factor": (log.duration / log.wall_time) if log.wall_time > 0 else None,
+        "real_time_factor": real_time_factor(log.duration, log.wall_time),
         "metrics": log.metrics,
         "force": log.contact_force_summary(),
         "controller_events": log.events,

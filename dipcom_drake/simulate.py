@@ -30,7 +30,7 @@ import numpy as np
 
 from dipcom_drake import cli_checks
 from dipcom_drake.media import aim_meshcat_at_task, save_recording, start_recording, write_video
-from dipcom_drake.progress import redraw_interval
+from dipcom_drake.progress import real_time_factor, redraw_interval
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError
 from dipcom_drake.scenario_load import load_scenario
 
@@ -148,7 +148,8 @@ def progress_with_rtf(bar, action_rate: float, every: int = 10):
         bar.update(1)
         t0, k0 = start[0]
         if (k - k0) % every == 0 and now > t0:
-            bar.set_postfix_str(f"rtf {(k - k0) / action_rate / (now - t0):.2f}", refresh=False)
+            rtf = real_time_factor((k - k0) / action_rate, now - t0)
+            bar.set_postfix_str(f"rtf {rtf:.2f}", refresh=False)
 
     return progress
 
