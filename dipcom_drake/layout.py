@@ -60,6 +60,9 @@ WRENCH_DIM_PER_ARM = WRENCH_DIM  # 6
 # Slices within one arm's block (a pose, state and action start alike).
 POSITION = slice(0, POSITION_DIM)
 ROT6D = slice(POSITION_DIM, POSE_DIM)
+# The 6-D rotation's two columns (rotation matrix columns 1 and 2) within a pose.
+ROT6D_COLUMN_1 = slice(POSITION_DIM, POSITION_DIM + 3)
+ROT6D_COLUMN_2 = slice(POSITION_DIM + 3, POSE_DIM)
 POSE = slice(0, POSE_DIM)
 GRIPPER = POSE_DIM  # index of the gripper width in a state or an action
 GRIPPER_SLICE = slice(GRIPPER, GRIPPER + GRIPPER_DIM)

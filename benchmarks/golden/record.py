@@ -9,8 +9,9 @@ selection split) with the shipped default policy and with the scripted demonstra
 summary and a hash of every logged series (times, actions, observations, task signals) and of
 the final discrete state, rounded to 1e-9. It also records one
 ``python -m dipcom_drake.evaluate --task peg --policies scripted --rollouts 1`` run
-(results.json and hashes of forces.npz and paths.npz). Wall-clock fields (wall time, real-time factor, policy latency, the machine,
-the command) are left out: they differ from run to run.
+(results.json and hashes of forces.npz and paths.npz). Wall-clock fields (wall time,
+real-time factor, policy latency, the machine, the command) are left out: they differ from run
+to run.
 """
 
 from __future__ import annotations

@@ -8,13 +8,17 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from dipcom_drake.kinematics import rotation_log
-from dipcom_drake.layout import r6_to_matrix
+from dipcom_drake.layout import (
+    POSE_DIM, POSITION, ROT6D, ROT6D_COLUMN_1, ROT6D_COLUMN_2, STIFFNESS_DIM, r6_to_matrix,
+)
 
 # Indices of the event counters on the `events` output.
 EVENT_NAMES = ("rejected_target", "rejected_stiffness", "stiffness_clamped", "wrench_saturated",
                "torque_clamped")
-_SIZES = (("target", 9), ("stiffness", 6), ("events", len(EVENT_NAMES)), ("tau", 6),
-          ("wrench", 6), ("lambda", 6), ("step", 1), ("target_twist", 6))
+(_REJECTED_TARGET, _REJECTED_STIFFNESS, _STIFFNESS_CLAMPED, _WRENCH_SATURATED,
+ _TORQUE_CLAMPED) = range(len(EVENT_NAMES))
+_SIZES = (("target", POSE_DIM), ("stiffness", STIFFNESS_DIM), ("events", len(EVENT_NAMES)),
+          ("tau", 6), ("wrench", 6), ("lambda", 6), ("step", 1), ("target_twist", 6))
 _SLICES = {}
 _offset = 0
 for _name, _n in _SIZES:
@@ -174,21 +178,22 @@ class CartesianImpedanceController(LeafSystem):
 
         new_target = self.target_input.Eval(context)
         raw_twist = None  # the target's clipped finite difference ("error" damping)
-        if np.isfinite(new_target).all() and new_target[3:6] @ new_target[3:6] > 1e-12 \
-                and new_target[6:9] @ new_target[6:9] > 1e-12:
+        column_1, column_2 = new_target[ROT6D_COLUMN_1], new_target[ROT6D_COLUMN_2]
+        if np.isfinite(new_target).all() and column_1 @ column_1 > 1e-12 \
+                and column_2 @ column_2 > 1e-12:
             if self._track_target and not first_step:
                 raw_twist = self.target_twist(x[_TARGET], new_target)
             x[_TARGET] = new_target
         else:
-            events[0] += 1
+            events[_REJECTED_TARGET] += 1
         target = x[_TARGET]
         k_cmd = self.stiffness_input.Eval(context)
         if np.isfinite(k_cmd).all():
             k_clamped = np.minimum(np.maximum(k_cmd, self._k_min), self._k_max)
             if (k_clamped != k_cmd).any():
-                events[2] += 1
+                events[_STIFFNESS_CLAMPED] += 1
         else:
-            events[1] += 1
+            events[_REJECTED_STIFFNESS] += 1
             k_clamped = k_prev
         k = k_prev + np.minimum(np.maximum(k_clamped - k_prev, -self._k_rate), self._k_rate)
         x[_STIFFNESS] = k
@@ -206,10 +211,10 @@ class CartesianImpedanceController(LeafSystem):
             q, v, target, k, None if refresh else x[_LAMBDA], target_twist=target_twist)
         x[_LAMBDA] = lambda_diag
         if saturated:
-            events[3] += 1
+            events[_WRENCH_SATURATED] += 1
         tau_clamped = np.minimum(np.maximum(tau, -self._tau_max), self._tau_max)
         if (tau_clamped != tau).any():
-            events[4] += 1
+            events[_TORQUE_CLAMPED] += 1
         if not np.isfinite(tau_clamped).all():  # never hand a NaN to the plant
             tau_clamped = np.clip(np.nan_to_num(self._model.gravity_torques(q)),
                                   -self._tau_max, self._tau_max)
@@ -224,10 +229,10 @@ class CartesianImpedanceController(LeafSystem):
         filter of the control law). `R_d`: the rotation matrix of `target9` when the caller
         has it."""
         if R_d is None:
-            R_d = r6_to_matrix(target9[3:9])
-        w = rotation_log(R_d @ r6_to_matrix(previous9[3:9]).T)
+            R_d = r6_to_matrix(target9[ROT6D])
+        w = rotation_log(R_d @ r6_to_matrix(previous9[ROT6D]).T)
         w = w / self._period
-        v = (target9[:3] - previous9[:3]) / self._period
+        v = (target9[POSITION] - previous9[POSITION]) / self._period
         for vec, limit in ((w, self._w_max), (v, self._v_max)):
             n = math.sqrt(vec @ vec)
             if n > limit:
@@ -243,10 +248,10 @@ class CartesianImpedanceController(LeafSystem):
         then applies the null-space posture term, which needs the full inertia).
         Returns (tau, commanded wrench [f; t], saturated, lambda_diag)."""
         R, p, J, M, g = self._model.dynamics(q, with_mass_matrix=lambda_diag is None)
-        R_d = r6_to_matrix(target9[3:9])
-        err = np.empty(6)
+        R_d = r6_to_matrix(target9[ROT6D])
+        err = np.empty(6)  # [angular; linear]
         err[:3] = rotation_log(R_d @ R.T)
-        err[3:] = target9[:3] - p
+        err[3:] = target9[POSITION] - p
         twist = J @ v
         if target_twist is not None:
             twist -= target_twist

@@ -30,7 +30,7 @@ from dipcom_drake.config_checks import check_fields
 from dipcom_drake.kinematics import make_arm_control_model, rotation_exp, rotation_log
 from dipcom_drake.systems.impedance_controller import plant_step_schedule
 from dipcom_drake.layout import (
-    ACTION_DIM_PER_ARM, ACTION_TARGETS, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
+    ACTION_DIM_PER_ARM, ACTION_TARGETS, FORCE, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
     WRENCH_DIM_PER_ARM, arm_slice, is_orthonormal_r6, matrix_to_r6, robust_r6_to_matrix,
 )
 
@@ -196,7 +196,8 @@ def safety_config_for(scenario, task_workspace, **overrides) -> SafetyConfig:
     settings = {name: getattr(scenario.safety, name)
                 for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
                              "max_contact_force", "backoff_duration")}
-    fields = dict(workspace=workspace_boxes_for(scenario, task_workspace), period=c.period, **settings,
+    fields = dict(workspace=workspace_boxes_for(scenario, task_workspace), period=c.period,
+                  **settings,
                   min_translational_stiffness=c.min_translational_stiffness,
                   max_translational_stiffness=c.max_translational_stiffness,
                   min_rotational_stiffness=c.min_rotational_stiffness,
@@ -432,8 +433,8 @@ class SafetyLayer(LeafSystem):
                 and all(map(isfinite, wrench_l))) \
                 or any(qj < lo for qj, lo in zip(q, q_lo_valid)) \
                 or any(qj > hi for qj, hi in zip(q, q_hi_valid)) \
-                or abs(pose_l[0]) > bound or abs(pose_l[1]) > bound or abs(pose_l[2]) > bound \
-                or not is_orthonormal_r6(pose_l[3:9]):
+                or any(abs(x) > bound for x in pose_l[POSITION]) \
+                or not is_orthonormal_r6(pose_l[ROT6D]):
             flags[_INVALID_MEASUREMENT] = 1
             return np.array(last), backoff
         # 1. Validity.
@@ -442,24 +443,24 @@ class SafetyLayer(LeafSystem):
         if not all(map(isfinite, a_l)):
             flags[_NON_FINITE_ACTION] = 1
             a_l = last.tolist()
-        R_d = robust_r6_to_matrix(a_l[3:9])
+        R_d = robust_r6_to_matrix(a_l[ROT6D])
         if R_d is None:
             flags[_INVALID_ROTATION] = 1
             a_l, R_d = last.tolist(), R_last
         # (Positions beyond GLOBAL_POSITION_BOUND are garbage; bounding them keeps the arithmetic
         # below finite for an arm without a workspace box.)
-        p_d = [min(max(x, -bound), bound) for x in a_l[0:3]]
+        p_d = [min(max(x, -bound), bound) for x in a_l[POSITION]]
         # 2. Stiffness and gripper bounds.
-        k_cmd = a_l[10:16]
+        k_cmd = a_l[STIFFNESS]
         k = [min(max(x, lo), hi) for x, lo, hi in zip(k_cmd, self._k_lo_l, self._k_hi_l)]
         if k != k_cmd:
             flags[_STIFFNESS_CLAMPED] = 1
-        width = min(max(a_l[9], GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
-        if width != a_l[9]:
+        width = min(max(a_l[GRIPPER], GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
+        if width != a_l[GRIPPER]:
             flags[_GRIPPER_CLAMPED] = 1
         # 3. Contact-force limit with a hold time.
-        p_meas = pose_l[0:3]
-        over = math.hypot(wrench_l[0], wrench_l[1], wrench_l[2]) > self._f_max
+        p_meas = pose_l[POSITION]
+        over = math.hypot(*wrench_l[FORCE]) > self._f_max
         if over:
             flags[_CONTACT_FORCE_LIMIT] = 1
             backoff = self._config.backoff_duration
@@ -468,7 +469,7 @@ class SafetyLayer(LeafSystem):
         R_meas = None  # (computed when needed)
         if over or backoff > 0:
             k = [min(x, kb) for x, kb in zip(k, self._k_backoff_l)]
-            R_meas = robust_r6_to_matrix(pose_l[3:9])
+            R_meas = robust_r6_to_matrix(pose_l[ROT6D])
             p_d, R_d = list(p_meas), R_meas
         # 4. Workspace box (also before the joint-limit step, which is linearized).
         lo, hi = self._boxes_l[i]
@@ -480,14 +481,14 @@ class SafetyLayer(LeafSystem):
         q_lo, q_hi = self._q_lo_l[i], self._q_hi_l[i]
         if any(qj < l_ for qj, l_ in zip(q, q_lo)) or any(qj > h_ for qj, h_ in zip(q, q_hi)):
             if R_meas is None:
-                R_meas = robust_r6_to_matrix(pose_l[3:9])
+                R_meas = robust_r6_to_matrix(pose_l[ROT6D])
             p_new, R_d, changed = self._joint_limit_target(
                 i, np.array(q), np.array(p_meas), R_meas, np.array(p_d), R_d)
             if changed:
                 flags[_JOINT_LIMIT_MARGIN] = 1
                 p_d = [min(max(x, l_), h_) for x, l_, h_ in zip(p_new.tolist(), lo, hi)]
         # 6. Rate limits against the last safe target.
-        lx, ly, lz = last[0:3].tolist()
+        lx, ly, lz = last[POSITION].tolist()
         sx, sy, sz = p_d[0] - lx, p_d[1] - ly, p_d[2] - lz
         if math.sqrt(sx * sx + sy * sy + sz * sz) > self._max_step:
             # (The limited step in numpy, as before this path was made scalar.)
