@@ -96,7 +96,9 @@ def test_a_failing_section_is_reported_and_the_others_still_written(tmp_path, mo
     def broken(sizes, reps):
         raise RuntimeError("sampler exploded")
 
-    monkeypatch.setattr(benchmark, "bench_data", broken)
+    from dipcom_drake.benchmark import __main__ as command_line  # where run() finds it
+
+    monkeypatch.setattr(command_line, "bench_data", broken)
     out = tmp_path / "r.json"
     assert benchmark.main(["data", "controller", "--quick", "--out", str(out)]) == 1
     report = json.loads(out.read_text())
