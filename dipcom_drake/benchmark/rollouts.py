@@ -107,6 +107,10 @@ class SystemTimers:
     def __enter__(self):
         from pydrake.systems.framework import LeafSystem, ValueProducer
 
+        # What a build imports is loaded before the patch: a pydrake module loaded under it
+        # cannot bind its own overloads of the patched methods (pydrake.systems.primitives).
+        import dipcom_drake.rollout  # noqa: F401
+
         timers = self
 
         def patch(method_name):
