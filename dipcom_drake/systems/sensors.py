@@ -12,10 +12,17 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
+from dipcom_drake.layout import FORCE, POSE_DIM, TORQUE, WRENCH_DIM
+
 # The tare samples the raw reading this often [s] within the tare window.
 TARE_SAMPLE_PERIOD = 0.005
 # Per arm in the tare state: offset (6), sum of the samples (6), number of samples (1).
-_TARE_SIZE = 13
+_TARE_OFFSET, _TARE_SUM = slice(0, WRENCH_DIM), slice(WRENCH_DIM, 2 * WRENCH_DIM)
+_TARE_COUNT = 2 * WRENCH_DIM
+_TARE_SIZE = 2 * WRENCH_DIM + 1
+# An arm's readings, computed once per evaluation: its pose (9) then its wrench (6).
+_READING_POSE, _READING_WRENCH = slice(0, POSE_DIM), slice(POSE_DIM, POSE_DIM + WRENCH_DIM)
+_READING_SIZE = POSE_DIM + WRENCH_DIM
 
 # Rows of the transposed 3x4 pose matrix [R | p] that make the 9-D pose: p, R[:, 0], R[:, 1].
 _POSE9_ROWS = np.array([3, 0, 1])
@@ -96,8 +103,8 @@ class WristFtReading:
             r = moment / self._mass - M_WS[:, 3]
             g = self._weight
             t_W = (r[1] * g[2] - r[2] * g[1], r[2] * g[0] - r[0] * g[2], r[0] * g[1] - r[1] * g[0])
-            wrench[:3] -= R_SW @ g
-            wrench[3:] -= R_SW @ np.asarray(t_W)
+            wrench[FORCE] -= R_SW @ g
+            wrench[TORQUE] -= R_SW @ np.asarray(t_W)
         wrench += self._bias
         if noise is not None:
             wrench += self.std * noise
@@ -178,11 +185,12 @@ class ArmSensors(LeafSystem):
             if self.noise_inputs:
                 prerequisites.add(self.noise_inputs[name].ticket())
             readings = self.DeclareCacheEntry(
-                f"{name}.readings", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(15)),
-                                                  calc=self._readings_calc(i)),
+                f"{name}.readings",
+                ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(_READING_SIZE)),
+                              calc=self._readings_calc(i)),
                 prerequisites_of_calc=prerequisites)
             self.pose_outputs[name] = self.DeclareVectorOutputPort(
-                f"{name}.pose", 9, self._slice_calc(readings, 0, 9),
+                f"{name}.pose", POSE_DIM, self._slice_calc(readings, _READING_POSE),
                 prerequisites_of_calc={readings.ticket()})
             self._readings.append(readings)
         self._tare = bool(getattr(config, "tare", False))
@@ -200,9 +208,9 @@ class ArmSensors(LeafSystem):
         for i, name in enumerate(self._names):
             readings = self._readings[i]
             calc = (self._wrench_calc(i) if wrench_prerequisites
-                    else self._slice_calc(readings, 9, 6))
+                    else self._slice_calc(readings, _READING_WRENCH))
             self.wrench_outputs[name] = self.DeclareVectorOutputPort(
-                f"{name}.wrench", 6, calc,
+                f"{name}.wrench", WRENCH_DIM, calc,
                 prerequisites_of_calc={readings.ticket()} | wrench_prerequisites)
 
     def CalcPlantOutputs(self, context, value):
@@ -216,14 +224,14 @@ class ArmSensors(LeafSystem):
         def calc(context, value):
             forces, poses = self._plant_outputs.Eval(context)
             noise = self.noise_inputs[name].Eval(context) if self.noise_inputs else None
-            out = np.empty(15)
-            out[:9] = self._poses[i].read(poses)
-            out[9:] = self._wrenches[i].read(forces, poses, noise)
+            out = np.empty(_READING_SIZE)
+            out[_READING_POSE] = self._poses[i].read(poses)
+            out[_READING_WRENCH] = self._wrenches[i].read(forces, poses, noise)
             value.set_value(out)
         return calc
 
     def _raw_wrench(self, context, i: int) -> np.ndarray:
-        return self._readings[i].Eval(context)[9:]
+        return self._readings[i].Eval(context)[_READING_WRENCH]
 
     def _TareSample(self, context, discrete_state):
         """Within the tare window: one more sample into each arm's mean."""
@@ -231,30 +239,30 @@ class ArmSensors(LeafSystem):
             return EventStatus.DidNothing()
         tare = np.array(context.get_discrete_state(self._tare_index).get_value())
         for i in range(len(self._names)):
-            k = _TARE_SIZE * i
-            tare[k + 6:k + 12] += self._raw_wrench(context, i)
-            tare[k + 12] += 1.0
-            tare[k:k + 6] = tare[k + 6:k + 12] / tare[k + 12]
+            arm = tare[_TARE_SIZE * i:_TARE_SIZE * (i + 1)]  # (a view)
+            arm[_TARE_SUM] += self._raw_wrench(context, i)
+            arm[_TARE_COUNT] += 1.0
+            arm[_TARE_OFFSET] = arm[_TARE_SUM] / arm[_TARE_COUNT]
         discrete_state.set_value(self._tare_index, tare)
         return EventStatus.Succeeded()
 
     def _wrench_calc(self, i: int):
         readings = self._readings[i]
-        k = _TARE_SIZE * i
+        arm = slice(_TARE_SIZE * i, _TARE_SIZE * (i + 1))
 
         def calc(context, output: BasicVector):
-            wrench = readings.Eval(context)[9:]
+            wrench = readings.Eval(context)[_READING_WRENCH]
             if self._tare:
-                tare = context.get_discrete_state(self._tare_index).get_value()
+                tare = context.get_discrete_state(self._tare_index).get_value()[arm]
                 # Before the first sample the reading is tared against itself.
-                wrench = wrench - (tare[k:k + 6] if tare[k + 12] > 0 else wrench)
+                wrench = wrench - (tare[_TARE_OFFSET] if tare[_TARE_COUNT] > 0 else wrench)
             output.SetFromVector(wrench + self._drift * context.get_time())
         return calc
 
     @staticmethod
-    def _slice_calc(readings, offset: int, size: int):
+    def _slice_calc(readings, part: slice):
         def calc(context, output: BasicVector):
-            output.SetFromVector(readings.Eval(context)[offset:offset + size])
+            output.SetFromVector(readings.Eval(context)[part])
         return calc
 
 
