@@ -45,6 +45,7 @@ from dipcom_drake.recording import (
 )
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError
 from dipcom_drake.scenario_load import load_scenario
+from dipcom_drake.task_lookup import registered_task
 
 # One episode (runs in the parent or in a worker process) ---------------------------------------
 
@@ -63,9 +64,7 @@ class EpisodeJob:
 
 
 def job_for(task: str, index: int, base_seed: int, duration, image_size, images) -> EpisodeJob:
-    from dipcom_drake.tasks import TASKS
-
-    return EpisodeJob(task=task, index=index, style=index % TASKS[task].num_styles,
+    return EpisodeJob(task=task, index=index, style=index % registered_task(task).num_styles,
                       seed=base_seed + index, duration=duration,
                       image_size=None if image_size is None else tuple(image_size),
                       images=images)
@@ -74,7 +73,6 @@ def job_for(task: str, index: int, base_seed: int, duration, image_size, images)
 def run_job(job: EpisodeJob) -> dict:
     """Simulates one episode; returns {"index", "episode", "attrs", "summary"} (picklable)."""
     from dipcom_drake.rollout import run_episode
-    from dipcom_drake.tasks import TASKS
 
     start = time.perf_counter()
     scenario = episode_scenario(job.task, job.seed, job.image_size)
@@ -83,7 +81,7 @@ def run_job(job: EpisodeJob) -> dict:
     log = run_episode(scenario, duration=job.duration, cameras=job.images,
                       record_images=job.images, render=job.render)
     attrs = episode_attrs(log, job.style, job.seed)
-    primary = TASKS[job.task].primary_metric
+    primary = registered_task(job.task).primary_metric
     summary = {"episode": job.index, "style": job.style, "seed": job.seed,
                "primary_metric": primary, "primary_value": log.metrics.get(primary),
                "success": attrs.success, "length": len(log.times),
@@ -243,9 +241,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="leave the cameras out (faster; a dataset without images)")
     args = p.parse_args(argv)
     if args.episodes is None:
-        from dipcom_drake.tasks import TASKS
-
-        args.episodes = TASKS[args.task].demonstrations
+        args.episodes = registered_task(args.task).demonstrations
     if args.episodes < 0 or args.workers < 1:
         p.error("--episodes must be >= 0 and --workers >= 1")
     if args.resume and args.overwrite:

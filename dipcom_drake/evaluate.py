@@ -83,6 +83,7 @@ from dipcom_drake.results import (
 from dipcom_drake.splits import SPLITS, describe_seeds, split_seeds
 from dipcom_drake.scenario import TASK_NAMES, Scenario, ScenarioError, scenario_to_yaml
 from dipcom_drake.scenario_load import load_scenario
+from dipcom_drake.task_lookup import registered_task
 
 SPECIAL_POLICIES = ("scripted", "hold")
 LEARNED_FAMILIES = ("dipcom", "compact")
@@ -91,13 +92,6 @@ DISPLAY_NAMES = {"scripted": "Demonstrations (scripted)", "hold": "Hold (no moti
 
 # The paper's results, its notes and each task's title are facts of the task (Task.paper_results,
 # Task.paper_note, Task.title in dipcom_drake.tasks).
-
-
-def _task(name: str):
-    """The registered Task `name` (imported on first use: --help needs no pydrake)."""
-    from dipcom_drake.tasks import TASKS
-
-    return TASKS[name]
 
 
 class EvaluationError(ValueError):
@@ -180,7 +174,7 @@ def resolve_policy(name: str, task: str, device: str | None = None) -> PolicyRef
 
 def _resolve_policy(name: str, task: str, device, deployment) -> PolicyRef:
     if name in SPECIAL_POLICIES:
-        if name == "scripted" and _task(task).make_expert is None:
+        if name == "scripted" and registered_task(task).make_expert is None:
             raise EvaluationError(f"task {task!r} has no scripted demonstrator")
         return PolicyRef(name=name, label=name, kind=name, family=name)
 
@@ -240,7 +234,7 @@ def rollout_scenario(task: str, ref: PolicyRef, seed: int,
                      video_camera: str | None = None) -> Scenario:
     """The scenario of rollout `seed` of `ref`: the randomized start, the policy's cameras at
     its image size, plus `video_camera`; no other cameras."""
-    scenario = copy.deepcopy(_task(task).randomize(load_scenario(task), seed))
+    scenario = copy.deepcopy(registered_task(task).randomize(load_scenario(task), seed))
     scenario.random_seed = int(seed)
     keep = set(ref.cameras) | ({video_camera} if video_camera else set())
     scenario.cameras = [c for c in scenario.cameras if c.name in keep]
@@ -337,7 +331,7 @@ def run_rollout(job: RolloutJob) -> dict:
         "style": job.style if job.policy.kind == "scripted" else None,
         "metrics": {k: float(v) if np.isfinite(v) else None for k, v in log.metrics.items()},
         "force": log.contact_force_summary(), "forces": forces, "paths": paths,
-        "path_stats": path_stats(_task(job.task).path_stats, paths, forces,
+        "path_stats": path_stats(registered_task(job.task).path_stats, paths, forces,
                                  scenario.controller.action_rate),
         "controller_events": dict(log.events), "policy_latency_s": latency.tolist(),
         "sim_time_s": sim_time, "wall_time_s": log.wall_time,
@@ -417,7 +411,7 @@ def make_jobs(task: str, refs: list[PolicyRef], options: EvalOptions, out: Path,
             record_video = options.video and i == 0 and video_camera is not None
             jobs.append(RolloutJob(
                 task=task, policy=ref, index=i, seed=options.seed + i,
-                style=i % _task(task).num_styles, duration=duration,
+                style=i % registered_task(task).num_styles, duration=duration,
                 video_camera=video_camera if record_video else None,
                 video_path=str(out / "videos" / f"{ref.label}.mp4") if record_video else None,
                 html_path=str(out / "rollout.html") if ref is html_owner and i == 0 else None,
@@ -483,7 +477,7 @@ def policy_entries(task: str, refs: list[PolicyRef], records: list[dict]) -> dic
             "label": ref.label, "display": ref.display, "family": ref.family, "kind": ref.kind,
             "faults": ref.faults,
             "source": checkpoint_name(ref.path) if ref.path else ref.name,
-            "paper": _task(task).paper_results.get(ref.family),
+            "paper": registered_task(task).paper_results.get(ref.family),
             "checkpoint_sha256": checkpoint_hash(ref.path) if ref.path else None,
             "summary": {**aggregate(own), "paths": path_summary(own)},
             "rollouts": [{k: v for k, v in r.items() if k not in ("forces", "paths")} for r in own],
@@ -522,7 +516,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
         "wall_time_s": time.perf_counter() - started,
         "command": command, "machine": machine,
         "split": describe_seeds(range(options.seed, options.seed + options.rollouts)),
-        "policies": policy_entries(task, refs, records), "paper": _task(task).paper_results,
+        "policies": policy_entries(task, refs, records), "paper": registered_task(task).paper_results,
         "files": {"force_profile": figures, "videos": videos, "html": html,
                   "csv": "results.csv", "markdown": "results.md", "forces": "forces.npz",
                   "paths": "paths.png", "path_series": "paths.npz",
@@ -538,7 +532,7 @@ def evaluate_task(task: str, refs: list[PolicyRef], options: EvalOptions, out: P
 
 
 def _primary_metric(task: str) -> str:
-    return _task(task).primary_metric
+    return registered_task(task).primary_metric
 
 
 def _json_default(value):

@@ -14,6 +14,7 @@ import numpy as np
 from dipcom_drake.data import DatasetSpec, EpisodeAttrs
 from dipcom_drake.scenario import Scenario, ScenarioError, scenario_to_yaml
 from dipcom_drake.scenario_load import load_scenario, validate_scenario
+from dipcom_drake.task_lookup import registered_task
 
 # Style id stored for a human (teleoperated) demonstration.
 HUMAN_STYLE = -1
@@ -21,9 +22,7 @@ HUMAN_STYLE = -1
 
 def episode_success(task: str, metrics: Mapping) -> bool:
     """The task's success verdict for an episode with these metrics (its ``Task.success``)."""
-    from dipcom_drake.tasks import TASKS
-
-    return TASKS[task].success(metrics)
+    return registered_task(task).success(metrics)
 
 
 # Scenario and dataset spec ---------------------------------------------------------------------
@@ -43,10 +42,8 @@ def episode_scenario(task: str, seed: int, image_size: tuple[int, int] | None = 
                      base: Scenario | None = None) -> Scenario:
     """The resolved scenario of the collection episode with this seed (`base`: the scenario to
     randomize instead of the task's file)."""
-    from dipcom_drake.tasks import TASKS
-
     base = load_scenario(task) if base is None else base
-    scenario = TASKS[task].randomize(with_image_size(base, image_size), seed)
+    scenario = registered_task(task).randomize(with_image_size(base, image_size), seed)
     scenario.random_seed = int(seed)
     return plain_scenario(scenario)
 

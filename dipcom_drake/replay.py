@@ -27,6 +27,7 @@ import sys
 import numpy as np
 
 from dipcom_drake import cli_checks
+from dipcom_drake.task_lookup import registered_task
 
 
 def playback_trajectory(actions: np.ndarray, period: float):
@@ -83,7 +84,6 @@ def replay_episode(path: str, episode: int, out: str | None = None,
     from dipcom_drake.rollout import run_episode
     from dipcom_drake.scenario import ScenarioError
     from dipcom_drake.scenario_load import load_scenario_text
-    from dipcom_drake.tasks import TASKS
 
     if out is not None:  # before any work: a path that cannot be written is refused
         (cli_checks.output_file if out.endswith(".json") else cli_checks.output_dir)("--out", out)
@@ -105,7 +105,7 @@ def replay_episode(path: str, episode: int, out: str | None = None,
     log = run_episode(scenario, playback_action_source(actions, period),
                       duration=len(actions) * period, cameras=False, record_images=False,
                       style=attrs.style, seed=attrs.seed, policy_name="replay")
-    task = TASKS[scenario.task]
+    task = registered_task(scenario.task)
     primary = task.primary_metric
     try:
         replay_success = episode_success(scenario.task, log.metrics)

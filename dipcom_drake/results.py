@@ -16,13 +16,7 @@ import numpy as np
 
 from dipcom_drake.progress import real_time_factor
 from dipcom_drake.scenario import TASK_NAMES
-
-
-def _task(name: str):
-    """The registered Task `name` (imported on first use: --help needs no pydrake)."""
-    from dipcom_drake.tasks import TASKS
-
-    return TASKS[name]
+from dipcom_drake.task_lookup import registered_task
 
 
 # Aggregation ------------------------------------------------------------------------------------
@@ -248,7 +242,7 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 def paper_table(task: str, policies: list[dict]) -> str:
     """The paper's table of `task` (ours beside the paper's); `policies` are results.json's
     policy entries in order."""
-    paper, table = _task(task).paper_results, _task(task).paper_table
+    paper, table = registered_task(task).paper_results, registered_task(task).paper_table
     rows = []
     for p in policies:
         ours, ref = p["summary"], paper.get(p["family"], {})
@@ -390,14 +384,14 @@ def safety_off_lines(policies: list[dict]) -> list[str]:
 def task_markdown(results: dict) -> str:
     task = results["task"]
     policies = list(results["policies"].values())
-    lines = [f"# Evaluation: {_task(task).title}", "",
+    lines = [f"# Evaluation: {registered_task(task).title}", "",
              f"{results['rollouts']} rollouts per policy, seeds {results['seed']}.."
              f"{results['seed'] + results['rollouts'] - 1} ({results.get('split', 'no split')})"
              f", {results['duration_s']:g} s each; written {results['created']}. Learned "
              "policies as trained (DIPCOM sampled from noise) unless a row names another "
              "deployment.", "",
              "## Results beside the paper's", "", paper_table(task, policies), "",
-             f"SD is the sample standard deviation over rollouts. {_task(task).paper_note}. "
+             f"SD is the sample standard deviation over rollouts. {registered_task(task).paper_note}. "
              "Our demonstrations are the scripted demonstrator (styles cycling 0, 1, 2), not "
              "people.", "",
              *safety_off_lines(policies),
@@ -433,11 +427,11 @@ def task_markdown(results: dict) -> str:
 def combined_markdown(all_results: dict[str, dict], command: str, machine: dict) -> str:
     lines = ["# Evaluation of every task", ""]
     # The tasks whose table is a success rate share one, as the paper's insertion tasks do.
-    insertion = [t for t in TASK_NAMES if t in all_results and _task(t).paper_table == "success"]
+    insertion = [t for t in TASK_NAMES if t in all_results and registered_task(t).paper_table == "success"]
     for task, results in all_results.items():
         if task in insertion:
             continue
-        lines += [f"## {_task(task).title}", "",
+        lines += [f"## {registered_task(task).title}", "",
                   paper_table(task, list(results["policies"].values())), "",
                   f"Details: [{task}/results.md]({task}/results.md)", ""]
     if insertion:
@@ -449,13 +443,13 @@ def combined_markdown(all_results: dict[str, dict], command: str, machine: dict)
         rows = []
         for t in insertion:
             entries = {p["label"]: p for p in all_results[t]["policies"].values()}
-            row = [_task(t).title]
+            row = [registered_task(t).title]
             for label in families:
                 p = entries.get(label)
                 if p is None:
                     row += ["–", "–"]
                     continue
-                ref = _task(t).paper_results.get(p["family"], {})
+                ref = registered_task(t).paper_results.get(p["family"], {})
                 row += [_pct(p["summary"]["success_rate_percent"], 1), _pct(ref.get("success"), 1)]
             rows.append(row)
         header = ["Task"]
@@ -521,7 +515,7 @@ def write_force_profiles(out: Path, task: str, refs, records: list[dict], rate: 
         arm = key.split(".")[0]
         name = "force_profile.png" if arm == "r1" else f"force_profile_{arm}.png"
         plot_force_profiles(profiles, out / name,
-                            title=f"{_task(task).title}: {arm} normal contact force, "
+                            title=f"{registered_task(task).title}: {arm} normal contact force, "
                                   f"mean and SD over rollouts",
                             families={r.display: r.family for r in refs})
         figures.append(name)
@@ -539,4 +533,4 @@ def write_paths(out: Path, task: str, refs, records: list[dict]) -> None:
     plot_paths(out / "paths.png", {ref.display: [r["paths"]["r1"] for r in records
                                                  if r["policy"] == ref.label and "r1" in r["paths"]]
                                    for ref in refs},
-               title=f"{_task(task).title}: r1 tcp paths of every rollout")
+               title=f"{registered_task(task).title}: r1 tcp paths of every rollout")

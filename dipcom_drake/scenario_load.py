@@ -23,14 +23,7 @@ from dipcom_drake.scenario import (
     DIAGRAMS_DIR, TASK_NAMES, Scenario, ScenarioError, TaskConfig, check_structure, require,
     validate_values,
 )
-
-
-def _registered_task(name: str):
-    """The registered Task `name` (the registry is imported on first use: a command's --help
-    needs no pydrake)."""
-    from dipcom_drake.tasks import TASKS
-
-    return TASKS[name]
+from dipcom_drake.task_lookup import registered_task
 
 
 def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
@@ -46,7 +39,7 @@ def task_param_names(task: str) -> tuple[str, ...]:
     """The keys ``task_config.params`` may hold for `task`: the fields of its
     ``Task.params_class`` (the powder bed of grinding, the pencil marks of the eraser; the
     insertion tasks take none)."""
-    params_class = _registered_task(task).params_class
+    params_class = registered_task(task).params_class
     if params_class is None:
         return ()
     return tuple(f.name for f in dataclasses.fields(params_class))
@@ -75,7 +68,7 @@ def _check_task_variation(task: str, task_config: TaskConfig, where: str) -> Non
              f"task_config.variation_scale must be finite and >= 0, got {scale!r}")
     require(all(c.isalpha() and c.isascii() for c in task_config.text), where,
              f"task_config.text must hold ASCII letters only, got {task_config.text!r}")
-    cls = _registered_task(task).variation_class
+    cls = registered_task(task).variation_class
     names = tuple(f.name for f in dataclasses.fields(cls)) if cls is not None else ()
     _check_known_keys(task_config.variation, names, "variation range", "variation", task, where)
     for key, value in task_config.variation.items():

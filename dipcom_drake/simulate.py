@@ -33,6 +33,7 @@ from dipcom_drake.media import aim_meshcat_at_task, save_recording, start_record
 from dipcom_drake.progress import real_time_factor, redraw_interval
 from dipcom_drake.scenario import TASK_NAMES, ScenarioError
 from dipcom_drake.scenario_load import load_scenario
+from dipcom_drake.task_lookup import registered_task
 
 
 def write_graphviz(diagram, path: Path) -> None:
@@ -206,9 +207,8 @@ def run_scenario(args: argparse.Namespace, scenario, checkpoint):
     --seed, --policy and --style as its driver (`checkpoint`: the learned policy's directory),
     --faults as its faults, --no-safety. Raises ValueError for a bad --style or --faults."""
     from dipcom_drake.policy_runner import checkpoint_name
-    from dipcom_drake.tasks import TASKS
 
-    task = TASKS[scenario.task]
+    task = registered_task(scenario.task)
     seed = scenario.random_seed if args.seed is None else args.seed
     style = scenario.driver.style if args.style is None else args.style
     if args.policy == "scripted" and not 0 <= style < task.num_styles:

@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from dipcom_drake.benchmark.sizes import Sizes, progress_bar, summary_stats
+from dipcom_drake.task_lookup import registered_task
 
 
 def _controller_diagram(which: str):
@@ -21,7 +22,6 @@ def _controller_diagram(which: str):
     from dipcom_drake.scenario_load import load_scenario
     from dipcom_drake.systems.impedance_controller import CartesianImpedanceController
     from dipcom_drake.systems.safety import SafetyLayer, safety_config_for
-    from dipcom_drake.tasks import TASKS
 
     scenario = load_scenario("peg")
     arms = scenario.active_arms
@@ -45,7 +45,7 @@ def _controller_diagram(which: str):
                for i, a in enumerate(arms) for name in ("target_pose", "stiffness")}
     if which in ("safety", "both"):
         layer = builder.AddSystem(SafetyLayer(
-            arms, models, safety_config_for(scenario, TASKS[scenario.task].workspace), a0))
+            arms, models, safety_config_for(scenario, registered_task(scenario.task).workspace), a0))
         builder.Connect(constant(target), layer.action_input)
         for i, a in enumerate(arms):
             builder.Connect(states[a], layer.inputs[f"{a}.state_estimated"])

@@ -13,6 +13,7 @@ import numpy as np
 from dipcom_drake.benchmark.sizes import Sizes, progress_bar, summary_stats
 from dipcom_drake.progress import real_time_factor
 from dipcom_drake.scenario import REPO_ROOT
+from dipcom_drake.task_lookup import registered_task
 
 
 def _scripted_cell(scenario, cameras: bool, seed: int, render: str = "auto"):
@@ -218,11 +219,10 @@ def profile_shipped(task: str, duration: float, seed: int = 1000) -> dict | None
     from dipcom_drake.policy_runner import checkpoint_name, load_policy_for
     from dipcom_drake.rollout import needs_frame_hold
     from dipcom_drake.scenario_load import load_scenario
-    from dipcom_drake.tasks import TASKS
 
     scenario = load_scenario(task)
     policy, checkpoint = load_policy_for(scenario, "dipcom")
-    scenario = TASKS[task].randomize(scenario, seed)  # as simulate --seed does
+    scenario = registered_task(task).randomize(scenario, seed)  # as simulate --seed does
     scenario.random_seed = seed
     scenario.driver.kind = "policy"
     scenario.driver.checkpoint = checkpoint_name(checkpoint)

@@ -52,6 +52,7 @@ from dipcom_drake.layout import (
 )
 from dipcom_drake.scenario import Scenario, scenario_to_yaml
 from dipcom_drake.scenario_load import load_scenario
+from dipcom_drake.task_lookup import registered_task
 
 # Bounds of a target tcp position in the action space [m] (each axis, world frame); the safety
 # layer's workspace boxes are the binding limits.
@@ -273,12 +274,11 @@ class _Episode:
         from pydrake.systems.analysis import Simulator
 
         from dipcom_drake.rollout import StepRecorder
-        from dipcom_drake.tasks import TASKS
 
         scenario = cell.scenario
         self.cell, self.seed = cell, seed
         self.terminate_on_success = terminate_on_success
-        self.task = TASKS[scenario.task]
+        self.task = registered_task(scenario.task)
         self.period = 1.0 / scenario.controller.action_rate
         self.dt = scenario.plant.time_step
         self.rows = int(round(scenario.task_config.episode_duration / self.period))
