@@ -14,14 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake.progress import real_time_factor
 from dipcom_drake.scenario import TASK_NAMES
-
-
-def _task(name: str):
-    """The registered Task `name` (imported on first use: --help needs no pydrake)."""
-    from dipcom_drake.tasks import TASKS
-
-    return TASKS[name]
+from dipcom_drake.task_lookup import registered_task
 
 
 # Aggregation ------------------------------------------------------------------------------------
@@ -77,18 +72,18 @@ def aggregate(records: list[dict]) -> dict:
         "max_policy_latency_ms": float(1e3 * latencies.max()) if latencies.size else None,
         "policy_queries": int(latencies.size),
         "sim_time_s": sim, "wall_time_s": wall,
-        "real_time_factor": sim / wall if wall > 0 else None,
+        "real_time_factor": real_time_factor(sim, wall),
     }
 
 
 def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict:
-    """Per-rollout tool-path numbers of the first arm (dipcom_drake.paths) for a task's
+    """Per-rollout tool-path numbers of the first arm (dipcom_drake.toolpaths) for a task's
     ``Task.path_stats`` rule: "circles", the circle radius while pressed [mm] and the lifts;
     "lifts", the lifts; both: the median downward speed at touchdowns from the air [mm/s];
     None, nothing."""
-    from dipcom_drake.paths import circle_radius, count_lifts, landing_speeds
+    from dipcom_drake.toolpaths import circle_radius, count_lifts, landing_speeds
 
-    from dipcom_drake.paths import contact_phases, stroke_direction, turning_direction
+    from dipcom_drake.toolpaths import contact_phases, stroke_direction, turning_direction
 
     if rule is None or "r1" not in paths or "r1.contact_normal_force" not in forces:
         return {}
@@ -113,7 +108,7 @@ def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict
 def path_summary(records: list[dict]) -> dict:
     """Across one policy's rollouts: the spread of each arm's tcp path [mm] (mean pairwise
     distance at equal fractions of the duration) and the mean of the per-rollout numbers."""
-    from dipcom_drake.paths import path_spread
+    from dipcom_drake.toolpaths import path_spread
 
     arms = sorted({arm for r in records for arm in r.get("paths", {})})
     out = {"spread_mm": {}}
@@ -247,7 +242,7 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 def paper_table(task: str, policies: list[dict]) -> str:
     """The paper's table of `task` (ours beside the paper's); `policies` are results.json's
     policy entries in order."""
-    paper, table = _task(task).paper_results, _task(task).paper_table
+    paper, table = registered_task(task).paper_results, registered_task(task).paper_table
     rows = []
     for p in policies:
         ours, ref = p["summary"], paper.get(p["family"], {})
@@ -389,14 +384,14 @@ def safety_off_lines(policies: list[dict]) -> list[str]:
 def task_markdown(results: dict) -> str:
     task = results["task"]
     policies = list(results["policies"].values())
-    lines = [f"# Evaluation: {_task(task).title}", "",
+    lines = [f"# Evaluation: {registered_task(task).title}", "",
              f"{results['rollouts']} rollouts per policy, seeds {results['seed']}.."
              f"{results['seed'] + results['rollouts'] - 1} ({results.get('split', 'no split')})"
              f", {results['duration_s']:g} s each; written {results['created']}. Learned "
              "policies as trained (DIPCOM sampled from noise) unless a row names another "
              "deployment.", "",
              "## Results beside the paper's", "", paper_table(task, policies), "",
-             f"SD is the sample standard deviation over rollouts. {_task(task).paper_note}. "
+             f"SD is the sample standard deviation over rollouts. {registered_task(task).paper_note}. "
              "Our demonstrations are the scripted demonstrator (styles cycling 0, 1, 2), not "
              "people.", "",
              *safety_off_lines(policies),
@@ -432,11 +427,11 @@ def task_markdown(results: dict) -> str:
 def combined_markdown(all_results: dict[str, dict], command: str, machine: dict) -> str:
     lines = ["# Evaluation of every task", ""]
     # The tasks whose table is a success rate share one, as the paper's insertion tasks do.
-    insertion = [t for t in TASK_NAMES if t in all_results and _task(t).paper_table == "success"]
+    insertion = [t for t in TASK_NAMES if t in all_results and registered_task(t).paper_table == "success"]
     for task, results in all_results.items():
         if task in insertion:
             continue
-        lines += [f"## {_task(task).title}", "",
+        lines += [f"## {registered_task(task).title}", "",
                   paper_table(task, list(results["policies"].values())), "",
                   f"Details: [{task}/results.md]({task}/results.md)", ""]
     if insertion:
@@ -448,13 +443,13 @@ def combined_markdown(all_results: dict[str, dict], command: str, machine: dict)
         rows = []
         for t in insertion:
             entries = {p["label"]: p for p in all_results[t]["policies"].values()}
-            row = [_task(t).title]
+            row = [registered_task(t).title]
             for label in families:
                 p = entries.get(label)
                 if p is None:
                     row += ["–", "–"]
                     continue
-                ref = _task(t).paper_results.get(p["family"], {})
+                ref = registered_task(t).paper_results.get(p["family"], {})
                 row += [_pct(p["summary"]["success_rate_percent"], 1), _pct(ref.get("success"), 1)]
             rows.append(row)
         header = ["Task"]
@@ -520,7 +515,7 @@ def write_force_profiles(out: Path, task: str, refs, records: list[dict], rate: 
         arm = key.split(".")[0]
         name = "force_profile.png" if arm == "r1" else f"force_profile_{arm}.png"
         plot_force_profiles(profiles, out / name,
-                            title=f"{_task(task).title}: {arm} normal contact force, "
+                            title=f"{registered_task(task).title}: {arm} normal contact force, "
                                   f"mean and SD over rollouts",
                             families={r.display: r.family for r in refs})
         figures.append(name)
@@ -530,7 +525,7 @@ def write_force_profiles(out: Path, task: str, refs, records: list[dict], rate: 
 
 def write_paths(out: Path, task: str, refs, records: list[dict]) -> None:
     """paths.npz (every tcp path, "<policy>/<rollout>/<arm>") and paths.png (r1's, per policy)."""
-    from dipcom_drake.paths import plot_paths
+    from dipcom_drake.toolpaths import plot_paths
 
     path_arrays = {f"{r['policy']}/{r['rollout']}/{arm}": p for r in records
                    for arm, p in r.get("paths", {}).items()}
@@ -538,4 +533,4 @@ def write_paths(out: Path, task: str, refs, records: list[dict]) -> None:
     plot_paths(out / "paths.png", {ref.display: [r["paths"]["r1"] for r in records
                                                  if r["policy"] == ref.label and "r1" in r["paths"]]
                                    for ref in refs},
-               title=f"{_task(task).title}: r1 tcp paths of every rollout")
+               title=f"{registered_task(task).title}: r1 tcp paths of every rollout")

@@ -30,8 +30,10 @@ import numpy as np
 
 from dipcom_drake import cli_checks
 from dipcom_drake.media import aim_meshcat_at_task, save_recording, start_recording, write_video
-from dipcom_drake.progress import redraw_interval
-from dipcom_drake.scenario import TASK_NAMES, ScenarioError, load_scenario
+from dipcom_drake.progress import real_time_factor, redraw_interval
+from dipcom_drake.scenario import TASK_NAMES, ScenarioError
+from dipcom_drake.scenario_load import load_scenario
+from dipcom_drake.task_lookup import registered_task
 
 
 def write_graphviz(diagram, path: Path) -> None:
@@ -147,7 +149,8 @@ def progress_with_rtf(bar, action_rate: float, every: int = 10):
         bar.update(1)
         t0, k0 = start[0]
         if (k - k0) % every == 0 and now > t0:
-            bar.set_postfix_str(f"rtf {(k - k0) / action_rate / (now - t0):.2f}", refresh=False)
+            rtf = real_time_factor((k - k0) / action_rate, now - t0)
+            bar.set_postfix_str(f"rtf {rtf:.2f}", refresh=False)
 
     return progress
 
@@ -204,9 +207,8 @@ def run_scenario(args: argparse.Namespace, scenario, checkpoint):
     --seed, --policy and --style as its driver (`checkpoint`: the learned policy's directory),
     --faults as its faults, --no-safety. Raises ValueError for a bad --style or --faults."""
     from dipcom_drake.policy_runner import checkpoint_name
-    from dipcom_drake.tasks import TASKS
 
-    task = TASKS[scenario.task]
+    task = registered_task(scenario.task)
     seed = scenario.random_seed if args.seed is None else args.seed
     style = scenario.driver.style if args.style is None else args.style
     if args.policy == "scripted" and not 0 <= style < task.num_styles:

@@ -9,7 +9,7 @@ import pytest
 
 from dipcom_drake import evaluate
 from dipcom_drake.results import paper_table
-from dipcom_drake.scenario import load_scenario
+from dipcom_drake.scenario_load import load_scenario
 
 IMAGE_SHAPE = (32, 32)  # the tiny policy's resolution: evaluate renders its camera at this size
 CAMERA = "r1_wrist"
@@ -85,7 +85,7 @@ def test_evaluate_two_rollouts_writes_every_file(tiny_checkpoint, tmp_path):
     # Tool paths: both arms' tcp paths of every rollout, their spread across the 2 rollouts.
     paths = np.load(out / "paths.npz")
     assert paths["scripted/1/r2"].shape == (30, 3)
-    from dipcom_drake.paths import path_spread
+    from dipcom_drake.toolpaths import path_spread
 
     spread = results["policies"]["scripted"]["summary"]["paths"]["spread_mm"]
     assert spread["r1"] == pytest.approx(

@@ -9,10 +9,11 @@ of every active arm) and the Cartesian impedance controllers:
    station: <arm>.state_estimated, <arm>.pose_measured, <arm>.wrench_measured
 ```
 
-``safety_config_for(scenario)`` gives the layer's :class:`SafetyConfig` (the scenario's
-``safety`` settings, workspace boxes from the task's ``Task.workspace`` placed in the
-scenario's geometry, stiffness bounds from its controller); ``add_safety_layer`` adds the layer
-to a builder and connects its measured inputs to the station.
+``safety_config_for(scenario, task_workspace)`` gives the layer's :class:`SafetyConfig` (the
+scenario's ``safety`` settings, workspace boxes from the task's ``Task.workspace``, handed in by
+the cell's builder, placed in the scenario's geometry, stiffness bounds from its controller);
+``add_safety_layer`` adds the layer to a builder and connects its measured inputs to the
+station.
 """
 
 from __future__ import annotations
@@ -25,10 +26,11 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from dipcom_drake.config_checks import check_fields
 from dipcom_drake.kinematics import make_arm_control_model, rotation_exp, rotation_log
 from dipcom_drake.systems.impedance_controller import plant_step_schedule
 from dipcom_drake.layout import (
-    ACTION_DIM_PER_ARM, ACTION_TARGETS, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
+    ACTION_DIM_PER_ARM, ACTION_TARGETS, FORCE, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
     WRENCH_DIM_PER_ARM, arm_slice, is_orthonormal_r6, matrix_to_r6, robust_r6_to_matrix,
 )
 
@@ -115,19 +117,15 @@ class SafetyConfig:
     period: float = 1e-3
 
     def __post_init__(self):
-        def positive(name):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0 and not math.isnan(value)):
-                raise ValueError(f"SafetyConfig.{name} must be > 0, got {value!r}")
+        def positive(value) -> bool:
+            return isinstance(value, (int, float)) and value > 0 and not math.isnan(value)
 
-        for name in ("max_target_speed", "max_target_angular_speed", "period",
-                     "min_translational_stiffness", "min_rotational_stiffness",
-                     "max_contact_force", "backoff_translational_stiffness",
-                     "backoff_rotational_stiffness"):
-            positive(name)
-        for name in ("max_target_speed", "max_target_angular_speed", "period"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"SafetyConfig.{name} must be finite")
+        check_fields(self, positive, "> 0", names=(
+            "max_target_speed", "max_target_angular_speed", "period",
+            "min_translational_stiffness", "min_rotational_stiffness", "max_contact_force",
+            "backoff_translational_stiffness", "backoff_rotational_stiffness"))
+        check_fields(self, math.isfinite, "finite", show_value=False,
+                     names=("max_target_speed", "max_target_angular_speed", "period"))
         if not (self.min_translational_stiffness <= self.max_translational_stiffness
                 and self.min_rotational_stiffness <= self.max_rotational_stiffness):
             raise ValueError("SafetyConfig: min stiffness must be <= max stiffness")
@@ -163,9 +161,11 @@ class SafetyConfig:
 # Per-task workspace boxes.
 
 
-def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
-    """Boxes of the active arms' target tcp positions for the scenario's task: its
-    ``Task.workspace`` offsets (dipcom_drake.tasks) added to the anchors of this scenario.
+def workspace_boxes_for(scenario, task_workspace) -> dict[str, WorkspaceBox]:
+    """Boxes of the active arms' target tcp positions for the scenario's task: the offsets of
+    `task_workspace` (its ``Task.workspace``, {arm: (anchor, lower, upper)}: see
+    dipcom_drake.tasks.base) added to the anchors of this scenario (anchor "start": the arm's
+    initial tcp position, else the object of that name).
 
     The box bounds the TARGET, which a soft press puts below the contact surface by F/K
     (grinding at 300 N/m and 20 N: 7 cm), so its floor is below the surfaces. The tasks' boxes
@@ -173,11 +173,8 @@ def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
     0.006, peg r1 to 0.23) with at least 4 cm to spare (tests/test_safety.py checks the start
     poses and these numbers; the contact-force limit, not the box, bounds how hard a tool
     presses)."""
-    from dipcom_drake.tasks import TASKS  # (tasks use systems; this one reads a task's fact)
-
-    task = TASKS.get(scenario.task)
     boxes = {}
-    for arm, (anchor, lower, upper) in (task.workspace if task else {}).items():
+    for arm, (anchor, lower, upper) in task_workspace.items():
         if arm not in scenario.active_arms:
             continue
         if anchor == "start":
@@ -190,15 +187,17 @@ def workspace_boxes_for(scenario) -> dict[str, WorkspaceBox]:
     return boxes
 
 
-def safety_config_for(scenario, **overrides) -> SafetyConfig:
+def safety_config_for(scenario, task_workspace, **overrides) -> SafetyConfig:
     """The SafetyConfig of a scenario: its ``safety`` settings (speeds, joint margin, contact
-    force limit and back-off), its task's workspace boxes, and its controller's stiffness bounds
-    and period; ``overrides`` replace fields (e.g. ``max_contact_force=40.0``)."""
+    force limit and back-off), the workspace boxes of its task's `task_workspace`
+    (``TASKS[scenario.task].workspace``, see :func:`workspace_boxes_for`), and its controller's
+    stiffness bounds and period; ``overrides`` replace fields (e.g. ``max_contact_force=40.0``)."""
     c = scenario.controller
     settings = {name: getattr(scenario.safety, name)
                 for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
                              "max_contact_force", "backoff_duration")}
-    fields = dict(workspace=workspace_boxes_for(scenario), period=c.period, **settings,
+    fields = dict(workspace=workspace_boxes_for(scenario, task_workspace), period=c.period,
+                  **settings,
                   min_translational_stiffness=c.min_translational_stiffness,
                   max_translational_stiffness=c.max_translational_stiffness,
                   min_rotational_stiffness=c.min_rotational_stiffness,
@@ -434,8 +433,8 @@ class SafetyLayer(LeafSystem):
                 and all(map(isfinite, wrench_l))) \
                 or any(qj < lo for qj, lo in zip(q, q_lo_valid)) \
                 or any(qj > hi for qj, hi in zip(q, q_hi_valid)) \
-                or abs(pose_l[0]) > bound or abs(pose_l[1]) > bound or abs(pose_l[2]) > bound \
-                or not is_orthonormal_r6(pose_l[3:9]):
+                or any(abs(x) > bound for x in pose_l[POSITION]) \
+                or not is_orthonormal_r6(pose_l[ROT6D]):
             flags[_INVALID_MEASUREMENT] = 1
             return np.array(last), backoff
         # 1. Validity.
@@ -444,24 +443,24 @@ class SafetyLayer(LeafSystem):
         if not all(map(isfinite, a_l)):
             flags[_NON_FINITE_ACTION] = 1
             a_l = last.tolist()
-        R_d = robust_r6_to_matrix(a_l[3:9])
+        R_d = robust_r6_to_matrix(a_l[ROT6D])
         if R_d is None:
             flags[_INVALID_ROTATION] = 1
             a_l, R_d = last.tolist(), R_last
         # (Positions beyond GLOBAL_POSITION_BOUND are garbage; bounding them keeps the arithmetic
         # below finite for an arm without a workspace box.)
-        p_d = [min(max(x, -bound), bound) for x in a_l[0:3]]
+        p_d = [min(max(x, -bound), bound) for x in a_l[POSITION]]
         # 2. Stiffness and gripper bounds.
-        k_cmd = a_l[10:16]
+        k_cmd = a_l[STIFFNESS]
         k = [min(max(x, lo), hi) for x, lo, hi in zip(k_cmd, self._k_lo_l, self._k_hi_l)]
         if k != k_cmd:
             flags[_STIFFNESS_CLAMPED] = 1
-        width = min(max(a_l[9], GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
-        if width != a_l[9]:
+        width = min(max(a_l[GRIPPER], GRIPPER_WIDTH_RANGE[0]), GRIPPER_WIDTH_RANGE[1])
+        if width != a_l[GRIPPER]:
             flags[_GRIPPER_CLAMPED] = 1
         # 3. Contact-force limit with a hold time.
-        p_meas = pose_l[0:3]
-        over = math.hypot(wrench_l[0], wrench_l[1], wrench_l[2]) > self._f_max
+        p_meas = pose_l[POSITION]
+        over = math.hypot(*wrench_l[FORCE]) > self._f_max
         if over:
             flags[_CONTACT_FORCE_LIMIT] = 1
             backoff = self._config.backoff_duration
@@ -470,7 +469,7 @@ class SafetyLayer(LeafSystem):
         R_meas = None  # (computed when needed)
         if over or backoff > 0:
             k = [min(x, kb) for x, kb in zip(k, self._k_backoff_l)]
-            R_meas = robust_r6_to_matrix(pose_l[3:9])
+            R_meas = robust_r6_to_matrix(pose_l[ROT6D])
             p_d, R_d = list(p_meas), R_meas
         # 4. Workspace box (also before the joint-limit step, which is linearized).
         lo, hi = self._boxes_l[i]
@@ -482,14 +481,14 @@ class SafetyLayer(LeafSystem):
         q_lo, q_hi = self._q_lo_l[i], self._q_hi_l[i]
         if any(qj < l_ for qj, l_ in zip(q, q_lo)) or any(qj > h_ for qj, h_ in zip(q, q_hi)):
             if R_meas is None:
-                R_meas = robust_r6_to_matrix(pose_l[3:9])
+                R_meas = robust_r6_to_matrix(pose_l[ROT6D])
             p_new, R_d, changed = self._joint_limit_target(
                 i, np.array(q), np.array(p_meas), R_meas, np.array(p_d), R_d)
             if changed:
                 flags[_JOINT_LIMIT_MARGIN] = 1
                 p_d = [min(max(x, l_), h_) for x, l_, h_ in zip(p_new.tolist(), lo, hi)]
         # 6. Rate limits against the last safe target.
-        lx, ly, lz = last[0:3].tolist()
+        lx, ly, lz = last[POSITION].tolist()
         sx, sy, sz = p_d[0] - lx, p_d[1] - ly, p_d[2] - lz
         if math.sqrt(sx * sx + sy * sy + sz * sz) > self._max_step:
             # (The limited step in numpy, as before this path was made scalar.)
