@@ -364,8 +364,8 @@ class TorchPolicy(nn.Module, Policy):
 
 # The written migrations of saved configs: a field added after checkpoints were saved, the
 # value those checkpoints were made and measured with (not today's default), and what that meant.
-# A config.json without one of these fields loads with that value, and says so once; a missing
-# field with no migration here is an error naming it.
+# A config.json without one of these fields loads with that value, and says so once (except the
+# SILENT_MIGRATIONS); a missing field with no migration here is an error naming it.
 CONFIG_MIGRATIONS = {
     # field: (old value, what it meant, when the field was added)
     "norm_range_floors": (None, "plain min-max normalization", "2026-12-16, 1fef5ab"),
@@ -382,6 +382,9 @@ CONFIG_MIGRATIONS = {
     "best_of": (1, "one draw per chunk", "2026-12-21, 0.2.0"),
     "latent_scale": (0.0, "z = 0 at inference", "2026-12-21, 0.2.0"),
 }
+# Deployment modes added after checkpoints were saved whose old value is the mode every run
+# had before (sampling as trained): loading such a checkpoint changes nothing worth saying.
+SILENT_MIGRATIONS = frozenset({"warm_start", "best_of", "latent_scale"})
 _announced: set[tuple[str, str]] = set()  # (where, field) already said in this process
 
 
@@ -398,7 +401,7 @@ def saved_config_dict(config: Mapping[str, Any], config_class, where: str = "con
         raise ckpt.CheckpointError(
             f"{where}: field(s) {['config.' + n for n in unmigrated]} missing, and no written "
             f"migration says what a checkpoint without them did (policies.base.CONFIG_MIGRATIONS)")
-    said = [n for n in missing if (where, n) not in _announced]
+    said = [n for n in missing if (where, n) not in _announced and n not in SILENT_MIGRATIONS]
     if said:
         _announced.update((where, n) for n in said)
         print(f"{where}: predates config field(s) {', '.join(said)}; loaded as before them: "
