@@ -55,7 +55,6 @@ and DIR/results.json over all tasks):
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import os
@@ -76,6 +75,7 @@ from dipcom_drake.engine import (
 )
 from dipcom_drake.media import save_recording, start_recording, write_video
 from dipcom_drake.progress import real_time_factor
+from dipcom_drake.recording import episode_scenario
 from dipcom_drake.results import (
     aggregate, combined_markdown, diversity, paired_comparisons, path_stats, path_summary,
     paper_table, task_markdown, write_csv, write_force_profiles, write_paths,
@@ -235,8 +235,7 @@ def rollout_scenario(task: str, ref: PolicyRef, seed: int,
                      video_camera: str | None = None) -> Scenario:
     """The scenario of rollout `seed` of `ref`: the randomized start, the policy's cameras at
     its image size, plus `video_camera`; no other cameras."""
-    scenario = copy.deepcopy(registered_task(task).randomize(load_scenario(task), seed))
-    scenario.random_seed = int(seed)
+    scenario = episode_scenario(task, seed)
     keep = set(ref.cameras) | ({video_camera} if video_camera else set())
     scenario.cameras = [c for c in scenario.cameras if c.name in keep]
     for camera in scenario.cameras:
