@@ -36,7 +36,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from dipcom_drake.grasp import squeeze_width
-from dipcom_drake.kinematics import make_arm_control_model, rpy_deg_transform
+from dipcom_drake.kinematics import make_arm_control_model, pose_to_vector9, rpy_deg_transform
 from dipcom_drake.layout import arm_block, pack_action, pack_arm_action, unpack_arm_action
 from dipcom_drake.faults import FaultyPolicy, apply_sensor_faults
 from dipcom_drake.scenario import Scenario
@@ -49,7 +49,6 @@ from dipcom_drake.systems.impedance_controller import CartesianImpedanceControll
 from dipcom_drake.systems.joint_hold import JointHoldController
 from dipcom_drake.systems.policy_system import PolicySystem
 from dipcom_drake.systems.safety import add_safety_layer, safety_config_for
-from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.systems.temporal_ensemble import TemporalEnsemble
 from dipcom_drake.tasks import TASKS
 
@@ -69,11 +68,13 @@ class Cell:
 def initial_action(scenario: Scenario) -> np.ndarray:
     """The action that holds every active arm at its start pose, high stiffness, holding grip."""
     parts = []
-    for name in scenario.active_arms:
-        arm = scenario.arm(name)
-        X = rpy_deg_transform(arm.initial_tcp_rpy_deg, arm.initial_tcp_position)
-        parts.append(pack_arm_action(pose_to_vector9(X), squeeze_width(scenario, name),
-                                     arm.stiffness_high.diagonal()))
+    for arm in scenario.arms:
+        if not arm.active:
+            continue
+        width = squeeze_width(arm, scenario.objects)
+        pose = pose_to_vector9(rpy_deg_transform(arm.initial_tcp_rpy_deg,
+                                                 arm.initial_tcp_position))
+        parts.append(pack_arm_action(pose, width, arm.stiffness_high.diagonal()))
     return pack_action(parts)
 
 
@@ -267,7 +268,7 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
         targets = layer.ports
     for arm in scenario.arms:
         n = arm.name
-        model = make_arm_control_model(scenario, n)
+        model = make_arm_control_model(arm, scenario.plant.gravity, scenario.objects)
         state = station.GetOutputPort(f"{n}.state_estimated")
         if n in active:
             pose0, _, stiffness0 = unpack_arm_action(arm_block(a0, active.index(n)))
@@ -291,7 +292,7 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
             builder.Connect(state, hold.state_input)
             builder.Connect(hold.actuation_output, station.GetInputPort(f"{n}.actuation"))
             width = builder.AddNamedSystem(
-                f"{n}.gripper_hold", ConstantVectorSource([squeeze_width(scenario, n)]))
+                f"{n}.gripper_hold", ConstantVectorSource([squeeze_width(arm, scenario.objects)]))
             builder.Connect(width.get_output_port(),
                             station.GetInputPort(f"{n}.gripper_width_command"))
             cell.systems[f"{n}.controller"] = hold

@@ -15,7 +15,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from dipcom_drake.scenario import MODELS_DIR, ArmConfig, Scenario
+from dipcom_drake.scenario import MODELS_DIR, ArmConfig, ObjectConfig
 
 UR5E_URDF = MODELS_DIR / "ur5e" / "ur5e.urdf"
 GRIPPER_URDF = MODELS_DIR / "gripper" / "parallel_gripper.urdf"
@@ -25,6 +25,16 @@ ARM_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
 
 def rpy_deg_transform(rpy_deg, position) -> RigidTransform:
     return RigidTransform(RollPitchYaw(np.radians(rpy_deg)), np.asarray(position, dtype=float))
+
+
+# Rows of the transposed 3x4 pose matrix [R | p] that make the 9-D pose: p, R[:, 0], R[:, 1].
+_POSE9_ROWS = np.array([3, 0, 1])
+
+
+def pose_to_vector9(X: RigidTransform) -> np.ndarray:
+    """[position 3, rotation 6-D 6]: the 6-D rotation is the first two columns of R (as
+    ``layout.matrix_to_r6``), read from the 3x4 matrix [R | p] in one call."""
+    return X.GetAsMatrix34().T[_POSE9_ROWS].ravel()
 
 
 def base_transform(arm: ArmConfig) -> RigidTransform:
@@ -97,11 +107,13 @@ class ArmControlModel:
         g = -plant.CalcGravityGeneralizedForces(ctx)[self._v_select]
         return X.rotation().matrix(), X.translation(), J, M, g
 
-def make_arm_control_model(scenario: Scenario, arm_name: str,
-                           include_payload: bool = True) -> ArmControlModel:
-    arm = scenario.arm(arm_name)
+def make_arm_control_model(arm: ArmConfig, gravity,
+                           objects: dict[str, ObjectConfig] | None = None) -> ArmControlModel:
+    """The control model of `arm` under `gravity` (the plant's gravity vector), its held object
+    (looked up in the scenario's `objects`) welded to the tcp as payload; ``objects=None``: no
+    payload."""
     plant = MultibodyPlant(0.0)
-    plant.mutable_gravity_field().set_gravity_vector(scenario.plant.gravity)
+    plant.mutable_gravity_field().set_gravity_vector(gravity)
     parser = Parser(plant)
     (arm_instance,) = parser.AddModels(str(UR5E_URDF))
     (gripper_instance,) = parser.AddModels(str(GRIPPER_URDF))
@@ -110,8 +122,8 @@ def make_arm_control_model(scenario: Scenario, arm_name: str,
     plant.WeldFrames(plant.GetFrameByName("tool0", arm_instance),
                      plant.GetFrameByName("gripper_base", gripper_instance), RigidTransform())
     tcp = plant.GetFrameByName("tcp", gripper_instance)
-    if include_payload and arm.held_object:
-        obj = scenario.objects[arm.held_object]
+    if objects is not None and arm.held_object:
+        obj = objects[arm.held_object]
         (obj_instance,) = Parser(plant, model_name_prefix="payload").AddModels(
             str(MODELS_DIR / obj.model))
         body = plant.get_body(plant.GetBodyIndices(obj_instance)[0])

@@ -339,11 +339,16 @@ class Scenario:
     visualization: VisualizationConfig = field(default_factory=VisualizationConfig)
 
     # -- derived views -------------------------------------------------------------------------
+    @property
+    def arms_by_name(self) -> dict[str, ArmConfig]:
+        """The arms keyed by name, in the order of ``arms``."""
+        return {a.name: a for a in self.arms}
+
     def arm(self, name: str) -> ArmConfig:
-        for arm in self.arms:
-            if arm.name == name:
-                return arm
-        raise KeyError(f"scenario has no arm {name!r}; arms are {[a.name for a in self.arms]}")
+        arms = self.arms_by_name
+        if name not in arms:
+            raise KeyError(f"scenario has no arm {name!r}; arms are {list(arms)}")
+        return arms[name]
 
     @property
     def active_arms(self) -> list[str]:

@@ -34,12 +34,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import (
-    AddRigidHydroelasticProperties, ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, FramePoseVector, GeometryFrame,
-    GeometryInstance, MakeRenderEngineVtk, Meshcat, MeshcatVisualizer, MeshcatVisualizerParams,
-    PerceptionProperties, ProximityProperties, RenderCameraCore, RenderEngineVtkParams, Role,
-    RoleAssign, SceneGraph,
+    FramePoseVector, GeometryFrame, GeometryInstance, MakeRenderEngineVtk, Meshcat,
+    MeshcatVisualizer, MeshcatVisualizerParams, PerceptionProperties, RenderEngineVtkParams, Role,
+    SceneGraph,
 )
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
@@ -49,21 +48,21 @@ from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, RandomSource, ZeroOrderHold
 from pydrake.common.value import AbstractValue
-from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
+from pydrake.systems.sensors import ImageRgba8U, RgbdSensor
 from pydrake.common import RandomDistribution
 
+from dipcom_drake.cameras import RENDERER_NAME, camera_pose, color_camera, depth_camera
 from dipcom_drake.kinematics import (
     GRIPPER_URDF, UR5E_URDF, base_transform, make_arm_control_model,
     rpy_deg_transform, solve_ik,
 )
-from dipcom_drake.grasp import initial_gripper_width
-from dipcom_drake.scenario import MODELS_DIR, CameraConfig, Scenario
+from dipcom_drake.grasp import initial_gripper_width, match_pads_to_held_object
+from dipcom_drake.scenario import MODELS_DIR, Scenario
 from dipcom_drake.systems.sensors import (
     ArmSensors, GripperCommand, GripperWidthSensor,
 )
 
 TABLE_SDF = MODELS_DIR / "scene" / "table.sdf"
-RENDERER_NAME = "vtk"
 # Cameras of at most this many pixels render faster with Mesa's llvmpipe rasterizing in the
 # calling thread (LP_NUM_THREADS=0) than with its worker threads: 96 x 96 frames 2.3 against
 # 2.7 ms (peg, 3 cameras), 2.8 against 3.6 ms (grinding); from 128 x 128 up the threads win
@@ -83,6 +82,8 @@ class StationInfo:
     object_instances: dict = field(default_factory=dict)
     # Joint configuration of each arm at t = 0 (inverse kinematics of the initial tcp pose).
     initial_q: dict = field(default_factory=dict)
+    # Gripper opening of each arm at t = 0 [m] (dipcom_drake.grasp.initial_gripper_width).
+    initial_gripper_width: dict = field(default_factory=dict)
     # The weld joint of each arm's F/T sensor.
     ft_joints: dict = field(default_factory=dict)
     camera_names: list = field(default_factory=list)
@@ -96,34 +97,6 @@ class StationInfo:
         """The SceneGraphs that task visuals register in: the plant's (Meshcat) and, with
         cameras, the perception one."""
         return [g for g in (self.scene_graph, self.perception_scene_graph) if g is not None]
-
-
-def _camera_pose(cam: CameraConfig) -> RigidTransform:
-    """X_PC of a camera looking from `position` at `target` (camera: +z forward, +y down)."""
-    p = np.asarray(cam.position, dtype=float)
-    z = np.asarray(cam.target, dtype=float) - p
-    z /= np.linalg.norm(z)
-    up = np.asarray(cam.up, dtype=float)
-    x = np.cross(z, up)  # image right
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError(f"camera {cam.name}: 'up' is parallel to the viewing direction")
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)  # image down
-    return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), p)
-
-
-def _color_camera(cam: CameraConfig) -> ColorRenderCamera:
-    info = CameraInfo(width=cam.width, height=cam.height, fov_y=np.radians(cam.fov_y_deg))
-    core = RenderCameraCore(RENDERER_NAME, info,
-                            ClippingRange(cam.clipping_near, cam.clipping_far), RigidTransform())
-    return ColorRenderCamera(core, show_window=False)
-
-
-def _depth_camera(cam: CameraConfig) -> DepthRenderCamera:
-    info = CameraInfo(width=cam.width, height=cam.height, fov_y=np.radians(cam.fov_y_deg))
-    core = RenderCameraCore(RENDERER_NAME, info,
-                            ClippingRange(cam.clipping_near, cam.clipping_far), RigidTransform())
-    return DepthRenderCamera(core, DepthRange(cam.clipping_near * 1.01, cam.clipping_far * 0.99))
 
 
 def add_plant_and_models(builder: DiagramBuilder, scenario: Scenario):
@@ -180,55 +153,23 @@ def add_plant_and_models(builder: DiagramBuilder, scenario: Scenario):
             free_poses[body] = initial_tcp[holder] @ X_TO
         else:
             free_poses[body] = rpy_deg_transform(obj.rpy_deg, obj.position)
-    for holder in holders.values():
-        _match_pads_to_held_object(plant, scene_graph, info, scenario, holder)
+    for name, holder in holders.items():
+        if scenario.objects[name].grasp == "friction":
+            match_pads_to_held_object(plant, scene_graph, info.object_instances[name],
+                                      info.gripper_instances[holder])
     plant.Finalize()
     for body, X_WO in free_poses.items():
         plant.SetDefaultFloatingBaseBodyPose(body, X_WO)
 
     for arm in scenario.arms:
-        model = make_arm_control_model(scenario, arm.name, include_payload=False)
+        model = make_arm_control_model(arm, scenario.plant.gravity)
         q0 = solve_ik(model, initial_tcp[arm.name], arm.seed_q)
         info.initial_q[arm.name] = q0
         plant.SetDefaultPositions(info.arm_instances[arm.name], q0)
-        width = initial_gripper_width(scenario, arm.name)
+        width = initial_gripper_width(arm, scenario.objects)
+        info.initial_gripper_width[arm.name] = width
         plant.SetDefaultPositions(info.gripper_instances[arm.name], [0.5 * width, 0.5 * width])
     return plant, scene_graph, info
-
-
-def _is_compliant(inspector, geometry_id) -> bool:
-    # (The compliance-type enum has no Python binding; only compliant geometry has a modulus.)
-    props = inspector.GetProximityProperties(geometry_id)
-    return props is not None and props.HasProperty("hydroelastic", "hydroelastic_modulus")
-
-
-def _match_pads_to_held_object(plant, scene_graph, info, scenario, arm_name) -> None:
-    """A friction grasp of a compliant part (the pegs) uses rigid pads.
-
-    Compliant pads on a compliant part make a compliant-compliant pair, about twice as costly to
-    simulate as a rigid pad on the compliant part, and hold no better. Pads stay compliant for
-    rigid parts (the hole blocks), since a rigid-rigid pair would fall back to point contact.
-    """
-    obj = scenario.objects[scenario.arm(arm_name).held_object]
-    if obj.grasp != "friction":
-        return
-    inspector = scene_graph.model_inspector()
-    obj_instance = info.object_instances[scenario.arm(arm_name).held_object]
-    obj_geometries = [g for b in plant.GetBodyIndices(obj_instance)
-                      for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))]
-    if not any(_is_compliant(inspector, g) for g in obj_geometries):
-        return
-    for b in plant.GetBodyIndices(info.gripper_instances[arm_name]):
-        for g in plant.GetCollisionGeometriesForBody(plant.get_body(b)):
-            if not _is_compliant(inspector, g):
-                continue
-            props = ProximityProperties(inspector.GetProximityProperties(g))
-            hint = props.GetProperty("hydroelastic", "resolution_hint")
-            for key in ("compliance_type", "hydroelastic_modulus", "resolution_hint"):
-                if props.HasProperty("hydroelastic", key):
-                    props.RemoveProperty("hydroelastic", key)
-            AddRigidHydroelasticProperties(hint, props)
-            scene_graph.AssignRole(plant.get_source_id(), g, props, RoleAssign.kReplace)
 
 
 class PerceptionPoseMirror(LeafSystem):
@@ -341,7 +282,7 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
         builder.ExportOutput(width.width_output, f"{n}.gripper_width_measured")
         command = builder.AddNamedSystem(
             f"{n}.gripper_command",
-            GripperCommand(fallback_width=initial_gripper_width(scenario, n)))
+            GripperCommand(fallback_width=info.initial_gripper_width[n]))
         builder.Connect(command.desired_state_output,
                         plant.get_desired_state_input_port(gripper_instance))
         builder.ExportInput(command.width_input, f"{n}.gripper_width_command")
@@ -387,8 +328,7 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
                          else frames[int(mount.index())])
             sensor = builder.AddNamedSystem(
                 f"{cam.name}.camera",
-                RgbdSensor(parent_id, _camera_pose(cam), _color_camera(cam),
-                           _depth_camera(cam)))
+                RgbdSensor(parent_id, camera_pose(cam), color_camera(cam), depth_camera(cam)))
             builder.Connect(perception.get_query_output_port(), sensor.query_object_input_port())
             info.camera_names.append(cam.name)
             if not frame_hold:

@@ -40,10 +40,9 @@ from dipcom_drake.cell import build_cell
 from dipcom_drake.recording import HUMAN_STYLE, dataset_spec, episode_attrs, episode_from_log
 from dipcom_drake.data import DatasetWriter
 from dipcom_drake.grasp import squeeze_width
-from dipcom_drake.kinematics import rpy_deg_transform
+from dipcom_drake.kinematics import pose_to_vector9, rpy_deg_transform
 from dipcom_drake.rollout import StepRecorder
 from dipcom_drake.scenario import TASK_NAMES, Scenario
-from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.tasks import TASKS
 
 class TeleopCommand:
@@ -65,7 +64,7 @@ class TeleopCommand:
             arm = self._scenario.arm(name)
             self.position[name] = np.array(arm.initial_tcp_position, dtype=float)
             self.rpy_deg[name] = np.array(arm.initial_tcp_rpy_deg, dtype=float)
-            self.gripper_width[name] = float(squeeze_width(self._scenario, name))
+            self.gripper_width[name] = float(squeeze_width(arm, self._scenario.objects))
             self.mode[name] = "high"
 
     def stiffness(self, arm: str) -> np.ndarray:

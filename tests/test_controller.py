@@ -94,7 +94,8 @@ def test_step_response_overshoot_below_10_percent(k_pos, k_rot):
 
 def _controller_alone():
     scenario = load_scenario(TASK)
-    model = make_arm_control_model(scenario, "r1")
+    model = make_arm_control_model(scenario.arms_by_name["r1"], scenario.plant.gravity,
+                                   scenario.objects)
     action = initial_action(scenario)
     from dipcom_drake.station import make_station
 
@@ -230,7 +231,8 @@ def test_error_damping_passes_a_steady_target_motion_but_not_action_jitter(time_
     loops = {}
     for reference in ("error", "twist"):
         scenario.controller.damping_reference = reference
-        model = make_arm_control_model(scenario, "r1")
+        model = make_arm_control_model(scenario.arms_by_name["r1"], scenario.plant.gravity,
+                                       scenario.objects)
         controller = CartesianImpedanceController(model, scenario.controller, q0, action[:9],
                                                   action[10:16])
         context = controller.CreateDefaultContext()

@@ -329,7 +329,8 @@ def test_garbage_policy_through_safety_never_commands_out_of_bounds():
     config = FaultConfig(nan_chunks=0.2, garbage_chunks=0.5, jitter=0.05)
     policy = FaultyPolicy(_DriftPolicy(a0, Tp=8, Ta=2), config, seed=1)
     safety = safety_config_for(scenario, TASKS[scenario.task].workspace)
-    models = {a: make_arm_control_model(scenario, a) for a in arms}
+    models = {a: make_arm_control_model(scenario.arms_by_name[a], scenario.plant.gravity,
+                                        scenario.objects) for a in arms}
 
     builder = DiagramBuilder()
     policy_system = builder.AddSystem(PolicySystem(policy, arms, [], ACTION_PERIOD, 2, 2))

@@ -14,7 +14,8 @@ from dipcom_drake.systems.impedance_controller import _SLICES, CartesianImpedanc
 def test_controller_runs_once_per_plant_step_just_before_it():
     scenario = load_scenario("grinding")
     assert scenario.controller.period == pytest.approx(0.001)
-    model = make_arm_control_model(scenario, "r1")
+    model = make_arm_control_model(scenario.arms_by_name["r1"], scenario.plant.gravity,
+                                   scenario.objects)
     a0 = initial_action(scenario)
     from dipcom_drake.station import make_station
 

@@ -28,7 +28,8 @@ def config_for(scenario, **overrides) -> SafetyConfig:
 def peg():
     """The peg scenario (two active arms), its control models and start joint positions."""
     scenario = load_scenario("peg")
-    models = {a: make_arm_control_model(scenario, a) for a in scenario.active_arms}
+    models = {a: make_arm_control_model(scenario.arms_by_name[a], scenario.plant.gravity,
+                                        scenario.objects) for a in scenario.active_arms}
     a0 = initial_action(scenario)
     q0 = {}
     for a in scenario.active_arms:

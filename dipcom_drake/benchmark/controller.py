@@ -29,10 +29,10 @@ def _controller_diagram(which: str):
     target = a0.copy()
     for i in range(len(arms)):
         arm_block(target, i)[POSITION] += [0.01, -0.005, 0.005]  # a pose error, as while moving
-    models = {a: make_arm_control_model(scenario, a) for a in arms}
-    q0 = {}
+    models, q0 = {}, {}
     for a in arms:
-        arm = scenario.arm(a)
+        arm = scenario.arms_by_name[a]
+        models[a] = make_arm_control_model(arm, scenario.plant.gravity, scenario.objects)
         q0[a] = solve_ik(models[a], rpy_deg_transform(arm.initial_tcp_rpy_deg,
                                                       arm.initial_tcp_position), arm.seed_q)
     builder = DiagramBuilder()

@@ -534,7 +534,8 @@ def add_safety_layer(builder, station, action_port, scenario, config: SafetyConf
     station's ``<arm>.state_estimated / pose_measured / wrench_measured``; returns it. Its
     ``ports`` dict has the same keys as ActionInterpolator.ports."""
     arms = scenario.active_arms
-    models = {a: make_arm_control_model(scenario, a) for a in arms}
+    models = {a.name: make_arm_control_model(a, scenario.plant.gravity, scenario.objects)
+              for a in scenario.arms if a.active}
     layer = builder.AddNamedSystem(name, SafetyLayer(arms, models, config, initial_action,
                                                      plant_time_step=scenario.plant.time_step))
     builder.Connect(action_port, layer.action_input)

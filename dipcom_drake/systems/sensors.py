@@ -12,6 +12,7 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
+from dipcom_drake.kinematics import pose_to_vector9
 from dipcom_drake.layout import FORCE, POSE_DIM, TORQUE, WRENCH_DIM
 
 # The tare samples the raw reading this often [s] within the tare window.
@@ -23,16 +24,6 @@ _TARE_SIZE = 2 * WRENCH_DIM + 1
 # An arm's readings, computed once per evaluation: its pose (9) then its wrench (6).
 _READING_POSE, _READING_WRENCH = slice(0, POSE_DIM), slice(POSE_DIM, POSE_DIM + WRENCH_DIM)
 _READING_SIZE = POSE_DIM + WRENCH_DIM
-
-# Rows of the transposed 3x4 pose matrix [R | p] that make the 9-D pose: p, R[:, 0], R[:, 1].
-_POSE9_ROWS = np.array([3, 0, 1])
-
-
-def pose_to_vector9(X: RigidTransform) -> np.ndarray:
-    """[position 3, rotation 6-D 6]: the 6-D rotation is the first two columns of R (as
-    ``layout.matrix_to_r6``), read from the 3x4 matrix [R | p] in one call."""
-    return X.GetAsMatrix34().T[_POSE9_ROWS].ravel()
-
 
 # [force; torque] from a SpatialForce's coefficients [torque; force].
 _FORCE_FIRST = np.array([3, 4, 5, 0, 1, 2])

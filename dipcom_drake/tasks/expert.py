@@ -77,16 +77,14 @@ class ScriptedExpert:
         self.dt = float(dt)
         self.rng = np.random.default_rng(seed)
         self.targets: dict[str, ArmTarget] = {}
-        for name in scenario.active_arms:
-            arm = scenario.arm(name)
+        active = [arm for arm in scenario.arms if arm.active]
+        for arm in active:
             X = rpy_deg_transform(arm.initial_tcp_rpy_deg, arm.initial_tcp_position)
-            self.targets[name] = ArmTarget(X.translation(), X.rotation().matrix(),
-                                           squeeze_width(scenario, name),
-                                           arm.stiffness_high.diagonal())
-        self.low = {n: np.array(scenario.arm(n).stiffness_low.diagonal())
-                    for n in scenario.active_arms}
-        self.high = {n: np.array(scenario.arm(n).stiffness_high.diagonal())
-                     for n in scenario.active_arms}
+            self.targets[arm.name] = ArmTarget(X.translation(), X.rotation().matrix(),
+                                               squeeze_width(arm, scenario.objects),
+                                               arm.stiffness_high.diagonal())
+        self.low = {arm.name: np.array(arm.stiffness_low.diagonal()) for arm in active}
+        self.high = {arm.name: np.array(arm.stiffness_high.diagonal()) for arm in active}
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, style: int, seed: int) -> "ScriptedExpert":

@@ -16,9 +16,9 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from dipcom_drake.assets import PART_DIMENSIONS
+from dipcom_drake.kinematics import pose_to_vector9
 from dipcom_drake.layout import POSITION, ROT6D, r6_to_matrix
 from dipcom_drake.systems.contact_force import ContactForceMonitor
-from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.tasks.base import Task, metric_equals_one, object_body
 from dipcom_drake.tasks.expert import ScriptedExpert, tcp_from_tool_tip, yaw_about_z
 from dipcom_drake.tasks.variation import (
