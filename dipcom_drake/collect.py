@@ -82,10 +82,9 @@ def run_job(job: EpisodeJob) -> dict:
                       record_images=job.images, render=job.render)
     attrs = episode_attrs(log, job.style, job.seed)
     primary = registered_task(job.task).primary_metric
-    summary = {"episode": job.index, "style": job.style, "seed": job.seed,
-               "primary_metric": primary, "primary_value": log.metrics.get(primary),
-               "success": attrs.success, "length": len(log.times),
-               "wall_s": time.perf_counter() - start, "sim_wall_s": log.wall_time}
+    summary = {**log.summary(), "episode": job.index, "primary_metric": primary,
+               "primary_value": log.metrics.get(primary), "success": attrs.success,
+               "length": len(log.times), "wall_s": time.perf_counter() - start}
     return {"index": job.index, "episode": episode_from_log(log, spec), "attrs": attrs,
             "summary": summary}
 

@@ -326,17 +326,16 @@ def run_rollout(job: RolloutJob) -> dict:
              for arm in scenario.active_arms if f"{arm}.pose" in log.obs}
     latency = chunk_latencies(log.signals["policy_latency"]) if "policy_latency" in log.signals \
         else np.zeros(0)
-    sim_time = log.duration + 1.0 / scenario.controller.action_rate
+    summary = log.summary()
     return {
-        "policy": job.policy.label, "rollout": job.index, "seed": job.seed,
-        "style": job.style if job.policy.kind == "scripted" else None,
+        **summary, "rollout": job.index,
+        "style": summary["style"] if job.policy.kind == "scripted" else None,
         "metrics": {k: float(v) if np.isfinite(v) else None for k, v in log.metrics.items()},
-        "force": log.contact_force_summary(), "forces": forces, "paths": paths,
+        "forces": forces, "paths": paths,
         "path_stats": path_stats(registered_task(job.task).path_stats, paths, forces,
                                  scenario.controller.action_rate),
-        "controller_events": dict(log.events), "policy_latency_s": latency.tolist(),
-        "sim_time_s": sim_time, "wall_time_s": log.wall_time,
-        "real_time_factor": real_time_factor(sim_time, log.wall_time),
+        "policy_latency_s": latency.tolist(),
+        "real_time_factor": real_time_factor(log.sim_time, log.wall_time),
         "video": job.video_path, "html": job.html_path, "files": files,
     }
 

@@ -21,7 +21,6 @@ from pydrake.systems.analysis import Simulator
 from dipcom_drake.cell import Cell, build_cell
 from dipcom_drake.engine import usable_cores
 from dipcom_drake.layout import ACTION_DIM_PER_ARM
-from dipcom_drake.progress import real_time_factor
 from dipcom_drake.scenario import Scenario
 from dipcom_drake.systems.impedance_controller import EVENT_NAMES
 from dipcom_drake.systems.safety import safety_event_counts
@@ -67,6 +66,27 @@ class EpisodeLog:
     @property
     def duration(self) -> float:
         return float(self.times[-1]) if len(self.times) else 0.0
+
+    @property
+    def sim_time(self) -> float:
+        """Simulated time [s]: the logged steps and the action period after the last."""
+        return self.duration + 1.0 / self.scenario.controller.action_rate
+
+    def summary(self) -> dict:
+        """What every report of the episode says, as JSON-ready values: who ran (policy,
+        style, seed), the simulated and wall time, the task's metrics, the contact force and the
+        controller events. simulate's record (:func:`dipcom_drake.simulate.summary`), evaluate's
+        rollout records and collect's episode lines extend it."""
+        return {
+            "policy": self.policy,
+            "style": self.style,
+            "seed": self.seed,
+            "sim_time_s": self.sim_time,
+            "wall_time_s": self.wall_time,
+            "metrics": self.metrics,
+            "force": self.contact_force_summary(),
+            "controller_events": dict(self.events),
+        }
 
     def contact_force_summary(self, threshold: float = 0.5) -> dict:
         """Mean and max normal contact force while in contact, per arm that has the signal."""
@@ -353,21 +373,3 @@ def latency_summary(log: EpisodeLog) -> dict | None:
         return None
     return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
             "max_ms": float(ms.max()), "chunks": int(len(ms))}
-
-
-def summary(log: EpisodeLog) -> dict:
-    """The JSON summary printed by simulate (keys documented in docs/tasks.md)."""
-    return {
-        "task": log.scenario.task,
-        "policy": log.policy,
-        "style": log.style,
-        "seed": log.seed,
-        "sim_time_s": log.duration + 1.0 / log.scenario.controller.action_rate,
-        "wall_time_s": log.wall_time,
-        "real_time_factor": real_time_factor(log.duration, log.wall_time),
-        "metrics": log.metrics,
-        "force": log.contact_force_summary(),
-        "controller_events": log.events,
-        "policy_latency": latency_summary(log),
-    }
-

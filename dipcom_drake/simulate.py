@@ -161,6 +161,17 @@ def _number(x) -> str:
     return str(x)
 
 
+def summary(log) -> dict:
+    """The record simulate prints a few lines of and writes with --json (keys documented in
+    docs/tasks.md): the episode's summary (``EpisodeLog.summary``) with the task, the
+    real-time factor and the policy latency."""
+    from dipcom_drake.rollout import latency_summary
+
+    return {"task": log.scenario.task, **log.summary(),
+            "real_time_factor": real_time_factor(log.duration, log.wall_time),
+            "policy_latency": latency_summary(log)}
+
+
 def format_summary(result: dict) -> str:
     """A few lines for people: task, policy, the task's metrics, contact force, controller
     events, policy latency and the real-time factor (--json keeps the full record)."""
@@ -309,7 +320,6 @@ def simulate_run(args: argparse.Namespace, scenario, policy, frame_hold: bool):
 def write_outputs(args: argparse.Namespace, log) -> int:
     """Prints the summary and writes --json (with the resolved scenario), --log and --video."""
     from dipcom_drake.recording import plain_scenario
-    from dipcom_drake.rollout import summary
     from dipcom_drake.scenario import scenario_to_yaml
 
     scenario = log.scenario

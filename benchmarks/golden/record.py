@@ -80,7 +80,8 @@ def final_state_hashes(log) -> dict:
 def episode_record(task: str, policy: str, duration: float, seed: int) -> dict:
     """One episode as simulate runs it (main -> check_args -> run_scenario -> run_episode)."""
     from dipcom_drake import simulate
-    from dipcom_drake.rollout import needs_frame_hold, run_episode, summary
+    from dipcom_drake.rollout import needs_frame_hold, run_episode
+    from dipcom_drake.simulate import summary
     from dipcom_drake.scenario_load import load_scenario
 
     parser = simulate.build_parser()
