@@ -43,8 +43,7 @@ def save_recording(meshcat, path: Path) -> None:
 def work_area(scenario) -> np.ndarray:
     """Centre of the task's work area in the world: the mean of the fixed parts' positions
     and the active arms' start tcp positions."""
-    points = [np.asarray(scenario.arm(name).initial_tcp_position, float)
-              for name in scenario.active_arms]
+    points = [np.asarray(arm.initial_tcp_position, float) for arm in scenario.arms if arm.active]
     points += [np.asarray(obj.position, float) for obj in scenario.objects.values()
                if obj.mounting == "fixed"]
     return np.mean(points, axis=0)

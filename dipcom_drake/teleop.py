@@ -53,22 +53,22 @@ class TeleopCommand:
     """
 
     def __init__(self, scenario: Scenario):
-        self._scenario = scenario
-        self.arms = list(scenario.active_arms)
+        self._arms = {arm.name: arm for arm in scenario.arms if arm.active}
+        self._objects = scenario.objects
+        self.arms = list(self._arms)
         self.reset()
 
     def reset(self) -> None:
         """Back to every arm's start pose, holding grip and high stiffness (the cell's start)."""
         self.position, self.rpy_deg, self.gripper_width, self.mode = {}, {}, {}, {}
-        for name in self.arms:
-            arm = self._scenario.arm(name)
+        for name, arm in self._arms.items():
             self.position[name] = np.array(arm.initial_tcp_position, dtype=float)
             self.rpy_deg[name] = np.array(arm.initial_tcp_rpy_deg, dtype=float)
-            self.gripper_width[name] = float(squeeze_width(arm, self._scenario.objects))
+            self.gripper_width[name] = float(squeeze_width(arm, self._objects))
             self.mode[name] = "high"
 
     def stiffness(self, arm: str) -> np.ndarray:
-        config = self._scenario.arm(arm)
+        config = self._arms[arm]
         mode = config.stiffness_low if self.mode[arm] == "low" else config.stiffness_high
         return np.asarray(mode.diagonal(), dtype=float)
 

@@ -174,11 +174,12 @@ def workspace_boxes_for(scenario, task_workspace) -> dict[str, WorkspaceBox]:
     poses and these numbers; the contact-force limit, not the box, bounds how hard a tool
     presses)."""
     boxes = {}
+    active = {a.name: a for a in scenario.arms if a.active}
     for arm, (anchor, lower, upper) in task_workspace.items():
-        if arm not in scenario.active_arms:
+        if arm not in active:
             continue
         if anchor == "start":
-            origin = np.asarray(scenario.arm(arm).initial_tcp_position, dtype=float)
+            origin = np.asarray(active[arm].initial_tcp_position, dtype=float)
         else:
             origin = np.asarray(scenario.objects[anchor].position, dtype=float)
         lo = origin + np.asarray(lower)
