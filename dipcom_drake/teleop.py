@@ -40,10 +40,9 @@ from dipcom_drake.cell import build_cell
 from dipcom_drake.recording import HUMAN_STYLE, dataset_spec, episode_attrs, episode_from_log
 from dipcom_drake.data import DatasetWriter
 from dipcom_drake.grasp import squeeze_width
-from dipcom_drake.kinematics import rpy_deg_transform
+from dipcom_drake.kinematics import pose_to_vector9, rpy_deg_transform
 from dipcom_drake.rollout import StepRecorder
 from dipcom_drake.scenario import TASK_NAMES, Scenario
-from dipcom_drake.systems.sensors import pose_to_vector9
 from dipcom_drake.tasks import TASKS
 
 class TeleopCommand:
@@ -54,22 +53,22 @@ class TeleopCommand:
     """
 
     def __init__(self, scenario: Scenario):
-        self._scenario = scenario
-        self.arms = list(scenario.active_arms)
+        self._arms = {arm.name: arm for arm in scenario.arms if arm.active}
+        self._objects = scenario.objects
+        self.arms = list(self._arms)
         self.reset()
 
     def reset(self) -> None:
         """Back to every arm's start pose, holding grip and high stiffness (the cell's start)."""
         self.position, self.rpy_deg, self.gripper_width, self.mode = {}, {}, {}, {}
-        for name in self.arms:
-            arm = self._scenario.arm(name)
+        for name, arm in self._arms.items():
             self.position[name] = np.array(arm.initial_tcp_position, dtype=float)
             self.rpy_deg[name] = np.array(arm.initial_tcp_rpy_deg, dtype=float)
-            self.gripper_width[name] = float(squeeze_width(self._scenario, name))
+            self.gripper_width[name] = float(squeeze_width(arm, self._objects))
             self.mode[name] = "high"
 
     def stiffness(self, arm: str) -> np.ndarray:
-        config = self._scenario.arm(arm)
+        config = self._arms[arm]
         mode = config.stiffness_low if self.mode[arm] == "low" else config.stiffness_high
         return np.asarray(mode.diagonal(), dtype=float)
 

@@ -174,11 +174,12 @@ def workspace_boxes_for(scenario, task_workspace) -> dict[str, WorkspaceBox]:
     poses and these numbers; the contact-force limit, not the box, bounds how hard a tool
     presses)."""
     boxes = {}
+    active = {a.name: a for a in scenario.arms if a.active}
     for arm, (anchor, lower, upper) in task_workspace.items():
-        if arm not in scenario.active_arms:
+        if arm not in active:
             continue
         if anchor == "start":
-            origin = np.asarray(scenario.arm(arm).initial_tcp_position, dtype=float)
+            origin = np.asarray(active[arm].initial_tcp_position, dtype=float)
         else:
             origin = np.asarray(scenario.objects[anchor].position, dtype=float)
         lo = origin + np.asarray(lower)
@@ -534,7 +535,8 @@ def add_safety_layer(builder, station, action_port, scenario, config: SafetyConf
     station's ``<arm>.state_estimated / pose_measured / wrench_measured``; returns it. Its
     ``ports`` dict has the same keys as ActionInterpolator.ports."""
     arms = scenario.active_arms
-    models = {a: make_arm_control_model(scenario, a) for a in arms}
+    models = {a.name: make_arm_control_model(a, scenario.plant.gravity, scenario.objects)
+              for a in scenario.arms if a.active}
     layer = builder.AddNamedSystem(name, SafetyLayer(arms, models, config, initial_action,
                                                      plant_time_step=scenario.plant.time_step))
     builder.Connect(action_port, layer.action_input)
