@@ -14,6 +14,7 @@ from dipcom_drake.policies import load_policy
 
 POLICIES = Path(__file__).resolve().parent.parent / "models" / "policies"
 CHECKPOINTS = sorted(p.parent for p in POLICIES.glob("*/config.json"))
+CANDIDATES = sorted(p.parent for p in (POLICIES.parent / "candidates").glob("*/config.json"))
 
 
 def recorded_hashes() -> dict[str, str]:
@@ -49,3 +50,13 @@ def test_shipped_metadata_names_the_dataset_relative_to_the_project(checkpoint: 
     dataset = meta["dataset"]
     assert not Path(dataset).is_absolute() and dataset.startswith("outputs/data/"), dataset
     assert len(meta["dataset_hash"]) == 32
+
+
+@pytest.mark.parametrize("checkpoint", CANDIDATES, ids=[p.name for p in CANDIDATES])
+def test_candidate_checkpoint_loads_and_names_its_dataset_relative(checkpoint: Path):
+    """models/candidates/: checkpoints on their way to being shipped load the same way."""
+    task = json.loads((checkpoint / "config.json").read_text())["task"]
+    assert checkpoint.name.startswith(task + "_")
+    assert load_policy(checkpoint, expected_task=task).horizons.Ta >= 1
+    dataset = json.loads((checkpoint / "train_meta.json").read_text())["dataset"]
+    assert not Path(dataset).is_absolute() and dataset.startswith("outputs/data/"), dataset
