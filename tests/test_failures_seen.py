@@ -19,7 +19,7 @@ def test_actions_the_interpolator_rejects_are_counted_in_the_controller_events()
     the summary's controller_events says so."""
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from dipcom_drake.rollout import run_episode, summary
+    from dipcom_drake.rollout import run_episode
 
     scenario = load_scenario("peg")
     size = 16 * len(scenario.active_arms)
@@ -29,7 +29,7 @@ def test_actions_the_interpolator_rejects_are_counted_in_the_controller_events()
                                       ConstantVectorSource(np.full(size, np.nan))).get_output_port()
 
     log = run_episode(scenario, nan_driver, duration=0.2, cameras=False)
-    events = summary(log)["controller_events"]
+    events = log.summary()["controller_events"]
     interpolator = log.cell.systems["action_interpolator"]
     total = int(interpolator.rejected_output.Eval(interpolator.GetMyContextFromRoot(log.context))[0])
     assert total >= 6  # one per action period (30 Hz) over 0.2 s
@@ -128,13 +128,13 @@ def test_a_grinding_start_already_ground_is_refused(fine, refused):
 def test_chunks_the_temporal_ensemble_drops_are_counted_in_the_controller_events():
     """The shipped peg DIPCOM with every chunk broken to NaN (faults nan=1): the ensemble drops
     each one (the arms hold), and the summary counts them."""
-    from dipcom_drake.rollout import needs_frame_hold, run_episode, summary
+    from dipcom_drake.rollout import needs_frame_hold, run_episode
 
     scenario = load_scenario("peg", overrides=f"driver: {{kind: policy, checkpoint: "
                                               f"{_peg_checkpoint()}}}\nfaults: {{nan_chunks: 1}}")
     log = run_episode(scenario, duration=0.5, record_images=False,
                       frame_hold=needs_frame_hold(True, False))
-    events = summary(log)["controller_events"]
+    events = log.summary()["controller_events"]
     ensemble = log.cell.systems["temporal_ensemble"]
     dropped = int(ensemble.GetOutputPort("rejected_chunks").Eval(
         ensemble.GetMyContextFromRoot(log.context))[0])

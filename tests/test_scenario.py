@@ -199,7 +199,7 @@ def test_the_saved_scenario_reruns_the_same_run(argv, tmp_path):
     # torchvision after a VTK camera render in the same process crashes it)
     from dipcom_drake import simulate
     from dipcom_drake.policy_runner import SHIPPED_POLICIES_DIR
-    from dipcom_drake.rollout import needs_frame_hold, run_episode, summary
+    from dipcom_drake.rollout import needs_frame_hold, run_episode
 
     if "dipcom" in argv and not (SHIPPED_POLICIES_DIR / "peg_dipcom").is_dir():
         pytest.skip("no shipped peg DIPCOM checkpoint")
@@ -208,7 +208,7 @@ def test_the_saved_scenario_reruns_the_same_run(argv, tmp_path):
     first = json.loads(out.read_text())
     scenario = load_scenario_text(first["scenario"])
     learned = scenario.driver.kind == "policy"
-    again = summary(run_episode(scenario, duration=0.4, record_images=False,
+    again = simulate.summary(run_episode(scenario, duration=0.4, record_images=False,
                                 frame_hold=needs_frame_hold(learned, False)))
     for key in ("metrics", "force", "controller_events"):
         assert json.loads(json.dumps(again[key], default=float)) == first[key], key
