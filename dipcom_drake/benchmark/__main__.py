@@ -1,8 +1,8 @@
 """Benchmarks of the whole stack, written as JSON and a markdown table with the machine.
 
     python -m dipcom_drake.benchmark all --out benchmarks/run            # about 10 min, 2 cores
-    python -m dipcom_drake.benchmark all --quick --out /tmp/bench       # smoke test, < 1 min
-    python -m dipcom_drake.benchmark policy controller --reps 5 --out /tmp/bench.json
+    python -m dipcom_drake.benchmark all --quick --out outputs/bench       # smoke test, < 1 min
+    python -m dipcom_drake.benchmark policy controller --reps 5 --out outputs/bench.json
 
 Sections (each measurement repeated ``--reps`` times; medians reported):
 
