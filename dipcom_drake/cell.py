@@ -39,7 +39,7 @@ from dipcom_drake.grasp import squeeze_width
 from dipcom_drake.kinematics import make_arm_control_model, pose_to_vector9, rpy_deg_transform
 from dipcom_drake.layout import arm_block, pack_action, pack_arm_action, unpack_arm_action
 from dipcom_drake.faults import FaultyPolicy, apply_sensor_faults
-from dipcom_drake.scenario import Scenario
+from dipcom_drake.scenario import POLICY_SAMPLING_FIELDS, Scenario
 from dipcom_drake.station import StationInfo, make_station
 from dipcom_drake.systems.action_interpolator import ActionInterpolator
 from dipcom_drake.systems.camera_faults import CameraFaults
@@ -95,7 +95,7 @@ def resolved_scenario(scenario: Scenario, policy=None, custom: bool = False) -> 
             driver.ensemble_k = getattr(config, "ensemble_k", 0.01)
         if driver.replan_steps is None:
             driver.replan_steps = int(policy.horizons.Ta)
-        for key in ("init_noise_scale", "warm_start", "best_of", "latent_scale"):
+        for key in POLICY_SAMPLING_FIELDS:
             if getattr(driver, key) is None and hasattr(config, key):
                 setattr(driver, key, getattr(config, key))
         # The F/T readings as the policy was trained on them (tared or not).

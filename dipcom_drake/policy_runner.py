@@ -11,7 +11,9 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from dipcom_drake.scenario import MODELS_DIR, REPO_ROOT, Scenario, project_path
+from dipcom_drake.scenario import (
+    MODELS_DIR, POLICY_SAMPLING_FIELDS, REPO_ROOT, Scenario, project_path,
+)
 
 SHIPPED_POLICIES_DIR = MODELS_DIR / "policies"
 
@@ -74,7 +76,7 @@ def load_policy_for(scenario: Scenario, policy: str, device: str | None = None):
         if tuple(spec.image_shape) != shape:
             raise ValueError(f"{path}: policy images {spec.image_shape} but camera {cam!r} renders "
                              f"{shape}; set the camera size in the scenario")
-    for key in ("init_noise_scale", "warm_start", "best_of", "latent_scale"):
+    for key in POLICY_SAMPLING_FIELDS:
         value = getattr(scenario.driver, key)
         if value is None:
             continue

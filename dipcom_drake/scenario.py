@@ -57,6 +57,8 @@ ARM_NAMES = ("r1", "r2")
 DRIVER_KINDS = ("hold", "scripted", "policy", "custom")
 # Temporal ensembles of a learned policy (DriverConfig.ensemble).
 ENSEMBLE_MODES = ("step", "chunk")
+# Driver fields that set the policy config field of the same name (null: the checkpoint's).
+POLICY_SAMPLING_FIELDS = ("init_noise_scale", "warm_start", "best_of", "latent_scale")
 
 
 class ScenarioError(ValueError):

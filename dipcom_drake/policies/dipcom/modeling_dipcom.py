@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler
@@ -150,8 +149,10 @@ class DipcomPolicy(TorchPolicy):
         memory = self.model.encode(o)
         shape = (batch, self.spec.Tp, self.spec.action_dim)
         device = memory.device
-        prior = None if plan is None or not self.uses_plan else self._plan_in_model_units(plan, obs)
-        draws = self.config.best_of if prior is not None else 1
+        planned = plan is not None and self.uses_plan
+        if planned:
+            start, length, plan_norm = self._plan_in_model_units(plan, obs)
+        draws = self.config.best_of if planned else 1
         if noise is None:
             sample_device = generator.device if generator is not None else device
             eps = torch.randn((batch * draws, *shape[1:]), generator=generator,
@@ -167,11 +168,11 @@ class DipcomPolicy(TorchPolicy):
         timesteps = scheduler.timesteps
         if draws > 1:
             memory = memory.repeat_interleave(draws, dim=0)
-        if prior is not None and self.config.warm_start > 0:
+        if planned and self.config.warm_start > 0:
             # SDEdit: the plan noised to the level of step `skip`, denoised from there.
             skip = min(int(round(self.config.warm_start * len(timesteps))), len(timesteps) - 1)
             timesteps = timesteps[skip:]
-            x = scheduler.add_noise(prior[0].repeat_interleave(draws, dim=0), eps, timesteps[:1])
+            x = scheduler.add_noise(start.repeat_interleave(draws, dim=0), eps, timesteps[:1])
         for t in timesteps:
             pred = self.model.denoise(x, t.expand(batch * draws), memory)
             x = scheduler.step(pred, t, x).prev_sample
@@ -180,7 +181,6 @@ class DipcomPolicy(TorchPolicy):
         # The K executable chunks, compared with the plan in normalized action units.
         state = torch.as_tensor(obs[STATE_KEY], device=device, dtype=torch.float32)
         chunks = self.finalize_actions(x, state.repeat_interleave(draws, dim=0))
-        plan_norm, length = prior[2], prior[1]
         err = (self.normalizer.normalize(ACTION_KEY, chunks[:, :length])
                - plan_norm[:, :length].repeat_interleave(draws, dim=0)).square()
         best = err.mean(dim=(1, 2)).reshape(batch, draws).argmin(dim=1)
@@ -190,8 +190,7 @@ class DipcomPolicy(TorchPolicy):
         """The plan (B, L, Da) -> ((B, Tp, Da) in the model's output units, L, (B, Tp, Da)
         normalized): normalized, relative to the observation's tcp with ``relative_positions``,
         its last action repeated past L (as the dataset sampler pads a chunk's end)."""
-        p = torch.as_tensor(np.asarray(plan) if not torch.is_tensor(plan) else plan,
-                            dtype=torch.float32, device=self.device)
+        p = torch.as_tensor(plan, dtype=torch.float32, device=self.device)
         b, Tp, Da = next(iter(obs.values())).shape[0], self.spec.Tp, self.spec.action_dim
         if p.dim() != 3 or p.shape[0] != b or p.shape[2] != Da or not 1 <= p.shape[1]:
             raise ValueError(f"plan has shape {tuple(p.shape)}, expected ({b}, L, {Da}) with L >= 1")
