@@ -60,3 +60,17 @@ def test_candidate_checkpoint_loads_and_names_its_dataset_relative(checkpoint: P
     assert load_policy(checkpoint, expected_task=task).horizons.Ta >= 1
     dataset = json.loads((checkpoint / "train_meta.json").read_text())["dataset"]
     assert not Path(dataset).is_absolute() and dataset.startswith("outputs/data/"), dataset
+
+
+CARDS = sorted(POLICIES.glob("*/README.md")) + [POLICIES.parent / "candidates" / "README.md"]
+
+
+@pytest.mark.parametrize("card", CARDS, ids=[p.parent.name for p in CARDS])
+def test_every_model_card_names_the_three_seed_ranges(card: Path):
+    """Train, selection and test seeds of the protocol (splits.SPLITS), as the card must say."""
+    from dipcom_drake.splits import SPLITS
+
+    text = " ".join(card.read_text().split())
+    for name in ("train", "selection", "test"):
+        r = SPLITS[name]
+        assert f"{r.first}-{r.last}" in text, f"{card}: the {name} range {r.first}-{r.last} is not named"
