@@ -38,7 +38,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from dipcom_drake.grasp import squeeze_width
 from dipcom_drake.kinematics import make_arm_control_model, pose_to_vector9, rpy_deg_transform
 from dipcom_drake.layout import arm_block, pack_action, pack_arm_action, unpack_arm_action
-from dipcom_drake.faults import FaultyPolicy, apply_sensor_faults
+from dipcom_drake.faults import with_chunk_faults
 from dipcom_drake.scenario import POLICY_SAMPLING_FIELDS, Scenario
 from dipcom_drake.station import StationInfo, make_station
 from dipcom_drake.systems.action_interpolator import ActionInterpolator
@@ -129,16 +129,16 @@ def expert_action_source(scenario: Scenario, style: int, seed: int):
 
 
 def add_policy_driver(builder, cell: Cell, policy):
-    """PolicySystem (with the chunk faults) -> [ChunkJitter] -> TemporalEnsemble, its camera
-    inputs through CameraFaults where frames drop or freeze; returns the ensemble's action."""
+    """PolicySystem -> [ChunkJitter] -> TemporalEnsemble, its camera inputs through
+    CameraFaults where frames drop or freeze; returns the ensemble's action. `policy` is what
+    the PolicySystem queries: with the scenario's chunk faults, a FaultyPolicy
+    (``faults.with_chunk_faults``)."""
     scenario = cell.scenario
     driver, faults, seed = scenario.driver, scenario.faults, scenario.random_seed
     if driver.num_threads is not None:
         import torch
 
         torch.set_num_threads(driver.num_threads)
-    if faults.chunk_faults:
-        policy = FaultyPolicy(policy, faults, seed)
     period = 1.0 / scenario.controller.action_rate
     offset = scenario.plant.time_step
     action_dim = policy.spec.action_dim
@@ -212,11 +212,9 @@ def load_driver_policy(scenario: Scenario):
 
 def _add_station_and_task(builder, scenario: Scenario, meshcat, cameras: bool, frame_hold: bool,
                           task_systems: bool) -> Cell:
-    """The station (with the scenario's sensor faults) and the task's systems in `builder`: the
-    part of a cell that the driver, interpolator and controllers are wired to."""
-    faults = scenario.faults
-    station_scenario = apply_sensor_faults(scenario, faults) if faults.active else scenario
-    station, info = make_station(station_scenario, meshcat=meshcat, cameras=cameras,
+    """The station (its sensors with the scenario's sensor faults) and the task's systems in
+    `builder`: the part of a cell that the driver, interpolator and controllers are wired to."""
+    station, info = make_station(scenario, meshcat=meshcat, cameras=cameras,
                                  frame_hold=frame_hold)
     builder.AddNamedSystem("station", station)
     cell = Cell(diagram=None, station=station, info=info, scenario=scenario)
@@ -242,11 +240,12 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
                action_source=None) -> Cell:
     """The diagram of the run `scenario` describes (see the module docstring).
 
-    `policy`: the loaded policy of a ``policy`` driver (None: loaded from driver.checkpoint);
-    `action_source`: drives the arms instead of the scenario's driver. ``frame_hold=False``
+    `policy`: the loaded policy of a ``policy`` driver (None: loaded from driver.checkpoint),
+    wrapped first in the scenario's chunk faults; `action_source`: drives the arms instead of the scenario's driver. ``frame_hold=False``
     renders camera images only when read (see ``make_station``)."""
     if action_source is None and policy is None:
         policy = load_driver_policy(scenario)
+    policy = with_chunk_faults(policy, scenario.faults, scenario.random_seed)
     scenario = resolved_scenario(scenario, policy, custom=action_source is not None)
     builder = DiagramBuilder()
     cell = _add_station_and_task(builder, scenario, meshcat, cameras, frame_hold, task_systems)

@@ -2,23 +2,24 @@
 
 A :class:`FaultConfig` names every fault; it is the ``faults`` section of a
 :class:`dipcom_drake.scenario.Scenario`, and ``parse_faults("noise=2,bias=5,drop=0.1,delay=0.033")``
-reads the command-line form. ``dipcom_drake.cell.build_cell`` inserts them:
+reads the command-line form. ``dipcom_drake.cell.build_cell`` and its station insert them:
 
 ```
  station ─ <arm>.wrench_measured ───────────────► PolicySystem ─► ChunkJitter ─► TemporalEnsemble
-   (noise, bias: apply_sensor_faults)              (delay: its     (jitter)
+   (noise, bias: wrench_sensor_with_faults)        (delay: its     (jitter)
  station ─ <camera>.rgb_image ─► CameraFaults ──►  release delay;
                                  (drop, freeze)    NaN / garbage chunks: FaultyPolicy)
 ```
 
-* wrench noise and bias: ``apply_sensor_faults`` gives the station a scenario whose
-  ``wrench_sensor`` has them (the station's own noise, seeded through the Context by
-  ``diagram.SetRandomContext``);
+* wrench noise, bias and drift: ``make_station`` builds its F/T sensors from the scenario's
+  ``wrench_sensor`` with them (``wrench_sensor_with_faults``: the station's own noise, seeded
+  through the Context by ``diagram.SetRandomContext``);
 * camera frame drops and freezes: ``systems/camera_faults.py``, between a camera's image port and
   the policy system;
 * inference delay: added to the driver's ``delay``; jitter, a random extra delay per chunk:
   ``systems/chunk_jitter.py`` between the policy system and the temporal ensemble;
-* NaN and garbage chunks: :class:`FaultyPolicy` around any policy.
+* NaN and garbage chunks: :class:`FaultyPolicy` around any policy (``with_chunk_faults``;
+  ``build_cell`` wraps the driver's policy before it builds anything).
 
 This module is numpy only (the scenario loads it without pydrake). Randomness only from seeds:
 every random decision is drawn from ``numpy.random.default_rng([seed, stream, index])``
@@ -172,17 +173,24 @@ def parse_faults(text: str | None) -> FaultConfig:
 # Sensors.
 
 
-def apply_sensor_faults(scenario, config: FaultConfig):
-    """A copy of `scenario` whose wrench sensors have the fault's noise (added in quadrature to
-    the scenario's own), bias (added along the sensor z axis) and drift (added to its rate)."""
-    out = copy.deepcopy(scenario)
-    ws = out.wrench_sensor
-    ws.force_noise_std = math.hypot(ws.force_noise_std, config.wrench_noise)
-    ws.torque_noise_std = math.hypot(ws.torque_noise_std, config.torque_noise)
-    bias = list(ws.force_bias)
+def wrench_sensor_with_faults(sensor, config: FaultConfig):
+    """A copy of the wrench sensor config `sensor` with the fault's noise (added in quadrature
+    to its own), bias (added along the sensor z axis) and drift (added to its rate)."""
+    out = copy.deepcopy(sensor)
+    out.force_noise_std = math.hypot(out.force_noise_std, config.wrench_noise)
+    out.torque_noise_std = math.hypot(out.torque_noise_std, config.torque_noise)
+    bias = list(out.force_bias)
     bias[2] += config.wrench_bias
-    ws.force_bias = bias
-    ws.force_drift_rate += config.wrench_drift / 60.0
+    out.force_bias = bias
+    out.force_drift_rate += config.wrench_drift / 60.0
+    return out
+
+
+def apply_sensor_faults(scenario, config: FaultConfig):
+    """A copy of `scenario` whose wrench sensors have the faults of `config`
+    (:func:`wrench_sensor_with_faults`)."""
+    out = copy.deepcopy(scenario)
+    out.wrench_sensor = wrench_sensor_with_faults(out.wrench_sensor, config)
     return out
 
 
@@ -264,3 +272,11 @@ class FaultyPolicy:
 
             return torch.as_tensor(broken, dtype=chunk.dtype, device=chunk.device)
         return broken.astype(np.asarray(chunk).dtype)
+
+
+def with_chunk_faults(policy, config: FaultConfig, seed: int = 0):
+    """`policy` as `config` breaks its chunks: a :class:`FaultyPolicy` around it, or `policy`
+    itself (also None) where no chunk breaks."""
+    if policy is None or not config.chunk_faults:
+        return policy
+    return FaultyPolicy(policy, config, seed)

@@ -52,6 +52,7 @@ from pydrake.systems.sensors import ImageRgba8U, RgbdSensor
 from pydrake.common import RandomDistribution
 
 from dipcom_drake.cameras import RENDERER_NAME, camera_pose, color_camera, depth_camera
+from dipcom_drake.faults import wrench_sensor_with_faults
 from dipcom_drake.kinematics import (
     GRIPPER_URDF, UR5E_URDF, base_transform, make_arm_control_model,
     rpy_deg_transform, solve_ik,
@@ -259,11 +260,16 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
     are then absent. With `frame_hold` (the default) every camera is sampled at its frame rate
     by a ZeroOrderHold, whoever reads it (what datasets record); `frame_hold=False` exports the
     sensor's image directly, rendered only when and at the time it is read: a policy that
-    reads images at 2 of every 8 action steps then renders a quarter of the frames.
+    reads images at 2 of every 8 action steps then renders a quarter of the frames. The wrist
+    F/T sensors read with the scenario's sensor faults (``faults.wrench_sensor_with_faults``).
     """
     builder = DiagramBuilder()
     plant, scene_graph, info = add_plant_and_models(builder, scenario)
     info.meshcat = meshcat
+    # The F/T sensors read with the scenario's sensor faults (noise, bias, drift).
+    wrench_sensor = scenario.wrench_sensor
+    if scenario.faults.active:
+        wrench_sensor = wrench_sensor_with_faults(wrench_sensor, scenario.faults)
 
     for arm in scenario.arms:
         n = arm.name
@@ -296,7 +302,7 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
           info.ft_joints[arm.name],
           [plant.get_body(i) for i in plant.GetBodyIndices(info.gripper_instances[arm.name])])
          for arm in scenario.arms],
-        scenario.plant.gravity, scenario.wrench_sensor))
+        scenario.plant.gravity, wrench_sensor))
     builder.Connect(plant.get_reaction_forces_output_port(), sensors.reaction_forces_input)
     builder.Connect(plant.get_body_poses_output_port(), sensors.body_poses_input)
     for arm in scenario.arms:
@@ -304,8 +310,7 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None,
         if sensors.noise_inputs:
             noise = builder.AddNamedSystem(
                 f"{n}.wrench_noise",
-                RandomSource(RandomDistribution.kGaussian, 6,
-                             scenario.wrench_sensor.noise_period))
+                RandomSource(RandomDistribution.kGaussian, 6, wrench_sensor.noise_period))
             builder.Connect(noise.get_output_port(), sensors.noise_inputs[n])
         builder.ExportOutput(sensors.pose_outputs[n], f"{n}.pose_measured")
         builder.ExportOutput(sensors.wrench_outputs[n], f"{n}.wrench_measured")

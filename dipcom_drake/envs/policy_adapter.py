@@ -94,6 +94,7 @@ class PolicyAdapter:
 
     def reset(self, scenario: Scenario, seed: int | None = None) -> None:
         from dipcom_drake.cell import Cell, add_policy_driver, resolved_scenario
+        from dipcom_drake.faults import with_chunk_faults
 
         run = copy.deepcopy(scenario)
         run.driver.kind = "policy"
@@ -117,7 +118,8 @@ class PolicyAdapter:
         for name, port in station.inputs.items():
             builder.ExportInput(port, name)
         cell = Cell(diagram=None, station=station, info=None, scenario=run)
-        builder.ExportOutput(add_policy_driver(builder, cell, self.policy), "action")
+        policy = with_chunk_faults(self.policy, run.faults, run.random_seed)
+        builder.ExportOutput(add_policy_driver(builder, cell, policy), "action")
         self._diagram = builder.Build()
         self._simulator = Simulator(self._diagram)
         self._simulator.Initialize()
