@@ -63,6 +63,9 @@ class Cell:
     systems: dict = field(default_factory=dict)
     # Task output ports of the cell diagram by name (metrics, contact force, ...).
     task_ports: dict = field(default_factory=dict)
+    # The action the driver, interpolator, safety layer and controllers start from
+    # (initial_action(scenario); None in a camera rig).
+    initial_action: np.ndarray | None = None
 
 
 def initial_action(scenario: Scenario) -> np.ndarray:
@@ -149,7 +152,7 @@ def add_policy_driver(builder, cell: Cell, policy):
                                offset=offset, action_dim=action_dim))
     ensemble = builder.AddNamedSystem(
         "temporal_ensemble",
-        TemporalEnsemble(action_dim, period, initial_action(scenario), k=driver.ensemble_k,
+        TemporalEnsemble(action_dim, period, cell.initial_action, k=driver.ensemble_k,
                          mode=driver.ensemble))
     cameras = {c.name: c for c in scenario.cameras}
     for name, port in system.inputs.items():
@@ -189,7 +192,7 @@ def _add_driver(builder, cell: Cell, policy, action_source):
         return action_source(builder, cell)
     if kind == "hold":
         return builder.AddNamedSystem(
-            "hold_action", ConstantVectorSource(initial_action(scenario))).get_output_port()
+            "hold_action", ConstantVectorSource(cell.initial_action)).get_output_port()
     if kind == "scripted":
         return expert_action_source(scenario, scenario.driver.style,
                                     scenario.random_seed)(builder, cell)
@@ -251,7 +254,13 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
     cell = _add_station_and_task(builder, scenario, meshcat, cameras, frame_hold, task_systems)
     station, info = cell.station, cell.info
     active = scenario.active_arms
-    a0 = initial_action(scenario)
+    # Derived once for the wiring: each arm's control model (its held object as payload), which
+    # its controller and the safety layer share, and the start action with each active arm's
+    # part of it.
+    models = {arm.name: make_arm_control_model(arm, scenario.plant.gravity, scenario.objects)
+              for arm in scenario.arms}
+    cell.initial_action = a0 = initial_action(scenario)
+    starts = {n: unpack_arm_action(arm_block(a0, i)) for i, n in enumerate(active)}
 
     action_port = _add_driver(builder, cell, policy, action_source)
     interpolator = builder.AddNamedSystem(
@@ -262,18 +271,18 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
     targets = interpolator.ports
     if scenario.safety.enabled:
         layer = add_safety_layer(builder, station, interpolator.action_output, scenario,
-                                 safety_config_for(scenario, TASKS[scenario.task].workspace), a0)
+                                 safety_config_for(scenario, TASKS[scenario.task].workspace),
+                                 models, a0)
         cell.systems["safety_layer"] = layer
         targets = layer.ports
     for arm in scenario.arms:
         n = arm.name
-        model = make_arm_control_model(arm, scenario.plant.gravity, scenario.objects)
         state = station.GetOutputPort(f"{n}.state_estimated")
         if n in active:
-            pose0, _, stiffness0 = unpack_arm_action(arm_block(a0, active.index(n)))
+            pose0, _, stiffness0 = starts[n]
             controller = builder.AddNamedSystem(
                 f"{n}.impedance_controller",
-                CartesianImpedanceController(model, scenario.controller, info.initial_q[n],
+                CartesianImpedanceController(models[n], scenario.controller, info.initial_q[n],
                                              pose0, stiffness0,
                                              plant_time_step=scenario.plant.time_step))
             builder.Connect(targets[f"{n}.target_pose"], controller.target_input)
@@ -286,7 +295,7 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
         else:
             hold = builder.AddNamedSystem(
                 f"{n}.hold_controller",
-                JointHoldController(model, info.initial_q[n], scenario.controller.hold_kp,
+                JointHoldController(models[n], info.initial_q[n], scenario.controller.hold_kp,
                                     scenario.controller.hold_kd))
             builder.Connect(state, hold.state_input)
             builder.Connect(hold.actuation_output, station.GetInputPort(f"{n}.actuation"))

@@ -93,7 +93,7 @@ class PolicyAdapter:
         return cls(policy, checkpoint_name(path))
 
     def reset(self, scenario: Scenario, seed: int | None = None) -> None:
-        from dipcom_drake.cell import Cell, add_policy_driver, resolved_scenario
+        from dipcom_drake.cell import Cell, add_policy_driver, initial_action, resolved_scenario
         from dipcom_drake.faults import with_chunk_faults
 
         run = copy.deepcopy(scenario)
@@ -117,7 +117,8 @@ class PolicyAdapter:
                                          ObservationPorts(vector_ports, image_ports))
         for name, port in station.inputs.items():
             builder.ExportInput(port, name)
-        cell = Cell(diagram=None, station=station, info=None, scenario=run)
+        cell = Cell(diagram=None, station=station, info=None, scenario=run,
+                    initial_action=initial_action(run))
         policy = with_chunk_faults(self.policy, run.faults, run.random_seed)
         builder.ExportOutput(add_policy_driver(builder, cell, policy), "action")
         self._diagram = builder.Build()

@@ -27,7 +27,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dipcom_drake.config_checks import check_fields
-from dipcom_drake.kinematics import make_arm_control_model, rotation_exp, rotation_log
+from dipcom_drake.kinematics import rotation_exp, rotation_log
 from dipcom_drake.systems.impedance_controller import plant_step_schedule
 from dipcom_drake.layout import (
     ACTION_DIM_PER_ARM, ACTION_TARGETS, FORCE, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
@@ -530,15 +530,15 @@ class SafetyLayer(LeafSystem):
 
 
 def add_safety_layer(builder, station, action_port, scenario, config: SafetyConfig,
-                     initial_action: np.ndarray, name: str = "safety_layer") -> SafetyLayer:
+                     control_models: dict, initial_action: np.ndarray,
+                     name: str = "safety_layer") -> SafetyLayer:
     """Adds a SafetyLayer fed by ``action_port`` (16 n) with its measured inputs connected to the
     station's ``<arm>.state_estimated / pose_measured / wrench_measured``; returns it. Its
-    ``ports`` dict has the same keys as ActionInterpolator.ports."""
-    arms = scenario.active_arms
-    models = {a.name: make_arm_control_model(a, scenario.plant.gravity, scenario.objects)
-              for a in scenario.arms if a.active}
-    layer = builder.AddNamedSystem(name, SafetyLayer(arms, models, config, initial_action,
-                                                     plant_time_step=scenario.plant.time_step))
+    ``ports`` dict has the same keys as ActionInterpolator.ports. `control_models`: {arm: its
+    control model, its held object as payload} (``make_arm_control_model``), every active arm."""
+    layer = builder.AddNamedSystem(name, SafetyLayer(
+        scenario.active_arms, control_models, config, initial_action,
+        plant_time_step=scenario.plant.time_step))
     builder.Connect(action_port, layer.action_input)
     for key, port in layer.inputs.items():
         builder.Connect(station.GetOutputPort(key), port)
