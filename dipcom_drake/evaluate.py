@@ -291,8 +291,9 @@ def run_rollout(job: RolloutJob) -> dict:
     """Simulates one rollout; returns a picklable record (metrics, forces, events, timing).
     The video and the Meshcat recording come back in the record ("files": {path: bytes}) for
     the caller to write, so a rollout on another machine writes nothing there."""
+    from dipcom_drake.episode_log import chunk_latencies
     from dipcom_drake.recording import plain_scenario
-    from dipcom_drake.rollout import chunk_latencies, needs_frame_hold, run_episode
+    from dipcom_drake.rollout import needs_frame_hold, run_episode
 
     scenario = job_scenario(job)
     meshcat = None

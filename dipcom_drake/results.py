@@ -374,7 +374,7 @@ def machine_line(machine: dict) -> str:
 
 def safety_off_lines(policies: list[dict]) -> list[str]:
     """A warning paragraph naming the policies whose rollouts ran without the safety layer
-    (the event rollout.SAFETY_OFF_EVENT), or nothing."""
+    (the event episode_log.SAFETY_OFF_EVENT), or nothing."""
     off = [f"{p['display']} ({p['summary']['controller_events']['safety_layer_off']} rollouts)"
            for p in policies if p["summary"]["controller_events"].get("safety_layer_off")]
     return [f"**WARNING: safety layer OFF** for {', '.join(off)}: the policy drove the arms "

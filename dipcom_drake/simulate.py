@@ -165,7 +165,7 @@ def summary(log) -> dict:
     """The record simulate prints a few lines of and writes with --json (keys documented in
     docs/tasks.md): the episode's summary (``EpisodeLog.summary``) with the task, the
     real-time factor and the policy latency."""
-    from dipcom_drake.rollout import latency_summary
+    from dipcom_drake.episode_log import latency_summary
 
     return {"task": log.scenario.task, **log.summary(),
             "real_time_factor": real_time_factor(log.duration, log.wall_time),
@@ -186,7 +186,7 @@ def format_summary(result: dict) -> str:
                      f"{f['max_N']:.1f} N")
     events = {k: v for k, v in (result.get("controller_events") or {}).items() if v}
     lines.append("events    " + (", ".join(f"{k} {v}" for k, v in events.items()) or "none"))
-    if events.get("safety_layer_off"):  # rollout.SAFETY_OFF_EVENT
+    if events.get("safety_layer_off"):  # episode_log.SAFETY_OFF_EVENT
         lines.append("WARNING   safety layer OFF: the policy drove the arms without it "
                      "(--no-safety or safety.enabled false)")
     latency = result.get("policy_latency")

@@ -39,9 +39,9 @@ from dipcom_drake import cli_checks
 from dipcom_drake.cell import build_cell
 from dipcom_drake.recording import HUMAN_STYLE, dataset_spec, episode_attrs, episode_from_log
 from dipcom_drake.data import DatasetWriter
+from dipcom_drake.episode_log import StepRecorder
 from dipcom_drake.grasp import squeeze_width
 from dipcom_drake.kinematics import pose_to_vector9, rpy_deg_transform
-from dipcom_drake.rollout import StepRecorder
 from dipcom_drake.scenario import TASK_NAMES, Scenario
 from dipcom_drake.tasks import TASKS
 

@@ -313,7 +313,7 @@ def test_safety_layer_off_warns_in_results_md():
 
 
 def test_safety_layer_off_only_for_learned_or_custom_drivers():
-    from dipcom_drake.rollout import safety_layer_off
+    from dipcom_drake.episode_log import safety_layer_off
     from dipcom_drake.scenario_load import load_scenario
 
     scenario = load_scenario("peg")

@@ -8,7 +8,8 @@ from pydrake.systems.analysis import Simulator
 
 from dipcom_drake.cell import build_cell, expert_action_source
 from dipcom_drake.frame_renderer import FrameRenderer
-from dipcom_drake.rollout import StepRecorder, frame_render_mode, run_episode
+from dipcom_drake.episode_log import StepRecorder
+from dipcom_drake.rollout import frame_render_mode, run_episode
 from dipcom_drake.scenario_load import load_scenario
 
 

@@ -38,7 +38,7 @@ def _timed_rollout(cell, duration: float, seed: int, cameras_read: bool, on_star
     from pydrake.common import RandomGenerator
     from pydrake.systems.analysis import Simulator
 
-    from dipcom_drake.rollout import StepRecorder, record_steps
+    from dipcom_drake.episode_log import StepRecorder, record_steps
 
     scenario = cell.scenario
     simulator = Simulator(cell.diagram)
@@ -304,7 +304,7 @@ def bench_closed_loop(sizes: Sizes, reps: int, task: str = "peg") -> dict:
 
     from dipcom_drake.cell import build_cell
     from dipcom_drake.policies.timing import synthetic_batch
-    from dipcom_drake.rollout import latency_summary
+    from dipcom_drake.episode_log import latency_summary
     from dipcom_drake.scenario_load import load_scenario
 
     scenario = load_scenario(task)

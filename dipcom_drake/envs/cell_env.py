@@ -188,7 +188,7 @@ class DipcomCellEnv(gym.Env):
         return self._episode.seed
 
     def episode_log(self):
-        """The current episode so far as an :class:`dipcom_drake.rollout.EpisodeLog` (the rows
+        """The current episode so far as an :class:`dipcom_drake.episode_log.EpisodeLog` (the rows
         evaluate records: observations without images, actions, task signals, metrics);
         ``recording.episode_from_log`` turns it into a dataset episode."""
         if self._episode is None:
@@ -273,7 +273,7 @@ class _Episode:
         from pydrake.common import RandomGenerator
         from pydrake.systems.analysis import Simulator
 
-        from dipcom_drake.rollout import StepRecorder
+        from dipcom_drake.episode_log import StepRecorder
 
         scenario = cell.scenario
         self.cell, self.seed = cell, seed
@@ -327,7 +327,7 @@ class _Episode:
         return obs
 
     def _record_row(self) -> None:
-        """Row k at time k T (row 0 at dt), as rollout.record_steps records it."""
+        """Row k at time k T (row 0 at dt), as episode_log.record_steps records it."""
         context = self.simulator.get_mutable_context()
         k = len(self.recorder)
         if self.task.between_steps is not None:

@@ -2,7 +2,7 @@
 task's metric grows with.
 
 A progress function maps one recorded row of the task's signals ({port name: values}, as
-:class:`dipcom_drake.rollout.StepRecorder` logs them) to a number; the reward of a step is the
+:class:`dipcom_drake.episode_log.StepRecorder` logs them) to a number; the reward of a step is the
 number after it minus the number before it, so an episode's rewards add up to its final
 progress minus its start:
 

@@ -285,7 +285,7 @@ class InsertionExpert(ScriptedExpert):
 
 
 def metrics(log) -> dict:
-    """Metrics of an episode log (see dipcom_drake.rollout.EpisodeLog)."""
+    """Metrics of an episode log (see dipcom_drake.episode_log.EpisodeLog)."""
     return insertion_success(log.times, log.signals["insertion_depth"][:, 0],
                              log.obs["r1.gripper_width"][:, 0],
                              log.scenario.objects["peg"].grasp_width,
