@@ -244,8 +244,9 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
     """The diagram of the run `scenario` describes (see the module docstring).
 
     `policy`: the loaded policy of a ``policy`` driver (None: loaded from driver.checkpoint),
-    wrapped first in the scenario's chunk faults; `action_source`: drives the arms instead of the scenario's driver. ``frame_hold=False``
-    renders camera images only when read (see ``make_station``)."""
+    wrapped first in the scenario's chunk faults; `action_source`: drives the arms instead of
+    the scenario's driver. ``frame_hold=False`` renders camera images only when read (see
+    ``make_station``)."""
     if action_source is None and policy is None:
         policy = load_driver_policy(scenario)
     policy = with_chunk_faults(policy, scenario.faults, scenario.random_seed)
