@@ -38,7 +38,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from dipcom_drake.grasp import squeeze_width
 from dipcom_drake.kinematics import make_arm_control_model, pose_to_vector9, rpy_deg_transform
 from dipcom_drake.layout import arm_block, pack_action, pack_arm_action, unpack_arm_action
-from dipcom_drake.faults import FaultyPolicy, apply_sensor_faults
+from dipcom_drake.faults import with_chunk_faults
 from dipcom_drake.scenario import POLICY_SAMPLING_FIELDS, Scenario
 from dipcom_drake.station import StationInfo, make_station
 from dipcom_drake.systems.action_interpolator import ActionInterpolator
@@ -63,6 +63,9 @@ class Cell:
     systems: dict = field(default_factory=dict)
     # Task output ports of the cell diagram by name (metrics, contact force, ...).
     task_ports: dict = field(default_factory=dict)
+    # The action the driver, interpolator, safety layer and controllers start from
+    # (initial_action(scenario); None in a camera rig).
+    initial_action: np.ndarray | None = None
 
 
 def initial_action(scenario: Scenario) -> np.ndarray:
@@ -129,16 +132,16 @@ def expert_action_source(scenario: Scenario, style: int, seed: int):
 
 
 def add_policy_driver(builder, cell: Cell, policy):
-    """PolicySystem (with the chunk faults) -> [ChunkJitter] -> TemporalEnsemble, its camera
-    inputs through CameraFaults where frames drop or freeze; returns the ensemble's action."""
+    """PolicySystem -> [ChunkJitter] -> TemporalEnsemble, its camera inputs through
+    CameraFaults where frames drop or freeze; returns the ensemble's action. `policy` is what
+    the PolicySystem queries: with the scenario's chunk faults, a FaultyPolicy
+    (``faults.with_chunk_faults``)."""
     scenario = cell.scenario
     driver, faults, seed = scenario.driver, scenario.faults, scenario.random_seed
     if driver.num_threads is not None:
         import torch
 
         torch.set_num_threads(driver.num_threads)
-    if faults.chunk_faults:
-        policy = FaultyPolicy(policy, faults, seed)
     period = 1.0 / scenario.controller.action_rate
     offset = scenario.plant.time_step
     action_dim = policy.spec.action_dim
@@ -149,7 +152,7 @@ def add_policy_driver(builder, cell: Cell, policy):
                                offset=offset, action_dim=action_dim))
     ensemble = builder.AddNamedSystem(
         "temporal_ensemble",
-        TemporalEnsemble(action_dim, period, initial_action(scenario), k=driver.ensemble_k,
+        TemporalEnsemble(action_dim, period, cell.initial_action, k=driver.ensemble_k,
                          mode=driver.ensemble))
     cameras = {c.name: c for c in scenario.cameras}
     for name, port in system.inputs.items():
@@ -189,7 +192,7 @@ def _add_driver(builder, cell: Cell, policy, action_source):
         return action_source(builder, cell)
     if kind == "hold":
         return builder.AddNamedSystem(
-            "hold_action", ConstantVectorSource(initial_action(scenario))).get_output_port()
+            "hold_action", ConstantVectorSource(cell.initial_action)).get_output_port()
     if kind == "scripted":
         return expert_action_source(scenario, scenario.driver.style,
                                     scenario.random_seed)(builder, cell)
@@ -212,11 +215,9 @@ def load_driver_policy(scenario: Scenario):
 
 def _add_station_and_task(builder, scenario: Scenario, meshcat, cameras: bool, frame_hold: bool,
                           task_systems: bool) -> Cell:
-    """The station (with the scenario's sensor faults) and the task's systems in `builder`: the
-    part of a cell that the driver, interpolator and controllers are wired to."""
-    faults = scenario.faults
-    station_scenario = apply_sensor_faults(scenario, faults) if faults.active else scenario
-    station, info = make_station(station_scenario, meshcat=meshcat, cameras=cameras,
+    """The station (its sensors with the scenario's sensor faults) and the task's systems in
+    `builder`: the part of a cell that the driver, interpolator and controllers are wired to."""
+    station, info = make_station(scenario, meshcat=meshcat, cameras=cameras,
                                  frame_hold=frame_hold)
     builder.AddNamedSystem("station", station)
     cell = Cell(diagram=None, station=station, info=info, scenario=scenario)
@@ -242,17 +243,25 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
                action_source=None) -> Cell:
     """The diagram of the run `scenario` describes (see the module docstring).
 
-    `policy`: the loaded policy of a ``policy`` driver (None: loaded from driver.checkpoint);
-    `action_source`: drives the arms instead of the scenario's driver. ``frame_hold=False``
-    renders camera images only when read (see ``make_station``)."""
+    `policy`: the loaded policy of a ``policy`` driver (None: loaded from driver.checkpoint),
+    wrapped first in the scenario's chunk faults; `action_source`: drives the arms instead of
+    the scenario's driver. ``frame_hold=False`` renders camera images only when read (see
+    ``make_station``)."""
     if action_source is None and policy is None:
         policy = load_driver_policy(scenario)
+    policy = with_chunk_faults(policy, scenario.faults, scenario.random_seed)
     scenario = resolved_scenario(scenario, policy, custom=action_source is not None)
     builder = DiagramBuilder()
     cell = _add_station_and_task(builder, scenario, meshcat, cameras, frame_hold, task_systems)
     station, info = cell.station, cell.info
     active = scenario.active_arms
-    a0 = initial_action(scenario)
+    # Derived once for the wiring: each arm's control model (its held object as payload), which
+    # its controller and the safety layer share, and the start action with each active arm's
+    # part of it.
+    models = {arm.name: make_arm_control_model(arm, scenario.plant.gravity, scenario.objects)
+              for arm in scenario.arms}
+    cell.initial_action = a0 = initial_action(scenario)
+    starts = {n: unpack_arm_action(arm_block(a0, i)) for i, n in enumerate(active)}
 
     action_port = _add_driver(builder, cell, policy, action_source)
     interpolator = builder.AddNamedSystem(
@@ -263,18 +272,18 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
     targets = interpolator.ports
     if scenario.safety.enabled:
         layer = add_safety_layer(builder, station, interpolator.action_output, scenario,
-                                 safety_config_for(scenario, TASKS[scenario.task].workspace), a0)
+                                 safety_config_for(scenario, TASKS[scenario.task].workspace),
+                                 models, a0)
         cell.systems["safety_layer"] = layer
         targets = layer.ports
     for arm in scenario.arms:
         n = arm.name
-        model = make_arm_control_model(arm, scenario.plant.gravity, scenario.objects)
         state = station.GetOutputPort(f"{n}.state_estimated")
         if n in active:
-            pose0, _, stiffness0 = unpack_arm_action(arm_block(a0, active.index(n)))
+            pose0, _, stiffness0 = starts[n]
             controller = builder.AddNamedSystem(
                 f"{n}.impedance_controller",
-                CartesianImpedanceController(model, scenario.controller, info.initial_q[n],
+                CartesianImpedanceController(models[n], scenario.controller, info.initial_q[n],
                                              pose0, stiffness0,
                                              plant_time_step=scenario.plant.time_step))
             builder.Connect(targets[f"{n}.target_pose"], controller.target_input)
@@ -287,7 +296,7 @@ def build_cell(scenario: Scenario, meshcat: Meshcat | None = None, cameras: bool
         else:
             hold = builder.AddNamedSystem(
                 f"{n}.hold_controller",
-                JointHoldController(model, info.initial_q[n], scenario.controller.hold_kp,
+                JointHoldController(models[n], info.initial_q[n], scenario.controller.hold_kp,
                                     scenario.controller.hold_kd))
             builder.Connect(state, hold.state_input)
             builder.Connect(hold.actuation_output, station.GetInputPort(f"{n}.actuation"))
