@@ -13,7 +13,7 @@ import numpy as np
 from dipcom_drake.grasp import squeeze_width
 from dipcom_drake.kinematics import rpy_deg_transform
 from dipcom_drake.layout import (
-    POSITION, ROT6D, matrix_to_r6, pack_action, pack_arm_action, r6_to_matrix,
+    FORCE, POSITION, ROT6D, matrix_to_r6, pack_action, pack_arm_action, r6_to_matrix,
 )
 from dipcom_drake.scenario import Scenario
 
@@ -111,7 +111,7 @@ class ScriptedExpert:
 
 def wrist_force(obs: dict, arm: str) -> float:
     """Magnitude of the force the arm's wrist F/T sensor reads [N] (what a hand feels)."""
-    return float(np.linalg.norm(obs[f"{arm}.wrench_measured"][:3]))
+    return float(np.linalg.norm(obs[f"{arm}.wrench_measured"][FORCE]))
 
 
 def pose_from_obs(obs: dict, arm: str):
