@@ -440,6 +440,9 @@ def test_save_load_bit_identical(name, spec, data, tmp_path):
     meta = json.loads((tmp_path / "ckpt" / "config.json").read_text())
     assert meta["policy"] == name and meta["preset"] == "tiny" and meta["task"] == spec.task
     assert meta["spec"]["cameras"] == ["wrist"] and meta["spec"]["image_shape"] == [3, 32, 32]
+    import dipcom_drake
+
+    assert meta["versions"]["dipcom_drake"] == dipcom_drake.__version__  # not the install's metadata
 
 
 def test_load_refuses_other_task_spec_or_policy(spec, data, tmp_path):

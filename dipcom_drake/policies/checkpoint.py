@@ -40,8 +40,12 @@ class CheckpointMismatchError(CheckpointError):
 def versions() -> dict[str, str]:
     from importlib import metadata
 
-    out = {"torch": torch.__version__}
-    for pkg in ("dipcom_drake", "torchvision", "diffusers", "safetensors", "numpy"):
+    import dipcom_drake
+
+    # The project's own version from the package itself: an editable install's metadata keeps
+    # the version it was installed at.
+    out = {"torch": torch.__version__, "dipcom_drake": dipcom_drake.__version__}
+    for pkg in ("torchvision", "diffusers", "safetensors", "numpy"):
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
