@@ -28,6 +28,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dipcom_drake.config_checks import check_fields
 from dipcom_drake.kinematics import rotation_exp, rotation_log
+from dipcom_drake.scenario import ControllerConfig, SafetySettings
 from dipcom_drake.systems.impedance_controller import plant_step_schedule
 from dipcom_drake.layout import (
     ACTION_DIM_PER_ARM, ACTION_TARGETS, FORCE, GRIPPER, POSE_DIM, POSITION, ROT6D, STIFFNESS,
@@ -90,31 +91,31 @@ class SafetyConfig:
     workspace: dict[str, WorkspaceBox] = field(default_factory=dict)
     # Largest target tcp speed [m/s]: the target position moves at most this far per period.
     # (Twice the scripted demonstrators' largest move: the grinding expert puts its target back
-    # onto the pestle, up to 8 cm, within one 30 Hz action step before lifting. This default and
-    # those of the joint margin, contact force and back-off duration are scenario.SafetySettings'.)
-    max_target_speed: float = 4.0
+    # onto the pestle, up to 8 cm, within one 30 Hz action step before lifting.) Every default
+    # here is the scenario's (SafetySettings, ControllerConfig), written once there.
+    max_target_speed: float = SafetySettings.max_target_speed
     # Largest target angular speed [rad/s]: the target rotation turns at most this per period.
-    max_target_angular_speed: float = 3.0
+    max_target_angular_speed: float = SafetySettings.max_target_angular_speed
     # Stiffness bounds, translational [N/m] and rotational [N m/rad] (the controller's bounds;
     # safety_config_for copies them from scenario.controller).
-    min_translational_stiffness: float = 50.0
-    max_translational_stiffness: float = 2000.0
-    min_rotational_stiffness: float = 10.0
-    max_rotational_stiffness: float = 400.0
+    min_translational_stiffness: float = ControllerConfig.min_translational_stiffness
+    max_translational_stiffness: float = ControllerConfig.max_translational_stiffness
+    min_rotational_stiffness: float = ControllerConfig.min_rotational_stiffness
+    max_rotational_stiffness: float = ControllerConfig.max_rotational_stiffness
     # Joint-limit margin [rad]: a joint closer than this to a limit is not moved further toward
     # it; the target is pulled back to the margin (a damped least-squares joint-space step).
-    joint_limit_margin: float = 0.15
+    joint_limit_margin: float = SafetySettings.joint_limit_margin
     # Measured wrist force norm [N] above which the layer backs off; inf disables the limit. (The
     # controller saturates its commanded force at 60 N; the demonstrators' contact transients
     # reach about 60 N.)
-    max_contact_force: float = 100.0
+    max_contact_force: float = SafetySettings.max_contact_force
     # Stiffness during a back-off [N/m], [N m/rad]: each entry is min(commanded, this).
-    backoff_translational_stiffness: float = 50.0
-    backoff_rotational_stiffness: float = 10.0
+    backoff_translational_stiffness: float = ControllerConfig.min_translational_stiffness
+    backoff_rotational_stiffness: float = ControllerConfig.min_rotational_stiffness
     # A back-off lasts this long after the last reading over the limit [s].
-    backoff_duration: float = 0.3
+    backoff_duration: float = SafetySettings.backoff_duration
     # Update period [s]: the controller's period (safety_config_for copies it).
-    period: float = 1e-3
+    period: float = ControllerConfig.period
 
     def __post_init__(self):
         def positive(value) -> bool:
