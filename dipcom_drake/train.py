@@ -658,12 +658,20 @@ def train(args) -> int:
     per_rank_batch = cfg.batch_size // world
 
     train_ds, val_ds, stats, spec, data_hash, train_ids, val_ids = load_data(args, cfg)
+    # What the file holds, independent of its layout: the same collection run again gives the
+    # same digest where the byte hash differs (dipcom_drake.data.stats.content_hash).
+    from dipcom_drake.data.stats import content_hash
+    data_content_hash = content_hash(args.dataset)
     init_from = None  # where a fine-tune started (train_meta's "init_from")
     if resume_state is not None:
         saved_meta = read_train_meta(last)
-        if saved_meta.get("dataset_hash") not in (None, data_hash) and is_main:
-            print(f"warning: --resume with a different dataset (hash {data_hash} vs "
-                  f"{saved_meta.get('dataset_hash')} in {last / ckpt.TRAIN_META_FILE})", file=sys.stderr)
+        saved = saved_meta.get("dataset_content_hash")
+        same = (saved == data_content_hash) if saved is not None \
+            else saved_meta.get("dataset_hash") in (None, data_hash)
+        if not same and is_main:
+            print(f"warning: --resume with a different dataset (content hash {data_content_hash}, "
+                  f"bytes {data_hash}; {last / ckpt.TRAIN_META_FILE} has content "
+                  f"{saved}, bytes {saved_meta.get('dataset_hash')})", file=sys.stderr)
         init_from = saved_meta.get("init_from")  # a resumed fine-tune keeps its record
     elif args.init_from is not None:
         init_meta = read_train_meta(args.init_from)
@@ -694,6 +702,7 @@ def train(args) -> int:
         return {
             "policy": args.policy, "preset": preset, "task": spec.task,
             "dataset": project_path(args.dataset), "dataset_hash": data_hash,
+            "dataset_content_hash": data_content_hash,
             "train_episodes": train_ids, "val_episodes": val_ids,
             "include_failed": bool(args.include_failed),
             "step": step, "total_steps": total_steps, "seed": args.seed, "batch_size": cfg.batch_size,

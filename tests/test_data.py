@@ -596,6 +596,32 @@ def test_stats_values_and_caching(tmp_path, monkeypatch):
     assert not np.array_equal(with_failed["action"]["mean"], updated["action"]["mean"])
 
 
+def test_content_hash_is_the_same_for_the_same_episodes_written_again(tmp_path):
+    """A recollection (in one go, or resumed after an interruption) gives the same content
+    hash, whatever the file's layout and HDF5's object times; one changed value changes it."""
+    episodes = [synthetic_episode(ONE_ARM, 6 + k, 0, k) for k in range(3)]
+    one_go, resumed = tmp_path / "one_go.h5", tmp_path / "resumed.h5"
+    with DatasetWriter(one_go, ONE_ARM) as writer:
+        for episode, attrs in episodes:
+            writer.write_episode(episode, attrs)
+    time.sleep(1.1)  # HDF5 records object times in seconds
+    with DatasetWriter(resumed, ONE_ARM) as writer:
+        writer.write_episode(*episodes[0])
+    with DatasetWriter(resumed, ONE_ARM, mode="a") as writer:
+        for episode, attrs in episodes[1:]:
+            writer.write_episode(episode, attrs)
+    digest = stats.content_hash(one_go)
+    assert len(digest) == 32 and stats.content_hash(resumed) == digest
+    with h5py.File(resumed, "r+") as f:
+        f["data/demo_2/actions"][0, 0] += 1e-9
+    assert stats.content_hash(resumed) != digest
+    with h5py.File(one_go, "r+") as f:
+        f["data/demo_1"].attrs["seed"] = 99
+    assert stats.content_hash(one_go) != digest
+    with pytest.raises(DatasetError, match="not_there.h5"):
+        stats.content_hash(tmp_path / "not_there.h5")
+
+
 # CLI ----------------------------------------------------------------------------------------------
 
 def test_cli_info_plot_and_replay_hook(tmp_path, capsys, small_dataset):

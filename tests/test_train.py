@@ -62,6 +62,7 @@ def test_train_cli_writes_checkpoints_and_resumes(policy, dataset, tmp_path):
     assert meta["step"] == 6 and meta["seed"] == 1 and meta["task"] == "test_task"
     assert meta["train_episodes"] == [0, 1] and meta["val_episodes"] == [2]
     assert len(meta["dataset_hash"]) == 32 and "torch" in meta["versions"]
+    assert len(meta["dataset_content_hash"]) == 32 and meta["dataset_content_hash"] != meta["dataset_hash"]
     # Outside the project the dataset keeps its absolute path; inside it, a project-relative one.
     assert meta["dataset"] == str(Path(dataset).resolve())
 

@@ -43,6 +43,57 @@ def dataset_hash(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
+def _digest_attrs(digest, attrs) -> None:
+    for key in sorted(attrs):
+        value = attrs[key]
+        digest.update(key.encode())
+        if isinstance(value, (str, bytes)):
+            digest.update(value.encode() if isinstance(value, str) else value)
+        else:
+            arr = np.asarray(value)
+            digest.update(f"{arr.dtype.str}{arr.shape}".encode())
+            digest.update(arr.tobytes() if arr.dtype != object else repr(arr.tolist()).encode())
+
+
+def content_hash(path: str | os.PathLike) -> str:
+    """BLAKE2b-128 hex digest of what the dataset holds, not of how HDF5 laid it out.
+
+    The file's attributes, then every episode in index order: its attributes and each array's
+    name, dtype, shape and values. The same episodes collected again (by any number of
+    workers, finishing in any order) give the same digest, where the bytes (`dataset_hash`)
+    differ; any changed value, attribute or episode changes it. Reads every array once.
+    """
+    import h5py
+
+    path = os.fspath(path)
+    digest = hashlib.blake2b(digest_size=16)
+    try:
+        with h5py.File(path, "r") as f:
+            _digest_attrs(digest, f.attrs)
+            data = f.get("data")
+            if data is None:
+                raise DatasetError(path, "no 'data' group to hash")
+            def index(name):
+                tail = name.rsplit("_", 1)[-1]
+                return (0, int(tail), name) if tail.isdigit() else (1, 0, name)
+            for name in sorted(data, key=index):
+                group = data[name]
+                digest.update(name.encode())
+                _digest_attrs(digest, group.attrs)
+                arrays = []
+                group.visititems(lambda n, o: arrays.append(n) if isinstance(o, h5py.Dataset) else None)
+                for key in sorted(arrays):
+                    arr = group[key]
+                    digest.update(f"{key}{arr.dtype.str}{arr.shape}".encode())
+                    step = max(1, (1 << 26) // max(1, arr.dtype.itemsize * int(np.prod(arr.shape[1:]))))
+                    for start in range(0, arr.shape[0] if arr.ndim else 1, step):
+                        block = arr[start:start + step] if arr.ndim else arr[()]
+                        digest.update(np.ascontiguousarray(block).tobytes())
+    except OSError as e:
+        raise DatasetError(path, f"cannot read file to hash its content ({e})") from None
+    return digest.hexdigest()
+
+
 def compute_stats(source: DatasetReader | str | os.PathLike, include_failed: bool = False,
                   episodes=None) -> dict[str, dict[str, np.ndarray]]:
     """{key: {"min", "max", "mean", "std"}} over all steps of the (non-failed) episodes, or of
