@@ -5,8 +5,10 @@
 
 Keys: "observation.state", "observation.wrench", "action"; each {"min", "max", "mean",
 "std"} over every step of the non-failed episodes (population std). The cache
-<file>.stats.json records the content hash of the file (`dataset_hash`), so a changed file
-is recomputed; the file's size and mtime let an unchanged file skip rehashing.
+<file>.stats.json records the hash of the file's bytes (`dataset_hash`), so a changed file
+is recomputed; the file's size and mtime let an unchanged file skip rehashing. `content_hash`
+digests what the file holds instead, so a recollection of the same episodes gives the same
+value (checkpoints record both).
 """
 
 from __future__ import annotations
