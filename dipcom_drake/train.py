@@ -659,9 +659,10 @@ def train(args) -> int:
 
     train_ds, val_ds, stats, spec, data_hash, train_ids, val_ids = load_data(args, cfg)
     # What the file holds, independent of its layout: the same collection run again gives the
-    # same digest where the byte hash differs (dipcom_drake.data.stats.content_hash).
+    # same digest where the byte hash differs (dipcom_drake.data.stats.content_hash). It reads
+    # every array once, so only the rank that writes train_meta.json computes it.
     from dipcom_drake.data.stats import content_hash
-    data_content_hash = content_hash(args.dataset)
+    data_content_hash = content_hash(args.dataset) if is_main else None
     init_from = None  # where a fine-tune started (train_meta's "init_from")
     if resume_state is not None:
         saved_meta = read_train_meta(last)
