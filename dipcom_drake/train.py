@@ -663,24 +663,33 @@ def train(args) -> int:
     # every array once, so only the rank that writes train_meta.json computes it.
     from dipcom_drake.data.stats import content_hash
     data_content_hash = content_hash(args.dataset) if is_main else None
+
+    def other_dataset(meta: dict) -> str | None:
+        """How `meta`'s dataset differs from this one (content hash where it has one), or None."""
+        saved = meta.get("dataset_content_hash")
+        if saved is not None:
+            return None if saved == data_content_hash else f"content hash {saved} vs {data_content_hash}"
+        if meta.get("dataset_hash") in (None, data_hash):
+            return None
+        return f"hash {meta.get('dataset_hash')} vs {data_hash}"
+
     init_from = None  # where a fine-tune started (train_meta's "init_from")
     if resume_state is not None:
         saved_meta = read_train_meta(last)
-        saved = saved_meta.get("dataset_content_hash")
-        same = (saved == data_content_hash) if saved is not None \
-            else saved_meta.get("dataset_hash") in (None, data_hash)
-        if not same and is_main:
-            print(f"warning: --resume with a different dataset (content hash {data_content_hash}, "
-                  f"bytes {data_hash}; {last / ckpt.TRAIN_META_FILE} has content "
-                  f"{saved}, bytes {saved_meta.get('dataset_hash')})", file=sys.stderr)
+        differs = other_dataset(saved_meta) if is_main else None
+        if differs:
+            print(f"warning: --resume with a different dataset ({differs}; "
+                  f"{last / ckpt.TRAIN_META_FILE})", file=sys.stderr)
         init_from = saved_meta.get("init_from")  # a resumed fine-tune keeps its record
     elif args.init_from is not None:
         init_meta = read_train_meta(args.init_from)
         init_from = {"checkpoint": project_path(args.init_from), "step": init_meta.get("step"),
-                     "dataset_hash": init_meta.get("dataset_hash")}
-        if init_from["dataset_hash"] not in (None, data_hash) and is_main:
-            print(f"warning: --init-from a checkpoint trained on another dataset (hash "
-                  f"{init_from['dataset_hash']} vs {data_hash})", file=sys.stderr)
+                     "dataset_hash": init_meta.get("dataset_hash"),
+                     "dataset_content_hash": init_meta.get("dataset_content_hash")}
+        differs = other_dataset(init_meta) if is_main else None
+        if differs:
+            print(f"warning: --init-from a checkpoint trained on another dataset ({differs})",
+                  file=sys.stderr)
     start_step = resume_state["step"] if resume_state else 0
     schedule = Schedule(start_step=start_step, total_steps=total_steps, save_every=save_every,
                         val_every=args.val_every if args.val_every is not None else save_every,

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from dipcom_drake.data.reader import LOWDIM_KEYS, DatasetReader
-from dipcom_drake.data.schema import DatasetError
+from dipcom_drake.data.schema import DatasetError, episode_group_name, list_episodes, open_h5_readonly
 
 STAT_NAMES = ("min", "max", "mean", "std")
 _CACHE_FORMAT = "dipcom_drake.stats"
@@ -70,16 +70,11 @@ def content_hash(path: str | os.PathLike) -> str:
     path = os.fspath(path)
     digest = hashlib.blake2b(digest_size=16)
     try:
-        with h5py.File(path, "r") as f:
+        with open_h5_readonly(path) as f:
             _digest_attrs(digest, f.attrs)
-            data = f.get("data")
-            if data is None:
-                raise DatasetError(path, "no 'data' group to hash")
-            def index(name):
-                tail = name.rsplit("_", 1)[-1]
-                return (0, int(tail), name) if tail.isdigit() else (1, 0, name)
-            for name in sorted(data, key=index):
-                group = data[name]
+            for k in list_episodes(f, path):
+                name = episode_group_name(k)
+                group = f["data"][name]
                 digest.update(name.encode())
                 _digest_attrs(digest, group.attrs)
                 arrays = []
