@@ -957,3 +957,29 @@ def test_relative_positions_are_added_back_and_taken_out_of_the_target(name, rel
         offset = sum(float((p - 1.0).abs().sum()) for p in tcp.values()) / (32 * 1)  # per dim
         assert info["kl"] == pytest.approx(0.0, abs=1e-6)
         assert info["l1"] == pytest.approx(0.0 if relative else offset, abs=1e-5)
+
+
+@pytest.mark.parametrize("name", ["dipcom", "compact"])
+@pytest.mark.parametrize("relative", [False, True])
+def test_previous_action_positions_share_the_chunks_frame(name, relative):
+    """use_prev_action with relative_positions: the commanded positions enter the model relative
+    to each arm's current tcp, in the action statistics' units (a command at the tcp reads 0 at
+    its position dimensions, the rest as normalized); without relative_positions they stay
+    absolute (two arms, by hand)."""
+    spec, stats, state = _two_arm_relative_setup()
+    extra = {"clip_sample_range": 2.0} if name == "dipcom" else {}
+    policy = POLICY_REGISTRY[name](make_config(name, "tiny", relative_positions=relative, use_prev_action=True,
+                                              norm_range_floors=None, **extra), spec, stats)
+    prev = torch.full((1, 2, 32), 1.5)
+    prev[0, :, 0:3] = state[0, -1, 0:3]  # commanded at r1's tcp, both steps
+    prev[0, :, 16:19] = state[0, -1, 10:13] + 0.25  # r2's command 0.25 beyond its tcp
+    obs = {"observation.state": state, "observation.wrench": torch.zeros(1, 2, 12),
+           "observation.images.wrist": torch.zeros(1, 2, 3, 32, 32), "observation.prev_action": prev}
+    out = policy.prepare_observation(obs)["observation.prev_action"]
+    absolute = policy.normalizer.normalize("action", prev)
+    torch.testing.assert_close(out[0, :, 3:16], absolute[0, :, 3:16])  # not positions: as normalized
+    if relative:
+        torch.testing.assert_close(out[0, :, 0:3], torch.zeros(2, 3))
+        torch.testing.assert_close(out[0, :, 16:19], torch.full((2, 3), 0.25))  # range 2: 0.25 m -> 0.25
+    else:
+        torch.testing.assert_close(out, absolute)

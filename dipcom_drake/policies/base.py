@@ -223,6 +223,9 @@ class TorchPolicy(nn.Module, Policy):
         out = self.normalizer.normalize_batch(out)
         if PREV_ACTION_KEY in out:  # commanded actions share the action statistics
             out[PREV_ACTION_KEY] = self.normalizer.normalize(ACTION_KEY, out[PREV_ACTION_KEY])
+            ref = self.position_reference(obs[STATE_KEY])
+            if ref is not None:  # in the chunk's frame: positions relative to the current tcp
+                out[PREV_ACTION_KEY] = out[PREV_ACTION_KEY] - ref
         if CLOCK_KEY in out:  # a fixed scale, no statistics
             m = float(self.config.contact_clock_max)
             out[CLOCK_KEY] = normalize_clock(out[CLOCK_KEY].clamp(0.0, m), m)

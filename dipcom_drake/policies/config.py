@@ -161,7 +161,9 @@ class PolicyConfig:
     # Observation tokens
     use_wrench: bool = True  # wrench tokens in the observation (False: ablation without F/T)
     # Previous commanded action tokens (per arm: target pose 9, gripper 1, stiffness 6): row t-1
-    # of the dataset's actions (row 0 for t = 0); at run time the ensemble's last output.
+    # of the dataset's actions (row 0 for t = 0); at run time the ensemble's last output. With
+    # relative_positions their positions enter the model relative to the current tcp, in the
+    # predicted chunk's frame (the command's lead over the arm: the plan being drawn).
     use_prev_action: bool = False
     # The contact clock (dipcom_drake.contact_clock): per arm seconds in and out of contact,
     # from the F/T readings, appended to the arm's state token (its Linear widened by 2). The
