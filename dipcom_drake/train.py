@@ -621,9 +621,22 @@ def run_steps(args, cfg, ranks: Ranks, schedule: Schedule, policy, model, ema, o
                             train_meta(step, train_loss, val_loss))
             write_curve(out, rows)
             policy.train()
+            if progress is None:  # without the bar, a line per checkpoint (logs of background runs)
+                print(status_line(step, total_steps, rows, out), flush=True)
     if progress is not None:
         progress.close()
     return step
+
+
+def status_line(step: int, total_steps: int, rows: list[dict], out: Path) -> str:
+    """One line for a saved checkpoint: the step, and the losses and speed of its loss.csv row."""
+    where = Path(out) / "checkpoints" / f"step_{step:06d}"
+    row = rows[-1] if rows and int(rows[-1]["step"]) == step else None
+    if row is None:
+        return f"step {step}/{total_steps}: checkpoint {where}"
+    val = f", val loss {row['val_loss']}" if row["val_loss"] else ""
+    return (f"step {step}/{total_steps}: train loss {row['train_loss']}{val}, "
+            f"{row['samples_per_s']} samples/s; checkpoint {where}")
 
 
 @cli_checks.refusals(DatasetError, ckpt.CheckpointError)

@@ -43,12 +43,16 @@ def _rows(out):
 
 
 @pytest.mark.parametrize("policy", ["dipcom", "compact"])
-def test_train_cli_writes_checkpoints_and_resumes(policy, dataset, tmp_path):
+def test_train_cli_writes_checkpoints_and_resumes(policy, dataset, tmp_path, capsys):
     out = tmp_path / "run"
     common = ["--policy", policy, "--dataset", str(dataset), "--out", str(out), "--preset", "tiny",
               "--batch", "4", "--save-every", "3", "--log-every", "2", "--val-batches", "2",
               "--device", "cpu", "--seed", "1", "--no-progress", "--threads", "1"]
     assert train.main(common + ["--steps", "6"]) == 0
+    # Without the bar, one line per checkpoint says where training stands.
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("step ")]
+    assert [ln.split(":")[0] for ln in lines] == ["step 3/6", "step 6/6"]
+    assert "val loss" in lines[1] and lines[1].endswith(str(out / "checkpoints" / "step_000006"))
     assert os.readlink(out / "last") == os.path.join("checkpoints", "step_000006")
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_000003", "step_000006"]
     assert not (out / "checkpoints" / "step_000003" / "train_state").exists()  # only the newest keeps it
