@@ -1,6 +1,6 @@
 """Where the eraser policies press, against where the word is, from evaluate's paths.npz.
 
-    python benchmarks/protocol/2026-12-25_eraser-word-offset/word_offset.py
+    python benchmarks/protocol/2026-12-25_eraser-varied-failures/word_offset.py
 
 For each rollout of the two eraser records below: the word's centre in the world (the
 episode's scene, drawn from its seed as the rollout drew it), the arm's start, and the mean
