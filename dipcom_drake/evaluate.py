@@ -22,7 +22,8 @@ the start and scene ``TASKS[task].randomize(scenario, S + i)`` draws, as the dem
 were collected (the scripted demonstrator runs style i % 3), so policies are compared on the
 same scenes; a learned policy's sampling noise is seeded with S + i too. Learned policies run
 as trained (DIPCOM sampled from noise); ``NAME:init_noise_scale=0`` (or ``replan_steps``,
-``ensemble``, ``ensemble_k``, ``warm_start``, ``best_of``; Comp-ACT's ``latent_scale``) adds a named deployment mode as its own row. results.md gives
+``ensemble``, ``ensemble_k``, ``warm_start``, ``best_of``; Comp-ACT's ``latent_scale``; the
+safety layer's ``max_approach_speed``) adds a named deployment mode as its own row. results.md gives
 Wilson 95 % intervals of success rates, bootstrap intervals of means, DIPCOM - Comp-ACT paired
 differences on the same seeds with a sign test, and path spreads against the demonstrators'. Rollouts run on the local engine (``--workers`` spawned processes) or
 as Ray tasks (``--engine ray [--ray-address HOST:PORT]``, see dipcom_drake.engine), each
@@ -81,7 +82,9 @@ from dipcom_drake.results import (
     paper_table, task_markdown, write_csv, write_force_profiles, write_paths,
 )
 from dipcom_drake.splits import SPLITS, describe_seeds, split_seeds
-from dipcom_drake.scenario import TASK_NAMES, Scenario, ScenarioError, scenario_to_yaml
+from dipcom_drake.scenario import (
+    TASK_NAMES, Scenario, ScenarioError, scenario_to_yaml, validate_values,
+)
 from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.task_lookup import registered_task
 
@@ -139,7 +142,15 @@ class PolicyRef:
 # driver fields of dipcom_drake.scenario.DriverConfig they set, and their types.
 DEPLOYMENT_KEYS = {"init_noise_scale": float, "replan_steps": int, "ensemble": str,
                    "ensemble_k": float, "warm_start": float, "best_of": int,
-                   "latent_scale": float}
+                   "latent_scale": float, "max_approach_speed": float}
+# The deployment keys that set the scenario's safety section instead of its driver.
+SAFETY_DEPLOYMENT_KEYS = ("max_approach_speed",)
+
+
+def apply_deployment(scenario: Scenario, deployment) -> None:
+    """Sets a named deployment mode's settings on `scenario` (driver or safety fields)."""
+    for key, value in deployment:
+        setattr(scenario.safety if key in SAFETY_DEPLOYMENT_KEYS else scenario.driver, key, value)
 
 
 def split_deployment(name: str) -> tuple[str, tuple]:
@@ -214,8 +225,8 @@ def _resolve_policy(name: str, task: str, device, deployment) -> PolicyRef:
 
     try:
         scenario = rollout_scenario(task, ref, seed=0)
-        for key, value in deployment:
-            setattr(scenario.driver, key, value)
+        apply_deployment(scenario, deployment)
+        validate_values(scenario, where="its deployment settings")
         load_policy_for(scenario, str(path), device=device)
     except Exception as e:  # noqa: BLE001
         raise EvaluationError(f"policy {name!r} ({path}) cannot run task {task!r}: {e}") from None
@@ -278,8 +289,7 @@ def job_scenario(job: RolloutJob) -> Scenario:
         driver.checkpoint = checkpoint_name(job.policy.path)
         driver.noise_seed = job.seed
         driver.device = job.device
-        for key, value in job.policy.deployment:
-            setattr(driver, key, value)
+        apply_deployment(scenario, job.policy.deployment)
     if job.faults:
         from dipcom_drake.faults import parse_faults
 

@@ -289,6 +289,11 @@ class SafetySettings:
     max_contact_force: float = 100.0
     # A back-off lasts this long after the last reading over the limit [s].
     backoff_duration: float = 0.3
+    # Largest downward target speed [m/s] while the measured wrist force norm is below
+    # approach_contact_force (in free air: the tool lands at most this fast); .inf: no limit.
+    max_approach_speed: float = math.inf
+    # Force norm [N] at and above which the tool counts as touching (the approach limit is off).
+    approach_contact_force: float = 3.0
 
 
 @dataclass
@@ -555,6 +560,10 @@ def _validate_run(s: Scenario, where: str) -> None:
              f"safety.joint_limit_margin must be in [0, pi), got {safety.joint_limit_margin}")
     require(0 <= safety.backoff_duration < math.inf, where,
              f"safety.backoff_duration must be finite and >= 0, got {safety.backoff_duration}")
+    require(safety.max_approach_speed > 0, where,
+             f"safety.max_approach_speed must be > 0 (.inf: no limit), got {safety.max_approach_speed}")
+    require(math.isfinite(safety.approach_contact_force) and safety.approach_contact_force > 0, where,
+             f"safety.approach_contact_force must be finite and > 0, got {safety.approach_contact_force}")
     try:
         FaultConfig(**dataclasses.asdict(s.faults))
     except ValueError as e:

@@ -135,13 +135,15 @@ def test_a_named_deployment_mode_runs_beside_the_policy_as_trained(tiny_checkpoi
     out = tmp_path / "eval"
     code = evaluate.main(["--task", "peg", "--policies",
                           f"{tiny_checkpoint},{tiny_checkpoint}:init_noise_scale=0,"
-                          f"{tiny_checkpoint}:warm_start=0.5:best_of=2",
+                          f"{tiny_checkpoint}:warm_start=0.5:best_of=2,"
+                          f"{tiny_checkpoint}:max_approach_speed=0.02",
                           "--rollouts", "1", "--duration", "0.3", "--split", "test", "--no-video",
                           "--no-html", "--out", str(out), "--no-progress"])
     assert code == 0
     results = json.loads((out / "results.json").read_text())
     assert list(results["policies"]) == ["peg_tiny", "peg_tiny:init_noise_scale=0.0",
-                                         "peg_tiny:warm_start=0.5:best_of=2"]
+                                         "peg_tiny:warm_start=0.5:best_of=2",
+                                         "peg_tiny:max_approach_speed=0.02"]
     assert results["seed"] == 5000 and results["split"] == "test 5000"
     zero = results["policies"]["peg_tiny:init_noise_scale=0.0"]
     assert zero["display"].endswith("deployed with init_noise_scale=0.0")
@@ -151,6 +153,25 @@ def test_a_named_deployment_mode_runs_beside_the_policy_as_trained(tiny_checkpoi
     plan = (out / results["files"]["scenarios"]["peg_tiny:warm_start=0.5:best_of=2"]).read_text()
     assert "warm_start: 0.5" in plan and "best_of: 2" in plan
     assert "warm_start: 0.0" in ran and "best_of: 1" in ran
+    # A safety-layer setting goes to the scenario's safety section, not the driver.
+    import yaml
+    slow = yaml.safe_load((out / results["files"]["scenarios"]["peg_tiny:max_approach_speed=0.02"]).read_text())
+    assert slow["safety"]["max_approach_speed"] == 0.02 and "max_approach_speed" not in slow["driver"]
+    assert yaml.safe_load(ran)["safety"]["max_approach_speed"] == float("inf")
+
+
+@pytest.mark.parametrize("mode, message", [
+    ("warm_start=2", "driver.warm_start must be in [0, 1)"),
+    ("max_approach_speed=-1", "safety.max_approach_speed must be > 0"),
+    ("best_of=0", "driver.best_of must be >= 1")])
+def test_a_deployment_value_out_of_range_is_refused_before_any_rollout(mode, message, tiny_checkpoint,
+                                                                        tmp_path, capsys):
+    code = evaluate.main(["--task", "peg", "--policies", f"{tiny_checkpoint}:{mode}",
+                          "--out", str(tmp_path / "eval"), "--no-progress"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and "its deployment settings" in err
+    assert not (tmp_path / "eval").exists()
 
 
 @pytest.mark.parametrize("argv, message", [

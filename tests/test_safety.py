@@ -233,6 +233,54 @@ def test_contact_force_limit_backs_off_then_resumes(peg):
     assert h.events()["contact_force_limit"] == 21
 
 
+def test_approach_limit_slows_the_descent_in_free_air_only(peg):
+    scenario, models, a0, q0 = peg
+    with pytest.raises(ValueError, match="max_approach_speed"):
+        config_for(scenario, max_approach_speed=0.0)
+    cfg = config_for(scenario, max_approach_speed=0.01, approach_contact_force=3.0)
+    h = Harness(scenario, models, a0, q0, cfg)
+    down = a0.copy()
+    down[2] -= 0.02  # R1's target 2 cm below: in free air it descends at 10 mm/s
+    down[18] -= 0.02  # and R2's
+    free = {a: np.zeros(6) for a in h.arms}
+    h.set_inputs(down, wrench=free)
+    previous = h.output()
+    for _ in range(50):
+        out = h.step()
+        check_bounds(h, out, previous)
+        previous = out
+    assert np.allclose(out[[2, 18]], a0[[2, 18]] - 50 * 0.01 * PERIOD, atol=1e-12)
+    assert np.allclose(np.delete(out, [2, 18]), np.delete(down, [2, 18]), atol=1e-12)
+    assert h.events()["approach_speed_limited"] == 100  # both arms, every step
+    # A touch (force at the threshold) lets R1's target go at once, at the rate limit; R2 is
+    # still in free air.
+    touch = {"r1": np.array([0.0, 0.0, 3.0, 0.0, 0.0, 0.0]), "r2": np.zeros(6)}
+    h.set_inputs(down, wrench=touch)
+    out = h.step()
+    assert out[2] == pytest.approx(previous[2] - cfg.max_target_speed * PERIOD, abs=1e-12)
+    assert out[18] == pytest.approx(previous[18] - 0.01 * PERIOD, abs=1e-12)
+
+    def r1_limited():
+        counts = h.layer.arm_events_outputs["r1"].Eval(h.context)
+        return counts[EVENT_NAMES.index("approach_speed_limited")]
+
+    for _ in range(5):
+        out = h.step()
+    assert out[2] == pytest.approx(down[2], abs=1e-12) and r1_limited() == 50
+    # Rising is never limited, in free air either.
+    up = down.copy()
+    up[2] += 0.002
+    h.set_inputs(up, wrench=free)
+    out = h.step()
+    assert out[2] == pytest.approx(up[2], abs=1e-12) and r1_limited() == 50
+    # Off by default: the same command goes down at the rate limit.
+    h0 = Harness(scenario, models, a0, q0)
+    h0.set_inputs(down, wrench=free)
+    for _ in range(10):
+        out = h0.step()
+    assert np.allclose(out, down, atol=1e-12) and h0.events()["approach_speed_limited"] == 0
+
+
 def test_joint_limit_margin_pulls_the_target_back(peg):
     scenario, models, a0, q0 = peg
     cfg = config_for(scenario, max_target_speed=100.0, max_target_angular_speed=100.0,
@@ -338,8 +386,10 @@ def test_the_scenarios_safety_settings_reach_the_layer_config():
     # The defaults are the layer's own defaults.
     default, plain = config_for(load_scenario("peg")), SafetyConfig()
     for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
-                 "max_contact_force", "backoff_duration"):
+                 "max_contact_force", "backoff_duration", "max_approach_speed",
+                 "approach_contact_force"):
         assert getattr(default, name) == getattr(plain, name), name
+    assert default.max_approach_speed == math.inf  # off unless a scenario or deployment sets it
 
 
 @pytest.mark.parametrize("kind, enabled, expected", [

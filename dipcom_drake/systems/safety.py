@@ -51,10 +51,11 @@ EVENT_NAMES = (
     "workspace_clamped",       # target position outside the workspace box was clamped
     "position_rate_limited",   # target position step limited
     "rotation_rate_limited",   # target rotation step limited
+    "approach_speed_limited",  # in free air, the target's descent limited to max_approach_speed
 )
 (_NON_FINITE_ACTION, _INVALID_ROTATION, _INVALID_MEASUREMENT, _STIFFNESS_CLAMPED,
  _GRIPPER_CLAMPED, _CONTACT_FORCE_LIMIT, _JOINT_LIMIT_MARGIN, _WORKSPACE_CLAMPED,
- _POSITION_RATE_LIMITED, _ROTATION_RATE_LIMITED) = range(len(EVENT_NAMES))
+ _POSITION_RATE_LIMITED, _ROTATION_RATE_LIMITED, _APPROACH_SPEED_LIMITED) = range(len(EVENT_NAMES))
 
 # Every target position is first clamped to this cube [m] (finite arithmetic for garbage input).
 GLOBAL_POSITION_BOUND = 1e3
@@ -114,6 +115,14 @@ class SafetyConfig:
     backoff_rotational_stiffness: float = ControllerConfig.min_rotational_stiffness
     # A back-off lasts this long after the last reading over the limit [s].
     backoff_duration: float = SafetySettings.backoff_duration
+    # Largest downward (world -z) target speed [m/s] while the measured force norm is below
+    # approach_contact_force: in free air the target descends at most this fast, so the tool
+    # lands at about this speed whatever the policy commands; inf: no limit. (The scripted
+    # eraser demonstrator lands at 4-5 mm/s, benchmarks/protocol/2026-12-25_eraser-varied-failures.)
+    max_approach_speed: float = SafetySettings.max_approach_speed
+    # Force norm [N] at which the tool counts as touching and the approach limit lets go.
+    # (The raw wrist reading: an untared bias above this leaves the limit off.)
+    approach_contact_force: float = SafetySettings.approach_contact_force
     # Update period [s]: the controller's period (safety_config_for copies it).
     period: float = ControllerConfig.period
 
@@ -124,9 +133,11 @@ class SafetyConfig:
         check_fields(self, positive, "> 0", names=(
             "max_target_speed", "max_target_angular_speed", "period",
             "min_translational_stiffness", "min_rotational_stiffness", "max_contact_force",
-            "backoff_translational_stiffness", "backoff_rotational_stiffness"))
+            "backoff_translational_stiffness", "backoff_rotational_stiffness",
+            "max_approach_speed", "approach_contact_force"))
         check_fields(self, math.isfinite, "finite", show_value=False,
-                     names=("max_target_speed", "max_target_angular_speed", "period"))
+                     names=("max_target_speed", "max_target_angular_speed", "period",
+                            "approach_contact_force"))
         if not (self.min_translational_stiffness <= self.max_translational_stiffness
                 and self.min_rotational_stiffness <= self.max_rotational_stiffness):
             raise ValueError("SafetyConfig: min stiffness must be <= max stiffness")
@@ -197,7 +208,8 @@ def safety_config_for(scenario, task_workspace, **overrides) -> SafetyConfig:
     c = scenario.controller
     settings = {name: getattr(scenario.safety, name)
                 for name in ("max_target_speed", "max_target_angular_speed", "joint_limit_margin",
-                             "max_contact_force", "backoff_duration")}
+                             "max_contact_force", "backoff_duration", "max_approach_speed",
+                             "approach_contact_force")}
     fields = dict(workspace=workspace_boxes_for(scenario, task_workspace), period=c.period,
                   **settings,
                   min_translational_stiffness=c.min_translational_stiffness,
@@ -231,8 +243,8 @@ class SafetyLayer(LeafSystem):
     <arm>.state_estimated (12) ►│             ├─► <arm>.gripper_width (1)  ├ per active arm
     <arm>.pose_measured    (9) ►│ SafetyLayer ├─► <arm>.stiffness     (6)  ┘
     <arm>.wrench_measured  (6) ►│             ├─► action (16 n)  the safe action
-                                │             ├─► events (10)    counters, summed over arms
-                                └─────────────┘─► <arm>.events (10)
+                                │             ├─► events (11)    counters, summed over arms
+                                └─────────────┘─► <arm>.events (11)
     ```
 
     The target pose and stiffness outputs are a direct-feedthrough function of the inputs and of
@@ -259,6 +271,9 @@ class SafetyLayer(LeafSystem):
        further toward the limit and is pulled back to the margin (then clamped to the box again).
     6. Rate limit: the target moves at most ``max_target_speed * period`` and turns at most
        ``max_target_angular_speed * period`` from the last safe target.
+    7. Approach limit: while the measured force norm is below ``approach_contact_force`` (and
+       no back-off runs), the target descends (world -z) at most ``max_approach_speed * period``
+       below the last safe target. It never raises a target: off by default (inf).
 
     An invalid measurement (state, pose or wrench not finite, a joint beyond its limit by more
     than 0.1 rad, a tcp beyond 1 km, a measured rotation that is not orthonormal) holds the
@@ -299,6 +314,8 @@ class SafetyLayer(LeafSystem):
         self._max_turn = config.max_target_angular_speed * self._period
         self._cos_max_turn = math.cos(min(self._max_turn, math.pi)) + 1e-12
         self._f_max = float(config.max_contact_force)
+        self._max_descent = config.max_approach_speed * self._period  # inf: no limit
+        self._f_touch = float(config.approach_contact_force)
         n_events = len(EVENT_NAMES)
         size = ACTION_DIM_PER_ARM * self._n
 
@@ -462,7 +479,8 @@ class SafetyLayer(LeafSystem):
             flags[_GRIPPER_CLAMPED] = 1
         # 3. Contact-force limit with a hold time.
         p_meas = pose_l[POSITION]
-        over = math.hypot(*wrench_l[FORCE]) > self._f_max
+        force = math.hypot(*wrench_l[FORCE])
+        over = force > self._f_max
         if over:
             flags[_CONTACT_FORCE_LIMIT] = 1
             backoff = self._config.backoff_duration
@@ -506,6 +524,10 @@ class SafetyLayer(LeafSystem):
             if angle > self._max_turn:
                 R_d = rotation_exp(w * (self._max_turn / angle)) @ R_last
                 flags[_ROTATION_RATE_LIMITED] = 1
+        # 7. Approach limit: in free air the target descends at most max_descent per period.
+        if force < self._f_touch and not (over or backoff > 0) and p_d[2] < lz - self._max_descent:
+            p_d = [p_d[0], p_d[1], lz - self._max_descent]
+            flags[_APPROACH_SPEED_LIMITED] = 1
         out = np.empty(ACTION_DIM_PER_ARM)
         # (The rate-limited step stays in the convex box; the clamp only removes rounding.)
         out[POSITION] = [min(max(x, l_), h_) for x, l_, h_ in zip(p_d, lo, hi)]
