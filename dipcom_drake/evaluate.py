@@ -139,7 +139,8 @@ class PolicyRef:
 
 
 # Deployment settings a policy name may carry after a colon (NAME:KEY=VALUE[:KEY=VALUE]): the
-# driver fields of dipcom_drake.scenario.DriverConfig they set, and their types.
+# fields of dipcom_drake.scenario.DriverConfig (or, SAFETY_DEPLOYMENT_KEYS, SafetySettings)
+# they set, and their types.
 DEPLOYMENT_KEYS = {"init_noise_scale": float, "replan_steps": int, "ensemble": str,
                    "ensemble_k": float, "warm_start": float, "best_of": int,
                    "latent_scale": float, "max_approach_speed": float}

@@ -617,20 +617,20 @@ def run_steps(args, cfg, ranks: Ranks, schedule: Schedule, policy, model, ema, o
                          "samples_per_s": f"{len(window_losses) * cfg.batch_size / max(window_time, 1e-9):.1f}"})
             window_losses, window_norms, window_time = [], [], 0.0
         if step % schedule.save_every == 0 or step == total_steps:
-            save_checkpoint(out, step, inference_policy, policy, opt, sched, ema,
-                            train_meta(step, train_loss, val_loss))
+            saved = save_checkpoint(out, step, inference_policy, policy, opt, sched, ema,
+                                    train_meta(step, train_loss, val_loss))
             write_curve(out, rows)
             policy.train()
             if progress is None:  # without the bar, a line per checkpoint (logs of background runs)
-                print(status_line(step, total_steps, rows, out), flush=True)
+                print(status_line(step, total_steps, rows, saved), flush=True)
     if progress is not None:
         progress.close()
     return step
 
 
-def status_line(step: int, total_steps: int, rows: list[dict], out: Path) -> str:
-    """One line for a saved checkpoint: the step, and the losses and speed of its loss.csv row."""
-    where = Path(out) / "checkpoints" / f"step_{step:06d}"
+def status_line(step: int, total_steps: int, rows: list[dict], where: Path) -> str:
+    """One line for the checkpoint saved at `where`: the step, and the losses and speed of its
+    loss.csv row."""
     row = rows[-1] if rows and int(rows[-1]["step"]) == step else None
     if row is None:
         return f"step {step}/{total_steps}: checkpoint {where}"
