@@ -7,8 +7,9 @@
   (the mean over one revolution), while in contact: the radius of a grinding circle.
 - ``count_lifts(in_contact, z, ...)``: how often the tool leaves the surface for long enough
   and high enough to count as lifting to look (grinding) or to go back (erasing).
-- ``landing_speeds(in_contact, z, rate)``: the tool's downward speed just before each touchdown
-  from the air: what sets the impact force peak (every grinding peak over 60 N is one).
+- ``landing_onsets(in_contact, rate)``: where the tool touches down from the air;
+  ``landing_speeds(in_contact, z, rate)``: its downward speed just before each touchdown,
+  what sets the impact force peak (every grinding peak over 60 N is one).
 - ``plot_paths(...)``: the paths of every policy side by side (x-y and x-z), with their spread.
 """
 
@@ -80,24 +81,33 @@ def count_lifts(in_contact: np.ndarray, z: np.ndarray, rate_hz: float, min_durat
     return lifts
 
 
-def landing_speeds(in_contact: np.ndarray, z: np.ndarray, rate_hz: float, min_off: float = 0.2,
+def landing_onsets(in_contact: np.ndarray, rate_hz: float, min_off: float = 0.2,
                    window: float = 0.1) -> np.ndarray:
-    """Downward tcp speed [m/s] over the `window` [s] before each contact onset that follows
-    at least `min_off` [s] without contact (a landing from the air; contact flicker while
-    pressing is not one): (z[k - n] - z[k]) * rate / n, n = round(window * rate) samples."""
+    """Sample indices k of the contact onsets that follow at least `min_off` [s] (and at least
+    the `window` of landing_speeds) without contact: landings from the air, not contact
+    flicker while pressing."""
     contact = np.asarray(in_contact, dtype=bool)
-    z = np.asarray(z, dtype=np.float64)
     n = max(1, int(round(window * rate_hz)))
     need_off = max(1, int(round(min_off * rate_hz)))
-    speeds, off = [], 0
+    onsets, off = [], 0
     for k in range(len(contact)):
         if not contact[k]:
             off += 1
             continue
         if off >= max(need_off, n) and k >= n:
-            speeds.append((z[k - n] - z[k]) * rate_hz / n)
+            onsets.append(k)
         off = 0
-    return np.asarray(speeds, dtype=np.float64)
+    return np.asarray(onsets, dtype=np.int64)
+
+
+def landing_speeds(in_contact: np.ndarray, z: np.ndarray, rate_hz: float, min_off: float = 0.2,
+                   window: float = 0.1) -> np.ndarray:
+    """Downward tcp speed [m/s] over the `window` [s] before each landing (landing_onsets):
+    (z[k - n] - z[k]) * rate / n, n = round(window * rate) samples."""
+    z = np.asarray(z, dtype=np.float64)
+    n = max(1, int(round(window * rate_hz)))
+    k = landing_onsets(in_contact, rate_hz, min_off, window)
+    return (z[k - n] - z[k]) * rate_hz / n
 
 
 def plot_paths(out_path: str | Path, paths: Mapping[str, Sequence[np.ndarray]],

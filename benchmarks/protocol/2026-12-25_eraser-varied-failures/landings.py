@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dipcom_drake.toolpaths import landing_onsets, landing_speeds
+
 ROOT = Path(__file__).resolve().parents[3]
 CONTACT_N, OFF_S, PEAK_S, TEAR_N = 0.5, 0.2, 0.2, 25.0
 RECORDS = {
@@ -39,14 +41,11 @@ def main() -> None:
                 i = int(r["rollout"])
                 force = forces[f"{policy}/{i}/r1.contact_normal_force"]
                 z = paths[f"{policy}/{i}/r1"][:, 2]
-                dt = float(r["sim_time_s"]) / len(force)
-                off, peak = max(1, round(OFF_S / dt)), max(1, round(PEAK_S / dt))
+                rate = len(force) / float(r["sim_time_s"])
+                dt, peak = 1.0 / rate, max(1, round(PEAK_S * rate))
                 on = force > CONTACT_N
-                for k in np.nonzero(on[1:] & ~on[:-1])[0] + 1:
-                    if k < max(off, 3) or on[k - off:k].any():
-                        continue
-                    speeds.append(-(z[k] - z[k - 3]) / (3 * dt))
-                    peaks.append(force[k:k + peak].max())
+                speeds.extend(landing_speeds(on, z, rate, min_off=OFF_S))
+                peaks.extend(force[k:k + peak].max() for k in landing_onsets(on, rate, min_off=OFF_S))
                 if float(r["paper_damaged"]) > 0:
                     k = int(np.argmax(force))
                     before = np.nonzero(~on[:k])[0]
