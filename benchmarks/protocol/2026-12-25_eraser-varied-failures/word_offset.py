@@ -19,6 +19,7 @@ import numpy as np
 
 from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.tasks import TASKS
+from dipcom_drake.tasks.eraser import paper_frame
 from dipcom_drake.tasks.pencil import PencilParams
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -33,11 +34,8 @@ RECORDS = {
 
 def word_center(scenario) -> np.ndarray:
     """The word's centre on the table (world x-y) for a drawn scenario."""
-    pad = scenario.objects["notepad"]
     p = PencilParams.from_params(scenario.task_config.params)
-    yaw = np.deg2rad(pad.rpy_deg[2])
-    rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
-    return np.asarray(pad.position[:2]) + rot @ np.array([p.text_center_x, p.text_center_y])
+    return (paper_frame(scenario) @ np.array([p.text_center_x, p.text_center_y, 0.0]))[:2]
 
 
 def main() -> None:
