@@ -331,31 +331,68 @@ def fault_section(policies: list[dict], primary: str | None) -> list[str]:
             "inference delay [s]).", ""]
 
 
+# The tool-path table's per-rollout columns (Task.path_stats keys): (header, kind), where a
+# "share" is the percentage of rollouts with the property and a "spread" the mean ± SD over
+# rollouts (how the style varies from rollout to rollout, beside the demonstrators').
+PATH_COLUMNS = {
+    "circle_radius_mm": ("circle radius while pressed [mm]", "mean"),
+    "lifts": ("lifts per rollout", "mean"),
+    "landing_speed_mm_s": ("landing speed [mm/s]", "mean"),
+    "press_time_s": ("press time before a lift [s], mean ± SD", "spread"),
+    "counter_clockwise": ("circling counter-clockwise [% of rollouts]", "share"),
+    "strokes_toward_plus_x": ("strokes mostly toward +x [% of rollouts]", "share"),
+}
+
+
+def _path_cell(paths: dict, key: str, kind: str) -> str:
+    value = paths.get(key)
+    if value is None:
+        return "–"
+    if kind == "share":
+        return f"{100.0 * value:.0f}%"
+    if kind == "spread":
+        sd = paths.get(f"{key}_sd")
+        return f"{value:.1f}" + ("" if sd is None else f" ± {sd:.1f}")
+    return f"{value:.1f}"
+
+
 def path_section(policies: list[dict], files: dict) -> list[str]:
-    """The tool-path table: spread across rollouts per arm, circle radius and lifts."""
+    """The tool-path table: spread across rollouts per arm, circle radius and lifts, and how
+    the style varies across rollouts (press times, circling direction, stroke direction)."""
     rows, stat_keys = [], []
     for p in policies:
         paths = p["summary"].get("paths") or {}
-        stat_keys = stat_keys or [k for k in ("circle_radius_mm", "lifts", "landing_speed_mm_s")
-                                  if k in paths]
+        stat_keys = stat_keys or [k for k in PATH_COLUMNS if k in paths]
     for p in policies:
         paths = p["summary"].get("paths") or {}
         spread = ", ".join(f"{arm} {'–' if v is None else f'{v:.1f}'}"
                            for arm, v in paths.get("spread_mm", {}).items())
-        extra = ["–" if paths.get(k) is None else f"{paths[k]:.1f}" for k in stat_keys]
+        extra = [_path_cell(paths, k, PATH_COLUMNS[k][1]) for k in stat_keys]
         rows.append([p["display"], str(p["summary"]["rollouts"]), spread or "–", *extra])
     if not rows:
         return []
-    names = {"circle_radius_mm": "circle radius while pressed [mm]", "lifts": "lifts per rollout",
-             "landing_speed_mm_s": "landing speed [mm/s]"}
+    notes = {
+        "circle_radius_mm": "Circle radius: median distance of the tcp from its own one-second "
+                            "moving centre while pressed.",
+        "lifts": "Lifts: contact left for at least 0.5 s and 1 cm.",
+        "landing_speed_mm_s": "Landing speed: median downward tcp speed over the 0.1 s before "
+                              "touching down after at least 0.2 s off (the impact force grows "
+                              "with it).",
+        "press_time_s": "Press time: a rollout's median contact run of at least 0.5 s, mean ± SD "
+                        "over the rollouts.",
+        "counter_clockwise": "Circling direction: the tcp's turn about its own centre while "
+                             "pressed, seen from above.",
+        "strokes_toward_plus_x": "Stroke direction: the sign of the tcp's x travel while "
+                                 "pressed (which end of the word a rollout works from).",
+    }
+    text = ["Path spread: mean pairwise distance between the rollouts' tcp paths at equal "
+            "fractions of the episode (how much the paths vary)."] + [notes[k] for k in stat_keys]
+    if any(PATH_COLUMNS[k][1] != "mean" for k in stat_keys):
+        text.append("A policy whose style varies like the demonstrators' matches their row's "
+                    "shares and SDs.")
     lines = ["## Tool paths", "", _md_table(["Policy", "n", "path spread [mm]",
-                                              *[names[k] for k in stat_keys]], rows), "",
-             "Path spread: mean pairwise distance between the rollouts' tcp paths at equal "
-             "fractions of the episode (how much the paths vary). Circle radius: median distance "
-             "of the tcp from its own one-second moving centre while pressed. Lifts: contact "
-             "left for at least 0.5 s and 1 cm. Landing speed: median downward tcp speed over the "
-             "0.1 s before touching down after at least 0.2 s off (the impact force grows with "
-             "it).", ""]
+                                              *[PATH_COLUMNS[k][0] for k in stat_keys]], rows), "",
+             " ".join(text), ""]
     if files.get("paths"):
         lines += [f"![tcp paths]({files['paths']})", ""]
     return lines

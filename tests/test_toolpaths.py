@@ -87,3 +87,25 @@ def test_evaluate_path_stats_per_task_rule():
     summary = path_summary([{"paths": {"r1": path}, "path_stats": stats},
                             {"paths": {"r1": path + [0, 0.002, 0]}, "path_stats": stats}])
     assert summary["spread_mm"]["r1"] == pytest.approx(2.0) and summary["lifts"] == 1.0
+
+
+def test_tool_path_table_reports_style_shares_beside_the_demonstrators():
+    """results.md's tool-path table: the share of rollouts circling counter-clockwise and the
+    press times' mean ± SD, computed from the per-rollout path stats, one row per policy."""
+    from dipcom_drake.results import path_section, path_summary
+
+    def policy(display, ccw_flags, press_times):
+        records = [{"paths": {"r1": np.zeros((10, 3))},
+                    "path_stats": {"lifts": 2.0, "counter_clockwise": float(c), "press_time_s": t}}
+                   for c, t in zip(ccw_flags, press_times)]
+        return {"display": display, "summary": {"rollouts": len(records),
+                                                "paths": path_summary(records)}}
+
+    demos = policy("Demonstrations (scripted)", [1, 0, 1, 0], [6.0, 8.0, 10.0, 8.0])
+    learned = policy("DIPCOM", [0, 0, 0, 0], [3.0, 3.0, 3.0, 3.0])
+    md = "\n".join(path_section([demos, learned], {}))
+    assert "circling counter-clockwise [% of rollouts]" in md and "press time before a lift" in md
+    sd = np.std([6.0, 8.0, 10.0, 8.0], ddof=1)
+    assert f"| Demonstrations (scripted) | 4 | r1 0.0 | 2.0 | 8.0 ± {sd:.1f} | 50% |" in md
+    assert "| DIPCOM | 4 | r1 0.0 | 2.0 | 3.0 ± 0.0 | 0% |" in md
+    assert "Stroke direction" not in md  # only the columns the task has are explained
