@@ -83,7 +83,8 @@ def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict
     None, nothing."""
     from dipcom_drake.toolpaths import circle_radius, count_lifts, landing_speeds
 
-    from dipcom_drake.toolpaths import contact_phases, stroke_direction, turning_direction
+    from dipcom_drake.toolpaths import (contact_phases, stroke_direction, turning_consistency,
+                                        turning_direction)
 
     if rule is None or "r1" not in paths or "r1.contact_normal_force" not in forces:
         return {}
@@ -99,6 +100,8 @@ def path_stats(rule: str | None, paths: dict, forces: dict, rate: float) -> dict
         out["circle_radius_mm"] = None if radius is None else 1000.0 * radius
         turn = turning_direction(path[:, :2], mask=in_contact)
         out["counter_clockwise"] = None if turn is None else float(turn > 0)
+        out["turning_consistency"] = turning_consistency(path[:, :2], in_contact,
+                                                         window=int(round(rate)))
     if rule == "lifts":
         direction = stroke_direction(path[:, 0], mask=in_contact)
         out["strokes_toward_plus_x"] = None if direction is None else float(direction > 0)
@@ -340,6 +343,7 @@ PATH_COLUMNS = {
     "landing_speed_mm_s": ("landing speed [mm/s]", "mean"),
     "press_time_s": ("press time before a lift [s], mean ± SD", "spread"),
     "counter_clockwise": ("circling counter-clockwise [% of rollouts]", "share"),
+    "turning_consistency": ("1-s windows turning the rollout's way [%]", "share"),
     "strokes_toward_plus_x": ("strokes mostly toward +x [% of rollouts]", "share"),
 }
 
@@ -382,6 +386,10 @@ def path_section(policies: list[dict], files: dict) -> list[str]:
                         "over the rollouts.",
         "counter_clockwise": "Circling direction: the tcp's turn about its own centre while "
                              "pressed, seen from above.",
+        "turning_consistency": "Windows turning the rollout's way: of the half-overlapping "
+                               "1-s windows pressed for at least 90 % of the time, the share "
+                               "that turns the way most of them do (100 %: one direction kept; "
+                               "near 50 %: it changes from chunk to chunk).",
         "strokes_toward_plus_x": "Stroke direction: the sign of the tcp's x travel while "
                                  "pressed (which end of the word a rollout works from).",
     }

@@ -156,6 +156,34 @@ def turning_direction(xy: np.ndarray, mask: np.ndarray | None = None) -> float |
     return None if total == 0.0 else float(np.sign(total))
 
 
+def window_turns(xy: np.ndarray, mask: np.ndarray, window: int) -> np.ndarray:
+    """The turning sign (+1 counter-clockwise, -1 clockwise, 0 none) of each half-overlapping
+    `window`-sample stretch of the (T, 2) path in which `mask` (pressed) holds for at least 90 %
+    of the samples, each about its own centre."""
+    xy = np.asarray(xy, dtype=np.float64)
+    mask = np.asarray(mask, dtype=bool)
+    n = min(len(xy), len(mask))
+    step = max(1, window // 2)
+    signs = []
+    for start in range(0, n - window + 1, step):
+        if mask[start:start + window].mean() < 0.9:
+            continue
+        r = xy[start:start + window] - xy[start:start + window].mean(axis=0)
+        signs.append(np.sign(float((r[:-1, 0] * r[1:, 1] - r[:-1, 1] * r[1:, 0]).sum())))
+    return np.asarray(signs)
+
+
+def turning_consistency(xy: np.ndarray, mask: np.ndarray, window: int) -> float | None:
+    """The share of the pressed windows (`window_turns`) that turn the way most of them do: 1
+    for a tool that keeps one circling direction, near 0.5 for one that changes it from chunk
+    to chunk; None with fewer than 3 windows."""
+    signs = window_turns(xy, mask, window)
+    signs = signs[signs != 0]
+    if len(signs) < 3:
+        return None
+    return float(max((signs > 0).mean(), (signs < 0).mean()))
+
+
 def contact_phases(in_contact: np.ndarray, rate_hz: float, min_duration: float = 0.5) -> np.ndarray:
     """Durations [s] of the runs of contact lasting at least `min_duration` (how long the tool
     pressed before each lift)."""

@@ -79,6 +79,7 @@ def test_evaluate_path_stats_per_task_rule():
     # The circle turns counter-clockwise; it pressed 4 s, lifted, pressed 5 s: median 4.5 s.
     assert stats["counter_clockwise"] == 1.0
     assert stats["press_time_s"] == pytest.approx(4.5)
+    assert stats["turning_consistency"] == 1.0  # one direction kept throughout
     eraser = path_stats(TASKS["eraser"].path_stats, {"r1": path}, forces, rate)
     assert set(eraser) == {"lifts", "landing_speed_mm_s", "press_time_s", "strokes_toward_plus_x"}
     reverse = path_stats(TASKS["grinding"].path_stats, {"r1": path * [1, -1, 1]}, forces, rate)
@@ -109,3 +110,24 @@ def test_tool_path_table_reports_style_shares_beside_the_demonstrators():
     assert f"| Demonstrations (scripted) | 4 | r1 0.0 | 2.0 | 8.0 ± {sd:.1f} | 50% |" in md
     assert "| DIPCOM | 4 | r1 0.0 | 2.0 | 3.0 ± 0.0 | 0% |" in md
     assert "Stroke direction" not in md  # only the columns the task has are explained
+
+
+def test_turning_consistency_tells_a_kept_direction_from_one_that_flips():
+    from dipcom_drake.toolpaths import turning_consistency, window_turns
+
+    rate = 30
+    t = np.arange(20 * rate) / rate
+    pressed = np.ones(len(t), bool)
+    kept = 0.01 * np.stack([np.cos(2 * np.pi * t), np.sin(2 * np.pi * t)], 1)
+    assert turning_consistency(kept, pressed, window=rate) == 1.0
+    assert set(window_turns(kept * [1, -1], pressed, window=rate)) == {-1.0}
+    # The direction drawn again every 2 s, as from chunks sampled from different modes: each
+    # direction holds for 2 s, so about half of the 1-s windows turn either way.
+    sign = np.where((t // 2.0) % 2 == 0, 1.0, -1.0)
+    angle = np.cumsum(sign) * 2 * np.pi / rate
+    flipping = 0.01 * np.stack([np.cos(angle), np.sin(angle)], 1)
+    assert 0.45 <= turning_consistency(flipping, pressed, window=rate) <= 0.6
+    # Windows not pressed for 90 % of their samples do not count; too few windows: None.
+    lifted = pressed.copy()
+    lifted[: 19 * rate] = False  # one window left
+    assert turning_consistency(kept, lifted, window=rate) is None
