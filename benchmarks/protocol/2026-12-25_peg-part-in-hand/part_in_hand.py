@@ -23,6 +23,7 @@ from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.tasks import TASKS
 
 BANDS_MM = ((0.0, 5.0), (5.0, 10.0), (10.0, 15.0 + 1e-9))
+WIDE_BAND_MM = (15.0 + 1e-9, np.inf)  # only on the wider split (slides up to 22.5 mm); shown where present
 SLIDE_AXIS = 2  # the slide along the fingers is the grasp offset's z (the tcp frame)
 
 
@@ -45,10 +46,12 @@ def report(folder: Path, base) -> None:
         ok = np.array([float(r["success"]) for r in mine])
         err = np.array([float(r["final_lateral_error_mm"]) for r in mine])
         bands = []
-        for lo, hi in BANDS_MM:
+        wide = (s >= WIDE_BAND_MM[0]).any()
+        for lo, hi in BANDS_MM + ((WIDE_BAND_MM,) if wide else ()):
             m = (s >= lo) & (s < hi)
             med = f"{np.median(err[m]):.1f}" if m.any() else "-"
-            bands.append(f"|slide| {lo:.0f}-{hi:.0f} mm: {ok[m].sum():.0f}/{m.sum()}, error {med} mm")
+            name = f"{lo:.0f}-{hi:.0f} mm" if np.isfinite(hi) else f"> {lo:.0f} mm"
+            bands.append(f"|slide| {name}: {ok[m].sum():.0f}/{m.sum()}, error {med} mm")
         slope = np.polyfit(s, err, 1)[0]
         r = np.corrcoef(s, err)[0, 1]
         print(f"{policy}: {ok.sum():.0f}/{len(mine)}; " + "; ".join(bands)
