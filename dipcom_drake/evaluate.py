@@ -442,8 +442,10 @@ def with_fault_conditions(refs: list[PolicyRef], options: EvalOptions) -> list[P
 
 
 def run_rollouts(task: str, jobs: list[RolloutJob], options: EvalOptions) -> list[dict]:
-    """Runs the jobs on options' engine with a progress bar; writes each record's files (videos,
-    recordings, scenarios) here as it arrives; returns the records in arrival order."""
+    """Runs the jobs on options' engine with a progress bar (without one, a line per finished
+    rollout on stderr, so a background run's log says where it stands); writes each record's
+    files (videos, recordings, scenarios) here as it arrives; returns the records in arrival
+    order."""
     bar = None
     if options.progress:
         from tqdm import tqdm
@@ -455,11 +457,14 @@ def run_rollouts(task: str, jobs: list[RolloutJob], options: EvalOptions) -> lis
         for path, data in record.pop("files").items():  # written here, whoever ran it
             Path(path).parent.mkdir(parents=True, exist_ok=True)
             Path(path).write_bytes(data)
+        value = record["metrics"].get(primary)
+        where = (f"{record['policy']} #{record['rollout']} {primary}={value:.3g}"
+                 if value is not None else record["policy"])
         if bar is not None:
-            value = record["metrics"].get(primary)
-            bar.set_postfix_str(f"{record['policy']} #{record['rollout']} {primary}={value:.3g}"
-                                if value is not None else record["policy"])
+            bar.set_postfix_str(where)
             bar.update(1)
+        else:
+            print(f"rollout {len(records) + 1}/{len(jobs)}: {where}", file=sys.stderr, flush=True)
 
     def say(line):  # failures go to stderr, above the bar
         (bar.write if bar is not None else print)(line, file=sys.stderr)

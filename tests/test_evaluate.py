@@ -131,6 +131,17 @@ def test_faults_run_next_to_the_clean_condition_on_the_same_seeds(tiny_checkpoin
     assert "| peg_tiny (DIPCOM) | `noise=2,bias=5,drop=0.1,delay=0.1` |" in md
 
 
+def test_without_a_progress_bar_each_finished_rollout_prints_a_line(tiny_checkpoint, tmp_path, capsys):
+    code = evaluate.main(["--task", "peg", "--policies", f"scripted,{tiny_checkpoint}", "--rollouts", "1",
+                          "--duration", "0.5", "--no-video", "--no-html", "--out", str(tmp_path / "eval"),
+                          "--no-progress"])
+    assert code == 0
+    lines = [l for l in capsys.readouterr().err.splitlines() if l.startswith("rollout ")]
+    assert [l.split(":")[0] for l in lines] == ["rollout 1/2", "rollout 2/2"]
+    assert sorted(l.split(": ")[1].split(" #")[0] for l in lines) == ["peg_tiny", "scripted"]
+    assert all("success=" in l for l in lines)
+
+
 def test_a_named_deployment_mode_runs_beside_the_policy_as_trained(tiny_checkpoint, tmp_path):
     out = tmp_path / "eval"
     code = evaluate.main(["--task", "peg", "--policies",
