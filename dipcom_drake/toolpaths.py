@@ -168,8 +168,8 @@ def window_turns(xy: np.ndarray, mask: np.ndarray, window: int) -> np.ndarray:
     for start in range(0, n - window + 1, step):
         if mask[start:start + window].mean() < 0.9:
             continue
-        r = xy[start:start + window] - xy[start:start + window].mean(axis=0)
-        signs.append(np.sign(float((r[:-1, 0] * r[1:, 1] - r[:-1, 1] * r[1:, 0]).sum())))
+        turn = turning_direction(xy[start:start + window])
+        signs.append(0.0 if turn is None else turn)
     return np.asarray(signs)
 
 

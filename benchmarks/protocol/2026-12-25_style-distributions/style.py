@@ -22,8 +22,8 @@ from dipcom_drake.scenario_load import load_scenario
 from dipcom_drake.tasks import TASKS
 
 
-def policy_rows(folder: Path) -> list[dict]:
-    results = json.loads((folder / "results.json").read_text())
+def policy_rows(folder: Path, results: dict) -> list[dict]:
+    """results.md's tool-path rows of the record in `folder`, whose results.json is `results`."""
     task = results["task"]
     rate = load_scenario(task).controller.action_rate
     paths, forces = np.load(folder / "paths.npz"), np.load(folder / "forces.npz")
@@ -50,7 +50,7 @@ def main(folders: list[str]) -> None:
         results = json.loads((folder / "results.json").read_text())
         seeds = sorted({r["seed"] for p in results["policies"].values() for r in p["rollouts"]})
         print(f"# {folder.name}: {results['task']}, seeds {seeds[0]}-{seeds[-1]}\n")
-        print("\n".join(path_section(policy_rows(folder), {})[2:3]))
+        print("\n".join(path_section(policy_rows(folder, results), {})[2:3]))
         print()
 
 
