@@ -108,6 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
                          "use_contact_clock=true) keeps its weights, zero on the new columns, so "
                          "the first step computes what the checkpoint did. On --resume the run's "
                          "own checkpoint is used instead")
+    ap.add_argument("--init-other-task", action="store_true",
+                    help="with --init-from: accept a checkpoint of another task whose arms, "
+                         "cameras and shapes are the dataset's (transfer, for example a round-peg "
+                         "policy fine-tuned on the cuboid peg); the new checkpoint names the "
+                         "dataset's task, train_meta.json the source's. Without it a checkpoint "
+                         "of another task is refused")
     ap.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     return ap
 
@@ -135,9 +141,14 @@ def check_args(args) -> None:
     if args.init_from is not None and not args.resume:
         # The whole checkpoint, read and checked (weights finite, its task the dataset's).
         try:
-            TorchPolicy.load(args.init_from, expected_task=task)
+            TorchPolicy.load(args.init_from, expected_task=None if args.init_other_task else task)
         except ckpt.CheckpointError as e:
-            c.refuse("--init-from", args.init_from, str(e))
+            hint = ("" if args.init_other_task or "spec.task" not in str(e) else
+                    " (--init-other-task fine-tunes it on this task)")
+            c.refuse("--init-from", args.init_from, str(e) + hint)
+    elif args.init_other_task:
+        raise cli_checks.UsageError("--init-other-task goes with --init-from on a fine-tune's "
+                                    "first run (--resume continues from the run's own checkpoint)")
 
 
 class TrainingDiverged(RuntimeError):
@@ -492,7 +503,10 @@ def build_training(args, cfg, preset, spec, stats, ranks: Ranks, resume_state, l
         TorchPolicy.load(last, expected_spec=spec)  # checks task and spec, with clear errors
         ckpt.load_state_dict_strict(policy, last / TRAIN_STATE_DIR / ckpt.MODEL_FILE)
     elif args.init_from is not None:
-        source = TorchPolicy.load(args.init_from, expected_spec=spec)  # same checks as --resume
+        expected = spec.to_dict()
+        if args.init_other_task:  # everything but the task name must still match
+            del expected["task"]
+        source = TorchPolicy.load(args.init_from, expected_spec=expected)  # as --resume checks
         widened = init_weights_from(policy, source.state_dict(), args.init_from)
         if ranks.is_main:
             print(f"--init-from {args.init_from}: weights copied"
@@ -697,6 +711,7 @@ def train(args) -> int:
     elif args.init_from is not None:
         init_meta = read_train_meta(args.init_from)
         init_from = {"checkpoint": project_path(args.init_from), "step": init_meta.get("step"),
+                     "task": ckpt.read_json(Path(args.init_from) / ckpt.CONFIG_FILE)["spec"]["task"],
                      "dataset_hash": init_meta.get("dataset_hash"),
                      "dataset_content_hash": init_meta.get("dataset_content_hash")}
         differs = other_dataset(init_meta) if is_main else None

@@ -119,6 +119,44 @@ def test_failed_episodes_are_left_out_unless_included(tmp_path):
     assert meta["train_episodes"] == [0, 1, 2] and meta["include_failed"] is True
 
 
+
+def test_init_from_another_task_only_when_asked(dataset, tmp_path, capsys):
+    """A checkpoint of another task with the same arms, cameras and shapes fine-tunes on this
+    task with --init-other-task (its weights copied, the new checkpoint names the dataset's
+    task); without the flag it is refused, and a different spec is refused either way."""
+    other = DatasetSpec(task="other_task", arms=("r1",), cameras=("wrist",), image_shape=(32, 32))
+    source_data = make_synthetic_dataset(tmp_path / "other.h5", other, n_episodes=3, T=20, seed=1)
+    common = ["--policy", "compact", "--preset", "tiny", "--batch", "4", "--val-batches", "1",
+              "--device", "cpu", "--no-progress", "--threads", "1"]
+    assert train.main(common + ["--dataset", str(source_data), "--out", str(tmp_path / "src"),
+                                "--steps", "2"]) == 0
+    source = tmp_path / "src" / "last"
+    here = common + ["--dataset", str(dataset), "--steps", "1", "--init-from", str(source)]
+    capsys.readouterr()
+    assert train.main(here + ["--out", str(tmp_path / "refused")]) == 2
+    err = capsys.readouterr().err
+    assert "spec.task" in err and "'other_task'" in err and "--init-other-task" in err
+    # One step at a negligible learning rate: the weights are the source's.
+    assert train.main(here + ["--out", str(tmp_path / "ft"), "--init-other-task",
+                              "--lr", "1e-12"]) == 0
+    tuned, base = load_policy(tmp_path / "ft" / "last"), load_policy(source)
+    assert tuned.spec.task == "test_task" and base.spec.task == "other_task"
+    for (name, a), (_, b) in zip(tuned.state_dict().items(), base.state_dict().items()):
+        if "normalizer" not in name:
+            torch.testing.assert_close(a, b, atol=1e-6, rtol=0, msg=name)
+    meta = json.loads((tmp_path / "ft" / "last" / "train_meta.json").read_text())
+    assert meta["init_from"]["task"] == "other_task" and meta["init_from"]["step"] == 2
+    # The flag does not loosen the rest of the spec, and it needs --init-from.
+    two_cams = DatasetSpec(task="cams", arms=("r1",), cameras=("wrist", "front"), image_shape=(32, 32))
+    cams = make_synthetic_dataset(tmp_path / "cams.h5", two_cams, n_episodes=3, T=20, seed=2)
+    capsys.readouterr()
+    assert train.main(common + ["--dataset", str(cams), "--steps", "1", "--init-from", str(source),
+                                "--init-other-task", "--out", str(tmp_path / "c")]) == 2
+    assert "spec.cameras" in capsys.readouterr().err
+    assert train.main(common + ["--dataset", str(dataset), "--steps", "1", "--init-other-task",
+                                "--out", str(tmp_path / "d")]) == 2
+    assert "--init-other-task goes with --init-from" in capsys.readouterr().err
+
 def test_every_flag_is_documented():
     parser = train.build_parser()
     for action in parser._actions:
