@@ -1,8 +1,9 @@
-"""Do the round-peg policies find a hole that moved in R2's hand? From evaluate's results.csv.
+"""Do the peg policies find a hole that moved in R2's hand? From evaluate's results.csv.
 
     python benchmarks/protocol/2026-12-25_peg-part-in-hand/part_in_hand.py RECORD [RECORD ...]
 
-RECORD: a folder with an evaluate results.csv of the round-peg task. For each rollout the
+RECORD: a folder with an evaluate results.csv of a peg task (round or cuboid: the task named
+in its rows). For each rollout the
 scene is drawn from its seed as the rollout drew it, and the mating part's slide along R2's
 fingers (``InsertionVariation.part_in_hand``, +-15 mm: seen only in the images; R2's pose,
 which the policies read, does not show it) is set against the rollout's success and final
@@ -27,16 +28,23 @@ WIDE_BAND_MM = (15.0 + 1e-9, np.inf)  # only on the wider split (slides up to 22
 SLIDE_AXIS = 2  # the slide along the fingers is the grasp offset's z (the tcp frame)
 
 
+PEG_TASKS = ("peg", "peg_cuboid")
+
+
 def slide_mm(base, seed: int) -> float:
     """The part's slide in R2's hand for this seed's scene [mm], signed."""
     nominal = base.objects["hole_block"].grasp_position[SLIDE_AXIS]
-    drawn = TASKS["peg"].randomize(base, seed).objects["hole_block"].grasp_position[SLIDE_AXIS]
+    drawn = TASKS[base.task].randomize(base, seed).objects["hole_block"].grasp_position[SLIDE_AXIS]
     return 1000.0 * (drawn - nominal)
 
 
-def report(folder: Path, base) -> None:
+def report(folder: Path) -> None:
     with open(folder / "results.csv", newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r["task"] == "peg"]
+        rows = [r for r in csv.DictReader(f) if r["task"] in PEG_TASKS]
+    tasks = sorted({r["task"] for r in rows})
+    if len(tasks) != 1:
+        raise SystemExit(f"{folder / 'results.csv'}: expected rows of one peg task, found {tasks}")
+    base = load_scenario(tasks[0])
     seeds = sorted({int(r["seed"]) for r in rows})
     print(f"## {folder.name} (seeds {seeds[0]}-{seeds[-1]})")
     slides = {s: abs(slide_mm(base, s)) for s in seeds}
@@ -62,9 +70,8 @@ def main(argv: list[str]) -> int:
     if not argv:
         print(__doc__.strip().splitlines()[2], file=sys.stderr)
         return 2
-    base = load_scenario("peg")
     for arg in argv:
-        report(Path(arg), base)
+        report(Path(arg))
     return 0
 
 
