@@ -119,7 +119,6 @@ def test_failed_episodes_are_left_out_unless_included(tmp_path):
     assert meta["train_episodes"] == [0, 1, 2] and meta["include_failed"] is True
 
 
-
 def test_init_from_another_task_only_when_asked(dataset, tmp_path, capsys):
     """A checkpoint of another task with the same arms, cameras and shapes fine-tunes on this
     task with --init-other-task (its weights copied, the new checkpoint names the dataset's

@@ -26,9 +26,7 @@ from dipcom_drake.tasks import TASKS
 BANDS_MM = ((0.0, 5.0), (5.0, 10.0), (10.0, 15.0 + 1e-9))
 WIDE_BAND_MM = (15.0 + 1e-9, np.inf)  # only on the wider split (slides up to 22.5 mm); shown where present
 SLIDE_AXIS = 2  # the slide along the fingers is the grasp offset's z (the tcp frame)
-
-
-PEG_TASKS = ("peg", "peg_cuboid")
+PEG_TASKS = ("peg", "peg_cuboid")  # both mount the mating part the same way in R2's hand
 
 
 def slide_mm(base, seed: int) -> float:
