@@ -141,11 +141,14 @@ def check_args(args) -> None:
     if args.init_from is not None and not args.resume:
         # The whole checkpoint, read and checked (weights finite, its task the dataset's).
         try:
-            TorchPolicy.load(args.init_from, expected_task=None if args.init_other_task else task)
+            source = TorchPolicy.load(args.init_from)
         except ckpt.CheckpointError as e:
-            hint = ("" if args.init_other_task or "spec.task" not in str(e) else
-                    " (--init-other-task fine-tunes it on this task)")
-            c.refuse("--init-from", args.init_from, str(e) + hint)
+            c.refuse("--init-from", args.init_from, str(e))
+        if source.spec.task != task and not args.init_other_task:
+            c.refuse("--init-from", args.init_from,
+                     f"{Path(args.init_from) / ckpt.CONFIG_FILE}: field 'spec.task' is "
+                     f"{source.spec.task!r}, expected task {task!r} (--init-other-task "
+                     "fine-tunes it on this task)")
     elif args.init_other_task:
         raise cli_checks.UsageError("--init-other-task goes with --init-from on a fine-tune's "
                                     "first run (--resume continues from the run's own checkpoint)")
